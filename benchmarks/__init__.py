@@ -1,0 +1,1 @@
+"""Benchmark harness: perf figures, datasets, runs."""

@@ -1,0 +1,1 @@
+"""Motion predictors (torch lives here)."""

@@ -1,0 +1,77 @@
+"""Performance figures: `python -m benchmarks.perf [--json PATH] [--repeats N] [--only SECTION ...]`.
+
+Every figure is the median of `--repeats` timed runs after a warm-up (numba compiles on the first call).
+Sections: physics (batched dynamics throughput), sim (one RaceSim.step).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import sys
+import tempfile
+import time
+from collections.abc import Callable
+
+from benchmarks import perf_physics, perf_sim
+
+SECTIONS: dict[str, Callable[[int], dict]] = {
+    "physics": perf_physics.run,
+    "sim": perf_sim.run,
+}
+
+
+def _print_section(name: str, figures: dict) -> None:
+    print(f"[{name}]")
+    for key, value in figures.items():
+        if isinstance(value, dict):
+            cells = ", ".join(f"{k}: {_fmt(v)}" for k, v in value.items())
+            print(f"  {key}: {cells}")
+        else:
+            print(f"  {key}: {_fmt(value)}")
+
+
+def _fmt(value) -> str:
+    if isinstance(value, float):
+        return f"{value:,.3g}" if abs(value) < 1000 else f"{value:,.0f}"
+    return str(value)
+
+
+def write_json_atomic(path: str, payload: dict) -> None:
+    """Write JSON to `path` through a temp file and a rename, so a crash never leaves half a file."""
+    folder = os.path.dirname(os.path.abspath(path))
+    os.makedirs(folder, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=folder, suffix=".tmp")
+    with os.fdopen(fd, "w") as fh:
+        json.dump(payload, fh, indent=2)
+    os.replace(tmp, path)
+
+
+def main(argv: list[str] | None = None) -> dict:
+    parser = argparse.ArgumentParser(prog="python -m benchmarks.perf", description=__doc__.splitlines()[0])
+    parser.add_argument("--json", metavar="PATH", help="also write the figures as JSON to PATH")
+    parser.add_argument("--repeats", type=int, default=5, help="timed runs per figure (median reported)")
+    parser.add_argument("--only", nargs="+", choices=sorted(SECTIONS), help="run only these sections")
+    args = parser.parse_args(argv)
+    if args.repeats < 1:
+        parser.error(f"--repeats must be >= 1, got {args.repeats}")
+    results: dict = {
+        "machine": {"python": platform.python_version(), "cpus": os.cpu_count(), "platform": platform.platform()},
+        "repeats": args.repeats,
+        "started": time.strftime("%Y-%m-%dT%H:%M:%S"),
+    }
+    for name in args.only or SECTIONS:
+        figures = SECTIONS[name](args.repeats)
+        results[name] = figures
+        _print_section(name, figures)
+        sys.stdout.flush()
+    if args.json:
+        write_json_atomic(args.json, results)
+        print(f"wrote {args.json}")
+    return results
+
+
+if __name__ == "__main__":
+    main()

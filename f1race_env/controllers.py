@@ -1,0 +1,206 @@
+"""Scripted drivers, batched over cars: pure pursuit and Stanley, following any race line.
+
+Each car has its own `DriverSpec` (race line, controller kind, speed factor); all cars are driven by one
+numba kernel. Drivers produce high-level commands (steering angle, speed); `DriverBatch.act_raw` converts
+them to raw inputs (steering rate, acceleration) with the F1TENTH conversion.
+
+- Pure pursuit (reference point: rear axle): steer towards the line point `lookahead` metres of arc length
+  ahead of the nearest point, delta = atan(2 L sin(alpha) / l_d), with an optional speed-dependent lookahead
+  `lookahead + lookahead_gain * v`.
+- Stanley (reference point: front axle): delta = heading error - atan(k e / (softening + v)), with the
+  cross-track error e positive when the axle is left of the line.
+
+The speed command is `speed_factor` times the line's profile speed at the nearest point.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+from numba import njit
+
+from f1race_env.path import interp_periodic, project_point_local
+from f1race_env.vehicle import VehicleParams, highlevel_to_raw
+
+DRIVER_KINDS = ("pure_pursuit", "stanley")
+
+
+@dataclass(frozen=True)
+class PurePursuitGains:
+    """Pure pursuit: lookahead distance `lookahead + lookahead_gain * v` (m), never below `min_lookahead`."""
+
+    lookahead: float = 1.3
+    lookahead_gain: float = 0.0
+    min_lookahead: float = 0.5
+
+
+@dataclass(frozen=True)
+class StanleyGains:
+    """Stanley: cross-track gain `k` (1/s) and softening speed (m/s) in atan(k e / (softening + v))."""
+
+    k: float = 2.5
+    softening: float = 1.0
+
+
+@dataclass(frozen=True)
+class DriverSpec:
+    """What one scripted car does: which line it follows, with which controller, how fast."""
+
+    line: object  # a RaceLine (kept untyped to avoid an import cycle with racelines)
+    kind: str = "pure_pursuit"
+    speed_factor: float = 1.0
+
+    def __post_init__(self):
+        if self.kind not in DRIVER_KINDS:
+            raise ValueError(f"driver kind must be one of {DRIVER_KINDS}, got {self.kind!r}")
+        if not 0.0 < self.speed_factor <= 2.0:
+            raise ValueError(f"speed_factor must be in (0, 2], got {self.speed_factor!r}")
+
+
+class DriverBatch:
+    """Scripted drivers for N cars, one `DriverSpec` each.
+
+    Holds each car's warm-start arc length on its line; call `reset(states)` after teleporting cars.
+    """
+
+    def __init__(
+        self,
+        specs: Sequence[DriverSpec],
+        vehicle: VehicleParams | None = None,
+        pure_pursuit: PurePursuitGains | None = None,
+        stanley: StanleyGains | None = None,
+    ):
+        if len(specs) == 0:
+            raise ValueError("DriverBatch needs at least one DriverSpec")
+        self.specs = list(specs)
+        self.vehicle = vehicle or VehicleParams()
+        self.pure_pursuit = pure_pursuit or PurePursuitGains()
+        self.stanley = stanley or StanleyGains()
+        lines: list = []
+        line_index = []
+        for spec in self.specs:
+            for k, line in enumerate(lines):
+                if line is spec.line:
+                    line_index.append(k)
+                    break
+            else:
+                lines.append(spec.line)
+                line_index.append(len(lines) - 1)
+        self.lines = lines
+        counts = np.array([len(line.path.s_grid) for line in lines], dtype=np.int64)
+        self._starts = np.concatenate([[0], np.cumsum(counts)[:-1]]).astype(np.int64)
+        self._counts = counts
+        self._ds = np.array([line.path.ds for line in lines])
+        self._xy = np.ascontiguousarray(np.concatenate([line.path.xy_grid for line in lines]))
+        self._speed = np.ascontiguousarray(np.concatenate([line.speed_grid for line in lines]), dtype=np.float64)
+        self._line_id = np.array(line_index, dtype=np.int64)
+        self._kind = np.array([DRIVER_KINDS.index(s.kind) for s in self.specs], dtype=np.int64)
+        self._factor = np.array([s.speed_factor for s in self.specs], dtype=np.float64)
+        self._s = np.zeros(len(self.specs))
+        v = self.vehicle
+        self._gains = np.array(
+            [
+                self.pure_pursuit.lookahead,
+                self.pure_pursuit.lookahead_gain,
+                self.pure_pursuit.min_lookahead,
+                self.stanley.k,
+                self.stanley.softening,
+                v.lf,
+                v.lr,
+                v.s_min,
+                v.s_max,
+            ]
+        )
+        self._steer = np.zeros(len(self.specs))
+        self._speed_cmd = np.zeros(len(self.specs))
+
+    @property
+    def n_cars(self) -> int:
+        return len(self.specs)
+
+    def reset(self, states: np.ndarray) -> None:
+        """Locate every car on its line exactly (call after placing cars anywhere)."""
+        states = np.asarray(states, dtype=np.float64)
+        for i, spec in enumerate(self.specs):
+            x, y, psi = states[i, 0], states[i, 1], states[i, 4]
+            offset = -self.vehicle.lr if spec.kind == "pure_pursuit" else self.vehicle.lf
+            point = np.array([x + offset * np.cos(psi), y + offset * np.sin(psi)])
+            s, _ = spec.line.path.to_frenet(point)
+            self._s[i] = float(s)
+
+    @property
+    def line_progress(self) -> np.ndarray:
+        """Each car's current arc length on its own line (reference axle), from the last `act`."""
+        return self._s.copy()
+
+    def act(self, states: np.ndarray) -> np.ndarray:
+        """High-level commands (N, 2): [steering angle (rad), speed (m/s)] for states (N, 7)."""
+        _drive(
+            np.ascontiguousarray(states, dtype=np.float64),
+            self._line_id,
+            self._kind,
+            self._factor,
+            self._s,
+            self._starts,
+            self._counts,
+            self._ds,
+            self._xy,
+            self._speed,
+            self._gains,
+            self._steer,
+            self._speed_cmd,
+        )
+        return np.stack([self._steer, self._speed_cmd], axis=1)
+
+    def act_raw(self, states: np.ndarray) -> np.ndarray:
+        """Raw inputs (N, 2): [steering rate, acceleration] through the F1TENTH conversion."""
+        cmd = self.act(states)
+        return highlevel_to_raw(states, cmd[:, 0], cmd[:, 1], self.vehicle)
+
+
+_WINDOW_M = 2.0  # search window of the warm-started projection; a car moves < 0.3 m per step
+
+
+@njit(cache=True)
+def _drive(states, line_id, kind, factor, s_warm, starts, counts, ds, xy, speed, gains, out_steer, out_speed):
+    lookahead, lookahead_gain, min_lookahead = gains[0], gains[1], gains[2]
+    k_stanley, softening, lf, lr, s_min, s_max = gains[3], gains[4], gains[5], gains[6], gains[7], gains[8]
+    wheelbase = lf + lr
+    for i in range(states.shape[0]):
+        line = line_id[i]
+        grid = xy[starts[line] : starts[line] + counts[line]]
+        line_speed = speed[starts[line] : starts[line] + counts[line]]
+        step = ds[line]
+        half_window = int(np.ceil(_WINDOW_M / step))
+        x, y, v, psi = states[i, 0], states[i, 1], states[i, 3], states[i, 4]
+        c, s = np.cos(psi), np.sin(psi)
+        if kind[i] == 0:  # pure pursuit from the rear axle
+            rx, ry = x - lr * c, y - lr * s
+            s_near, _ = project_point_local(grid, step, rx, ry, s_warm[i], half_window)
+            l_d = max(lookahead + lookahead_gain * max(v, 0.0), min_lookahead)
+            tx = interp_periodic(grid[:, 0], step, s_near + l_d)
+            ty = interp_periodic(grid[:, 1], step, s_near + l_d)
+            dx, dy = tx - rx, ty - ry
+            lateral = -s * dx + c * dy
+            delta = np.arctan(2.0 * wheelbase * lateral / max(dx * dx + dy * dy, 1e-9))
+        else:  # Stanley from the front axle
+            fx, fy = x + lf * c, y + lf * s
+            s_near, e = project_point_local(grid, step, fx, fy, s_warm[i], half_window)
+            hx, hy = _tangent_at(grid, step, s_near)
+            heading_error = np.arctan2(c * hy - s * hx, c * hx + s * hy)
+            delta = heading_error - np.arctan(k_stanley * e / (softening + max(v, 0.0)))
+        s_warm[i] = s_near
+        out_steer[i] = min(max(delta, s_min), s_max)
+        out_speed[i] = factor[i] * interp_periodic(line_speed, step, s_near)
+
+
+@njit(cache=True)
+def _tangent_at(grid, ds, s):
+    n = grid.shape[0]
+    i = int(np.floor((s / ds) % n)) % n
+    j = (i + 1) % n
+    ex, ey = grid[j, 0] - grid[i, 0], grid[j, 1] - grid[i, 1]
+    norm = np.sqrt(ex * ex + ey * ey)
+    return ex / norm, ey / norm

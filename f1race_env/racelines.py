@@ -1,0 +1,457 @@
+"""Race lines: closed lines to drive along a track, each with a speed profile.
+
+Four standard kinds, as in the PCMP paper's data: the track centerline, lines offset 0.5 m to the left and
+right of it, and a minimum-curvature race line. Every line is a `ClosedPath` (arc-length spline with a dense
+grid) plus a speed profile on that grid; drivers scale the profile by a speed factor (0.75, 0.85, 1.0).
+
+Lateral offsets `d` follow the track convention: positive to the LEFT of the direction of travel. A line's
+body-safe corridor is `-(width_right - w_car/2 - margin) <= d <= width_left - w_car/2 - margin`, further
+narrowed on the inside of tight bends so that offset curves stay regular (`|kappa_center * d| <= 0.8`).
+
+Speed profile: `v = sqrt(a_lat / |kappa|)` capped at `v_max`, then a forward pass (acceleration) and a
+backward pass (braking), each limited by a friction ellipse that shares the tyre budget with the lateral
+acceleration in use, run cyclically so that the loop closes. The default limits are deliberately below the
+tyres' grip (`PROFILE_LATERAL_FACTOR` and friends) so that a pure-pursuit driver with speed-tracking lag
+still holds the line at speed factor 1.0.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+import numpy as np
+from numba import njit
+from scipy import sparse
+from scipy.ndimage import maximum_filter1d, uniform_filter1d
+from scipy.optimize import lsq_linear
+from scipy.sparse.linalg import spsolve
+
+from f1race_env.path import ClosedPath, polyline_self_intersection
+from f1race_env.vehicle import GRAVITY, VehicleParams
+
+if TYPE_CHECKING:
+    from f1race_env.track import Track
+
+RACELINE_KINDS = ("center", "left", "right", "race")
+
+#: Speed cap of the profiles (m/s): the F1TENTH race-line collection caps its profiles at 8 m/s.
+PROFILE_V_MAX = 8.0
+#: Fractions of the friction limit mu * g used by the default profile. The single-track model's grip is
+#: about mu * g = 10.3 m/s^2; a pure-pursuit driver (1.3 m lookahead) with a proportional speed controller
+#: lags the profile by up to about 1 m/s when braking and cuts corners, so the profile keeps a wide reserve.
+PROFILE_LATERAL_FACTOR = 0.6
+PROFILE_BRAKE_FACTOR = 0.5
+PROFILE_ACCEL_FACTOR = 0.5
+#: Lateral distance of the "left" and "right" standard lines from the centerline (m), as in the paper's data.
+DEFAULT_OFFSET = 0.5
+#: Clearance (m) kept between the car body and the track edge.
+DEFAULT_MARGIN = 0.1
+#: Largest |kappa_center * d| allowed on the inside of a bend (1 would fold the offset curve).
+MAX_CURVATURE_OFFSET = 0.8
+#: Half-length (m) of the transition over which an offset line eases into a narrowed corridor.
+OFFSET_TRANSITION = 2.0
+#: Spacing (m) of the centerline samples the minimum-curvature optimisation shifts.
+MIN_CURVATURE_STEP = 0.5
+
+
+def _vehicle(vehicle: VehicleParams | None) -> VehicleParams:
+    return VehicleParams() if vehicle is None else vehicle
+
+
+def profile_limits(vehicle: VehicleParams | None = None) -> dict[str, float]:
+    """Default `velocity_profile` limits for a vehicle: fractions of mu * g, capped by a_max and v_max."""
+    veh = _vehicle(vehicle)
+    grip = veh.mu * GRAVITY
+    return {
+        "a_lat_max": PROFILE_LATERAL_FACTOR * grip,
+        "a_accel_max": min(veh.a_max, PROFILE_ACCEL_FACTOR * grip),
+        "a_brake_max": min(veh.a_max, PROFILE_BRAKE_FACTOR * grip),
+        "v_max": min(veh.v_max, PROFILE_V_MAX),
+    }
+
+
+# --- speed profile ------------------------------------------------------------------------------------
+
+
+@njit(cache=True)
+def _accel_limited(v, kappa_abs, ds, a_lat, a_long, start, direction):
+    """In place: cap v so that v^2 grows by at most 2 a ds per step along `direction` (+1 / -1).
+
+    The longitudinal budget at a sample is a_long * sqrt(1 - (v^2 |kappa| / a_lat)^2) (friction ellipse).
+    Runs two laps from `start` so the wrap-around is consistent.
+    """
+    n = v.shape[0]
+    for k in range(2 * n):
+        i = (start + direction * k) % n
+        j = (i + direction) % n
+        use = v[i] * v[i] * kappa_abs[i] / a_lat
+        budget = a_long * np.sqrt(max(0.0, 1.0 - use * use))
+        reach = np.sqrt(v[i] * v[i] + 2.0 * budget * ds)
+        if reach < v[j]:
+            v[j] = reach
+
+
+def velocity_profile(
+    path: ClosedPath,
+    a_lat_max: float,
+    a_accel_max: float,
+    a_brake_max: float,
+    v_max: float = PROFILE_V_MAX,
+) -> np.ndarray:
+    """Speed (m/s) at `path.s_grid` within lateral, acceleration and braking limits (all m/s^2, > 0).
+
+    The curvature cap sqrt(a_lat_max / |kappa|) is limited by forward (acceleration) and backward (braking)
+    passes under a friction ellipse. The passes start at the slowest point of the cap, where the profile
+    equals the cap, so the loop closes exactly.
+    """
+    for label, value in (
+        ("a_lat_max", a_lat_max),
+        ("a_accel_max", a_accel_max),
+        ("a_brake_max", a_brake_max),
+        ("v_max", v_max),
+    ):
+        if not (np.isfinite(value) and value > 0):
+            raise ValueError(f"{label} must be finite and > 0, got {value!r}")
+    kappa_abs = np.abs(np.asarray(path.curvature_grid, dtype=np.float64))
+    with np.errstate(divide="ignore"):
+        v = np.minimum(np.sqrt(a_lat_max / kappa_abs), v_max)
+    start = int(np.argmin(v))
+    _accel_limited(v, kappa_abs, path.ds, a_lat_max, a_accel_max, start, 1)
+    _accel_limited(v, kappa_abs, path.ds, a_lat_max, a_brake_max, start, -1)
+    return v
+
+
+# --- the line object ----------------------------------------------------------------------------------
+
+
+@dataclass(eq=False)
+class RaceLine:
+    """A closed line to drive along a track, with a speed profile (speed factor 1).
+
+    Attributes:
+        name: "center", "left", "right", "race", or a custom name.
+        track: the track the line lies on.
+        path: the line itself (arc length `s` of the line, dense grid `path.s_grid`).
+        speed_grid: (K,) profile speed in m/s at `path.s_grid`.
+        offset_grid: (K,) lateral offset d of the line from the track centerline at `path.s_grid`
+            (computed from the geometry when not given).
+    """
+
+    name: str
+    track: Track
+    path: ClosedPath
+    speed_grid: np.ndarray
+    offset_grid: np.ndarray | None = field(default=None, repr=False)
+
+    def __post_init__(self) -> None:
+        self.speed_grid = np.asarray(self.speed_grid, dtype=np.float64)
+        if self.speed_grid.shape != self.path.s_grid.shape:
+            raise ValueError(
+                f"speed_grid must have the path grid's shape {self.path.s_grid.shape}, "
+                f"got {self.speed_grid.shape}"
+            )
+        if not np.all(np.isfinite(self.speed_grid) & (self.speed_grid > 0)):
+            raise ValueError("speed_grid must be finite and > 0")
+        if self.offset_grid is None:
+            self.offset_grid = self.track.to_frenet(self.path.xy_grid)[1]
+        self.offset_grid = np.asarray(self.offset_grid, dtype=np.float64)
+
+    def __repr__(self) -> str:
+        return (
+            f"RaceLine({self.name!r}, track={self.track.name!r}, length={self.length:.1f} m, "
+            f"lap {self.lap_time():.2f} s)"
+        )
+
+    @property
+    def length(self) -> float:
+        """Length of the line in metres."""
+        return self.path.length
+
+    def speed(self, s: np.ndarray | float) -> np.ndarray:
+        """Profile speed (m/s) at arc length s of the line (linear between grid samples, periodic)."""
+        knots = np.append(self.path.s_grid, self.path.length)
+        return np.interp(
+            self.path.wrap_s(np.asarray(s, dtype=np.float64)),
+            knots,
+            np.append(self.speed_grid, self.speed_grid[0]),
+        )
+
+    def lap_time(self, speed_factor: float = 1.0) -> float:
+        """Time (s) of one lap at `speed_factor` times the profile: sum of ds / mean speed per grid step.
+
+        Exact for the profile's piecewise constant accelerations (v^2 linear in s on each step).
+        """
+        if not speed_factor > 0:
+            raise ValueError(f"speed_factor must be > 0, got {speed_factor!r}")
+        v = self.speed_grid
+        return float(np.sum(2.0 * self.path.ds / (v + np.roll(v, -1))) / speed_factor)
+
+    def acceleration_grid(self) -> np.ndarray:
+        """(K,) longitudinal acceleration v dv/ds of the profile on each grid step (m/s^2)."""
+        v2 = self.speed_grid**2
+        return (np.roll(v2, -1) - v2) / (2.0 * self.path.ds)
+
+    def to_csv(self, path: str | Path) -> None:
+        """Write the line in the F1TENTH race-line format (s; x; y; psi; kappa; vx; ax) at the dense grid."""
+        from f1race_env.io import write_raceline_csv
+
+        p = self.path
+        write_raceline_csv(
+            path,
+            p.s_grid,
+            p.xy_grid[:, 0],
+            p.xy_grid[:, 1],
+            np.mod(p.heading_grid, 2 * np.pi),
+            p.curvature_grid,
+            self.speed_grid,
+            self.acceleration_grid(),
+        )
+
+
+# --- corridor and line construction -------------------------------------------------------------------
+
+
+def lateral_bounds(
+    track: Track, s: np.ndarray, vehicle: VehicleParams | None = None, margin: float = DEFAULT_MARGIN
+) -> tuple[np.ndarray, np.ndarray]:
+    """(lower, upper) bounds on the lateral offset d at centerline arc lengths s for the car's centre.
+
+    The car body (half width `vehicle.width / 2`) keeps `margin` from both edges, and on the inside of a
+    bend |kappa_center * d| <= MAX_CURVATURE_OFFSET. Where the track is narrower than the car plus margins
+    the corridor collapses onto the centerline (lower = upper = 0).
+    """
+    veh = _vehicle(vehicle)
+    if not margin >= 0:
+        raise ValueError(f"margin must be >= 0, got {margin!r}")
+    s = np.asarray(s, dtype=np.float64)
+    clearance = 0.5 * veh.width + margin
+    upper = np.maximum(track.width_left(s) - clearance, 0.0)
+    lower = np.minimum(clearance - track.width_right(s), 0.0)
+    kappa = track.curvature(s)
+    with np.errstate(divide="ignore"):
+        inside = MAX_CURVATURE_OFFSET / np.abs(kappa)
+    upper = np.where(kappa > 0, np.minimum(upper, inside), upper)
+    lower = np.where(kappa < 0, np.maximum(lower, -inside), lower)
+    return lower, upper
+
+
+def _line_from_points(
+    name: str, track: Track, points: np.ndarray, vehicle: VehicleParams | None, profile_kw: dict
+) -> RaceLine:
+    crossing = polyline_self_intersection(points)
+    if crossing is not None:
+        raise ValueError(
+            f"race line {name!r} on track {track.name!r} intersects itself (segments {crossing[0]} and "
+            f"{crossing[1]}); use a smaller offset or a larger margin"
+        )
+    path = ClosedPath(points, resolution=track.center.ds)
+    limits = {**profile_limits(vehicle), **profile_kw}
+    return RaceLine(name, track, path, velocity_profile(path, **limits))
+
+
+def _resample_step(track: Track, step: float) -> np.ndarray:
+    """Centerline arc lengths spaced about `step` metres apart, starting at s = 0."""
+    if not step > 0:
+        raise ValueError(f"step must be > 0, got {step!r}")
+    n = max(16, int(round(track.length / step)))
+    return np.arange(n) * (track.length / n)
+
+
+def centerline(track: Track, vehicle: VehicleParams | None = None, **profile_kw: float) -> RaceLine:
+    """The track centerline as a race line; `profile_kw` overrides `velocity_profile` limits."""
+    limits = {**profile_limits(vehicle), **profile_kw}
+    path = track.center
+    return RaceLine("center", track, path, velocity_profile(path, **limits), np.zeros_like(path.s_grid))
+
+
+def offset_line(
+    track: Track,
+    offset: float,
+    name: str | None = None,
+    vehicle: VehicleParams | None = None,
+    margin: float = DEFAULT_MARGIN,
+    **profile_kw: float,
+) -> RaceLine:
+    """A line at constant lateral `offset` (m, > 0 left) from the centerline, eased into the corridor.
+
+    Where the offset does not fit (`lateral_bounds`), the line is pulled in: the excess beyond the bound is
+    widened by a running maximum over +-OFFSET_TRANSITION and then smoothed by a kernel of the same reach,
+    which keeps it above the excess (so the line stays inside) while making the transitions smooth. Far
+    (> 2 OFFSET_TRANSITION) from any pinch the line lies exactly at `offset`.
+    """
+    if not np.isfinite(offset):
+        raise ValueError(f"offset must be finite, got {offset!r}")
+    center = track.center
+    s = center.s_grid
+    lower, upper = lateral_bounds(track, s, vehicle, margin)
+    half = max(1, int(round(0.5 * OFFSET_TRANSITION / center.ds)))
+
+    def eased(excess: np.ndarray) -> np.ndarray:
+        if not np.any(excess > 0):
+            return excess
+        wide = maximum_filter1d(excess, size=4 * half + 1, mode="wrap")
+        once = uniform_filter1d(wide, size=2 * half + 1, mode="wrap")
+        return uniform_filter1d(once, size=2 * half + 1, mode="wrap")
+
+    d = offset - eased(np.maximum(offset - upper, 0.0)) + eased(np.maximum(lower - offset, 0.0))
+    d = np.clip(d, lower, upper)  # guards round-off only: the easing already respects the bounds
+    stride = max(1, int(round(0.25 / center.ds)))
+    keep = np.arange(0, len(s), stride)
+    points = center.to_cartesian(s[keep], d[keep])
+    if name is None:
+        name = f"offset{offset:+.2f}"
+    return _line_from_points(name, track, points, vehicle, profile_kw)
+
+
+def _periodic_difference_operators(n: int) -> tuple[sparse.csr_matrix, sparse.csr_matrix]:
+    """Central first and second difference matrices (n, n) on a closed loop, unit sample spacing."""
+    eye = sparse.identity(n, format="csr")
+    ahead = sparse.csr_matrix((np.ones(n), (np.arange(n), (np.arange(n) + 1) % n)), shape=(n, n))
+    behind = ahead.T.tocsr()
+    return 0.5 * (ahead - behind), ahead - 2.0 * eye + behind
+
+
+def _box_least_squares(
+    a: sparse.csr_matrix, b: np.ndarray, lower: np.ndarray, upper: np.ndarray, max_iter: int = 200
+) -> np.ndarray:
+    """argmin ||a x - b||^2 subject to lower <= x <= upper, for sparse `a`.
+
+    Primal-dual active-set iteration on the normal equations: guess which bounds are active from the
+    multipliers, solve the free variables exactly (sparse LU), repeat until the active sets settle
+    (typically a handful of sparse solves). Falls back to `scipy.optimize.lsq_linear` if they cycle.
+    """
+    n = a.shape[1]
+    hess = (a.T @ a).tocsr()
+    hess = hess + sparse.identity(n, format="csr") * (1e-12 * hess.diagonal().mean())
+    grad0 = a.T @ b
+    scale = hess.diagonal().mean()
+    pinned = lower >= upper
+    x = np.clip(np.zeros(n), lower, upper)
+    mult = grad0 - hess @ x  # minus the gradient of 1/2 x'Hx - grad0'x
+    prev = None
+    for _ in range(max_iter):
+        at_upper = ~pinned & (mult + scale * (x - upper) > 0)
+        at_lower = ~pinned & (mult + scale * (x - lower) < 0)
+        key = (at_upper.tobytes(), at_lower.tobytes())
+        if key == prev:
+            return x
+        prev = key
+        free = ~(pinned | at_upper | at_lower)
+        x = np.where(at_upper, upper, np.where(pinned | at_lower, lower, 0.0))
+        if np.any(free):
+            rhs = grad0[free] - hess[free][:, ~free] @ x[~free]
+            x[free] = spsolve(hess[free][:, free].tocsc(), rhs)
+        mult = np.where(free, 0.0, grad0 - hess @ x)
+    return lsq_linear(a, b, bounds=(lower, upper), lsmr_tol="auto").x
+
+
+def min_curvature_offsets(
+    track: Track,
+    vehicle: VehicleParams | None = None,
+    margin: float = DEFAULT_MARGIN,
+    iterations: int = 3,
+    step: float = MIN_CURVATURE_STEP,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Centerline sample positions s (N,) and lateral offsets alpha (N,) of the minimum-curvature line.
+
+    Points r_i = p_i + alpha_i n_i (n_i: unit left normal of the centerline). With the first derivatives
+    r' frozen at the current line, the curvature kappa = (x' y'' - y' x'') / |r'|^3 is affine in alpha,
+    kappa = kappa_0 + E (alpha - alpha_0), where r'' comes from a periodic second-difference operator.
+    Each iteration solves the bounded least-squares problem min ||kappa||^2 over the corridor
+    (`lateral_bounds`) with scipy's `lsq_linear` on sparse matrices, then re-linearises at the solution.
+    """
+    if iterations < 1:
+        raise ValueError(f"iterations must be >= 1, got {iterations!r}")
+    s = _resample_step(track, step)
+    lower, upper = lateral_bounds(track, s, vehicle, margin)
+    p = track.center.position(s)
+    nrm = track.center.normal(s)
+    d1_op, d2_op = _periodic_difference_operators(len(s))
+    d2_nx = d2_op @ sparse.diags(nrm[:, 0])
+    d2_ny = d2_op @ sparse.diags(nrm[:, 1])
+    alpha = np.zeros(len(s))
+    for _ in range(iterations):
+        r = p + alpha[:, None] * nrm
+        r1, r2 = d1_op @ r, d2_op @ r
+        speed3 = np.linalg.norm(r1, axis=1) ** 3
+        kappa0 = (r1[:, 0] * r2[:, 1] - r1[:, 1] * r2[:, 0]) / speed3
+        jac = (sparse.diags(r1[:, 0] / speed3) @ d2_ny - sparse.diags(r1[:, 1] / speed3) @ d2_nx).tocsr()
+        target = jac @ alpha - kappa0
+        alpha = np.clip(_box_least_squares(jac, target, lower, upper), lower, upper)
+    return s, alpha
+
+
+def min_curvature_line(
+    track: Track,
+    vehicle: VehicleParams | None = None,
+    margin: float = DEFAULT_MARGIN,
+    iterations: int = 3,
+    name: str = "race",
+    step: float = MIN_CURVATURE_STEP,
+    **profile_kw: float,
+) -> RaceLine:
+    """The minimum-curvature race line inside the body-safe corridor (see `min_curvature_offsets`)."""
+    s, alpha = min_curvature_offsets(track, vehicle, margin, iterations, step)
+    points = track.center.to_cartesian(s, alpha)
+    return _line_from_points(name, track, points, vehicle, profile_kw)
+
+
+def make_raceline(track: Track, kind: str, **kw) -> RaceLine:
+    """One of the standard lines by kind: "center", "left", "right" or "race".
+
+    Keyword arguments go to `centerline`, `offset_line` or `min_curvature_line`. For "left" and "right",
+    `offset` is the distance from the centerline (>= 0, default 0.5 m); the side comes from the kind.
+    """
+    if kind == "center":
+        return centerline(track, **kw)
+    if kind in ("left", "right"):
+        distance = kw.pop("offset", DEFAULT_OFFSET)
+        if not distance >= 0:
+            raise ValueError(f"offset for a {kind!r} line is a distance and must be >= 0, got {distance!r}")
+        return offset_line(track, distance if kind == "left" else -distance, name=kind, **kw)
+    if kind == "race":
+        return min_curvature_line(track, **kw)
+    raise ValueError(f"unknown race line kind {kind!r}; expected one of {RACELINE_KINDS}")
+
+
+def standard_lines(
+    track: Track,
+    vehicle: VehicleParams | None = None,
+    margin: float = DEFAULT_MARGIN,
+    offset: float = DEFAULT_OFFSET,
+    **profile_kw: float,
+) -> dict[str, RaceLine]:
+    """The four standard lines of a track, keyed by kind (order of RACELINE_KINDS)."""
+    shared = {"vehicle": vehicle, **profile_kw}
+    return {
+        "center": centerline(track, **shared),
+        "left": make_raceline(track, "left", offset=offset, margin=margin, **shared),
+        "right": make_raceline(track, "right", offset=offset, margin=margin, **shared),
+        "race": min_curvature_line(track, margin=margin, **shared),
+    }
+
+
+def load_raceline(path: str | Path, track: Track, name: str | None = None) -> RaceLine:
+    """A race line from an F1TENTH race-line CSV (s; x; y; psi; kappa; vx; ax); speeds come from the file.
+
+    The geometry is re-splined through the file's points; `vx` is interpolated onto the new grid.
+    `name` defaults to the file name without its extension.
+    """
+    from f1race_env.io import read_raceline_csv
+
+    data = read_raceline_csv(path)
+    xy = np.stack([np.asarray(data["x"], dtype=np.float64), np.asarray(data["y"], dtype=np.float64)], axis=1)
+    vx = np.asarray(data["vx"], dtype=np.float64)
+    if len(xy) > 1 and np.allclose(xy[0], xy[-1], atol=1e-9, rtol=0.0):
+        xy, vx = xy[:-1], vx[:-1]
+    try:
+        line_path = ClosedPath(xy, resolution=track.center.ds)
+    except ValueError as err:
+        raise ValueError(f"race line file {str(path)!r}: {err}") from err
+    if not np.all(np.isfinite(vx) & (vx > 0)):
+        raise ValueError(f"race line file {str(path)!r}: vx must be finite and > 0")
+    knots = np.append(line_path.vertex_s, line_path.length)
+    speed = np.interp(line_path.s_grid, knots, np.append(vx, vx[0]))
+    return RaceLine(name or Path(path).stem, track, line_path, speed)

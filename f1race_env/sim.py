@@ -1,0 +1,318 @@
+"""RaceSim: N cars on one track in one batched state.
+
+One `step` advances every car by one control period `dt` (RK4 or Euler, `substeps` integration steps,
+input held), then updates each car's Frenet position on the track centerline (warm-started projection),
+its lap count and lap times, whether a corner of its body left the track, and car-to-car collisions of the
+true body boxes (separating axis test). All of this runs in numba kernels; no Python loop per car.
+
+Crash handling (`crash_mode`):
+- ``"stop"``: a car that hits a wall or another car stops where it is and stays as an obstacle;
+- ``"remove"``: it is taken out of the race (no physics, no collisions);
+- ``"ignore"``: contacts are reported in `collided` / `off_track` and nothing else happens.
+
+Laps: car i completes lap k when its progress since its own start position reaches k track lengths, so
+every car covers the same distance whatever its grid slot. Lap times are interpolated within the step.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+from f1race_env.path import ClosedPath, interp_periodic, project_point_local
+from f1race_env.track import Track
+from f1race_env.vehicle import (
+    BETA,
+    DELTA,
+    PSI,
+    PSI_DOT,
+    STATE_DIM,
+    V,
+    VehicleParams,
+    step_single_track,
+    step_single_track_highlevel,
+    wrap_angle,
+)
+
+CRASH_MODES = ("stop", "remove", "ignore")
+ACTION_TYPES = ("highlevel", "raw")
+_WINDOW_M = 1.5  # projection search window: a car moves at most v_max * dt = 0.2 m per step
+
+
+def states_on_path(path: ClosedPath, s: np.ndarray, d: np.ndarray | float = 0.0, v: np.ndarray | float = 0.0):
+    """Full states (N, 7) of cars placed at arc lengths s (and lateral offsets d) of `path`, facing along it."""
+    s = np.atleast_1d(np.asarray(s, dtype=np.float64))
+    d = np.broadcast_to(np.asarray(d, dtype=np.float64), s.shape)
+    states = np.zeros((len(s), STATE_DIM))
+    states[:, :2] = path.to_cartesian(s, d)
+    states[:, PSI] = path.heading(s)
+    states[:, V] = np.broadcast_to(np.asarray(v, dtype=np.float64), s.shape)
+    return states
+
+
+class RaceSim:
+    """N cars racing on `track` with F1TENTH single-track dynamics.
+
+    Args:
+        track: the `Track`.
+        n_cars: number of cars.
+        vehicle: `VehicleParams` shared by all cars (size, limits, dynamics).
+        dt: control period in seconds.
+        substeps: integration steps per control period.
+        integrator: ``"rk4"`` or ``"euler"``.
+        steer_delay: the steering command acts this many control periods late (F1TENTH gym: 2).
+        collisions: check car-to-car collisions (switch off to run independent scenarios in one batch).
+        crash_mode: ``"stop"``, ``"remove"`` or ``"ignore"`` (see module docstring).
+
+    Readable after `reset` / `step`: `state` (N, 7), `s`, `d` (Frenet on the centerline of the CoG),
+    `progress` (m since the car's start), `laps`, `lap_times` (list per car), `collided`, `off_track`
+    (this step), `crashed` (sticky), `active`, `time`, `step_count`.
+    """
+
+    def __init__(
+        self,
+        track: Track,
+        n_cars: int = 1,
+        vehicle: VehicleParams | None = None,
+        dt: float = 0.01,
+        substeps: int = 1,
+        integrator: str = "rk4",
+        steer_delay: int = 2,
+        collisions: bool = True,
+        crash_mode: str = "stop",
+    ):
+        if int(n_cars) < 1:
+            raise ValueError(f"n_cars must be >= 1, got {n_cars!r}")
+        if not dt > 0:
+            raise ValueError(f"dt must be > 0, got {dt!r}")
+        if int(substeps) < 1:
+            raise ValueError(f"substeps must be >= 1, got {substeps!r}")
+        if integrator not in ("rk4", "euler"):
+            raise ValueError(f"integrator must be 'rk4' or 'euler', got {integrator!r}")
+        if int(steer_delay) < 0:
+            raise ValueError(f"steer_delay must be >= 0 control periods, got {steer_delay!r}")
+        if crash_mode not in CRASH_MODES:
+            raise ValueError(f"crash_mode must be one of {CRASH_MODES}, got {crash_mode!r}")
+        self.track = track
+        self.n_cars = int(n_cars)
+        self.vehicle = vehicle or VehicleParams()
+        self.dt = float(dt)
+        self.substeps = int(substeps)
+        self.integrator = integrator
+        self.steer_delay = int(steer_delay)
+        self.collisions = bool(collisions)
+        self.crash_mode = crash_mode
+        self._grid = np.ascontiguousarray(track.center.xy_grid)
+        self._wl = np.ascontiguousarray(track.width_left_grid)
+        self._wr = np.ascontiguousarray(track.width_right_grid)
+        self._half_window = int(np.ceil(_WINDOW_M / track.center.ds))
+        self.reset(states_on_path(track.center, -np.arange(self.n_cars) * 2.0 * self.vehicle.length))
+
+    # --- state ----------------------------------------------------------------------------------
+    def reset(self, states: np.ndarray) -> None:
+        """Place the cars at full states (N, 7) and clear laps, contacts and time."""
+        states = np.array(states, dtype=np.float64)
+        if states.shape != (self.n_cars, STATE_DIM):
+            raise ValueError(f"states must have shape ({self.n_cars}, {STATE_DIM}), got {states.shape}")
+        if not np.all(np.isfinite(states)):
+            raise ValueError("states contain NaN or infinite values")
+        n = self.n_cars
+        self.state = states
+        self.s, self.d = (np.asarray(a, dtype=np.float64) for a in self.track.to_frenet(states[:, :2]))
+        self.s = np.atleast_1d(self.s).copy()
+        self.d = np.atleast_1d(self.d).copy()
+        self.progress = np.zeros(n)
+        self.laps = np.zeros(n, dtype=np.int64)
+        self.lap_times: list[list[float]] = [[] for _ in range(n)]
+        self._lap_start = np.zeros(n)
+        self.collided = np.zeros(n, dtype=np.bool_)
+        self.off_track = np.zeros(n, dtype=np.bool_)
+        self.crashed = np.zeros(n, dtype=np.bool_)
+        self.active = np.ones(n, dtype=np.bool_)  # takes part in contacts and laps
+        self.moving = np.ones(n, dtype=np.bool_)  # integrated by the physics
+        self.time = 0.0
+        self.step_count = 0
+        self._steer_queue = np.tile(states[:, DELTA], (self.steer_delay + 1, 1))
+        self._queue_head = 0
+        self._lap_events = np.zeros(n, dtype=np.bool_)
+        self._lap_fraction = np.zeros(n)
+        self._prev = np.empty_like(self.state)
+        self._update_status(first=True)
+
+    def remove(self, cars: np.ndarray | list[int]) -> None:
+        """Take cars out of the race (no physics, contacts or laps from now on)."""
+        self.active[cars] = False
+        self.moving[cars] = False
+
+    @property
+    def poses(self) -> np.ndarray:
+        """(N, 4) prediction poses [x, y, theta, v] with continuous (unwrapped) theta."""
+        return self.state[:, [0, 1, PSI, V]].copy()
+
+    @property
+    def yaw(self) -> np.ndarray:
+        """Yaw wrapped to (-pi, pi]."""
+        return wrap_angle(self.state[:, PSI])
+
+    # --- stepping -------------------------------------------------------------------------------
+    def step(self, actions: np.ndarray, action_type: str = "highlevel") -> None:
+        """Advance all cars by one control period.
+
+        Args:
+            actions: (N, 2): ``"highlevel"`` [steering angle (rad), speed (m/s)] converted to raw inputs by
+                the F1TENTH bang-bang / P controllers; ``"raw"`` [steering rate (rad/s), accel (m/s^2)].
+        """
+        actions = np.asarray(actions, dtype=np.float64)
+        if actions.shape != (self.n_cars, 2):
+            raise ValueError(f"actions must have shape ({self.n_cars}, 2), got {actions.shape}")
+        if not np.isfinite(actions).all():
+            raise ValueError(f"actions must be finite, got {actions[~np.isfinite(actions).all(axis=1)]}")
+        steer = self._delayed_steer(actions[:, 0])
+        self._prev[:] = self.state
+        if action_type == "highlevel":
+            new = step_single_track_highlevel(
+                self.state, steer, actions[:, 1], self.dt, self.vehicle, self.substeps, self.integrator
+            )
+        elif action_type == "raw":
+            raw = np.stack([steer, actions[:, 1]], axis=1)
+            new = step_single_track(self.state, raw, self.dt, self.vehicle, self.substeps, self.integrator)
+        else:
+            raise ValueError(f"action_type must be one of {ACTION_TYPES}, got {action_type!r}")
+        self.state = new
+        self.time += self.dt
+        self.step_count += 1
+        self._update_status(first=False)
+
+    def _delayed_steer(self, steer: np.ndarray) -> np.ndarray:
+        if self.steer_delay == 0:
+            return steer
+        q = self._steer_queue
+        q[self._queue_head] = steer
+        self._queue_head = (self._queue_head + 1) % len(q)
+        return q[self._queue_head].copy()  # the oldest entry: written steer_delay steps ago
+
+    def _update_status(self, first: bool) -> None:
+        v = self.vehicle
+        n_laps = _track_status(
+            self.state,
+            self._prev,
+            self.moving,
+            self.active,
+            self.s,
+            self.d,
+            self.progress,
+            self.laps,
+            self._lap_events,
+            self._lap_fraction,
+            self.off_track,
+            self._grid,
+            self.track.center.ds,
+            self._wl,
+            self._wr,
+            0.5 * v.length,
+            0.5 * v.width,
+            self._half_window,
+            first,
+        )
+        if self.collisions:
+            _car_collisions(self.state, self.active, 0.5 * v.length, 0.5 * v.width, self.collided)
+        else:
+            self.collided[:] = False
+        if n_laps:
+            for i in np.flatnonzero(self._lap_events):
+                crossing_time = self.time - (1.0 - self._lap_fraction[i]) * self.dt
+                self.lap_times[i].append(crossing_time - self._lap_start[i])
+                self._lap_start[i] = crossing_time
+        if self.crash_mode != "ignore" and not first:
+            hit = self.active & (self.collided | self.off_track)
+            if hit.any():
+                self.crashed |= hit
+                self.moving[hit] = False
+                self.state[np.ix_(hit, [V, PSI_DOT, BETA])] = 0.0
+                if self.crash_mode == "remove":
+                    self.active[hit] = False
+
+    # --- convenience ----------------------------------------------------------------------------
+    @property
+    def steering(self) -> np.ndarray:
+        return self.state[:, DELTA].copy()
+
+
+@njit(cache=True)
+def _track_status(
+    state, prev, moving, active, s, d, progress, laps, lap_events, lap_fraction, off_track,
+    grid, ds, width_left, width_right, half_length, half_width, half_window, first,
+):
+    """Frenet update, progress and laps, off-track test of the body corners. Returns the number of laps."""
+    n_grid = grid.shape[0]
+    length = n_grid * ds
+    count = 0
+    for i in range(state.shape[0]):
+        lap_events[i] = False
+        if not moving[i]:
+            for k in range(state.shape[1]):
+                state[i, k] = prev[i, k]
+        if not active[i]:
+            off_track[i] = False
+            continue
+        x, y, psi = state[i, 0], state[i, 1], state[i, 4]
+        s_new, d_new = project_point_local(grid, ds, x, y, s[i], half_window)
+        if not first:
+            delta = (s_new - s[i] + 0.5 * length) % length - 0.5 * length
+            before = progress[i]
+            progress[i] = before + delta
+            lap = int(np.floor(progress[i] / length))
+            if lap > laps[i] and delta > 0.0:
+                laps[i] = lap
+                lap_events[i] = True
+                lap_fraction[i] = (lap * length - before) / delta
+                count += 1
+        s[i] = s_new
+        d[i] = d_new
+        c, sn = np.cos(psi), np.sin(psi)
+        outside = False
+        for corner in range(4):
+            a = half_length if corner < 2 else -half_length
+            b = half_width if corner % 2 == 0 else -half_width
+            cx = x + a * c - b * sn
+            cy = y + a * sn + b * c
+            sc, dc = project_point_local(grid, ds, cx, cy, s_new, half_window)
+            if dc > interp_periodic(width_left, ds, sc) or -dc > interp_periodic(width_right, ds, sc):
+                outside = True
+        off_track[i] = outside
+    return count
+
+
+@njit(cache=True)
+def boxes_overlap(ax, ay, apsi, bx, by, bpsi, half_length, half_width):
+    """Separating axis test for two equal oriented rectangles centred at (ax, ay) and (bx, by)."""
+    dx, dy = bx - ax, by - ay
+    ca, sa, cb, sb = np.cos(apsi), np.sin(apsi), np.cos(bpsi), np.sin(bpsi)
+    axes = ((ca, sa), (-sa, ca), (cb, sb), (-sb, cb))
+    for ux, uy in axes:
+        ra = half_length * abs(ca * ux + sa * uy) + half_width * abs(-sa * ux + ca * uy)
+        rb = half_length * abs(cb * ux + sb * uy) + half_width * abs(-sb * ux + cb * uy)
+        if abs(dx * ux + dy * uy) > ra + rb:
+            return False
+    return True
+
+
+@njit(cache=True)
+def _car_collisions(state, active, half_length, half_width, collided):
+    n = state.shape[0]
+    reach = 4.0 * (half_length * half_length + half_width * half_width)  # (2 * half diagonal)^2
+    for i in range(n):
+        collided[i] = False
+    for i in range(n):
+        if not active[i]:
+            continue
+        for j in range(i + 1, n):
+            if not active[j]:
+                continue
+            dx, dy = state[j, 0] - state[i, 0], state[j, 1] - state[i, 1]
+            if dx * dx + dy * dy > reach:
+                continue
+            if boxes_overlap(state[i, 0], state[i, 1], state[i, 4], state[j, 0], state[j, 1], state[j, 4],
+                             half_length, half_width):
+                collided[i] = True
+                collided[j] = True

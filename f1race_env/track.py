@@ -1,0 +1,128 @@
+"""Closed race tracks: a centerline with left and right widths, and Frenet coordinates on it.
+
+`d` is positive to the left of the direction of travel; the track surface is
+`-width_right(s) <= d <= width_left(s)`.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from f1race_env.path import ClosedPath, polyline_self_intersection
+
+
+class TrackError(ValueError):
+    """A track definition that cannot be used (bad widths, self-intersection, too few points)."""
+
+
+class Track:
+    """A closed track from centerline points (M, 2) and per-point widths (M,), in metres.
+
+    Args:
+        centerline: (M, 2) points in driving order (a repeated closing point is dropped).
+        width_right, width_left: (M,) distances from the centerline to the right and left boundary.
+        name: shown in reprs, renders and dataset metadata.
+        resolution: spacing of the dense sampling used by the simulator (metres).
+    """
+
+    def __init__(
+        self,
+        centerline: np.ndarray,
+        width_right: np.ndarray | float,
+        width_left: np.ndarray | float,
+        name: str = "custom",
+        resolution: float = 0.05,
+    ):
+        pts = np.asarray(centerline, dtype=np.float64)
+        if pts.ndim != 2 or pts.shape[1] != 2:
+            raise TrackError(f"centerline must have shape (M, 2), got {pts.shape}")
+        m = len(pts)
+        wr = np.broadcast_to(np.asarray(width_right, dtype=np.float64), (m,)).copy()
+        wl = np.broadcast_to(np.asarray(width_left, dtype=np.float64), (m,)).copy()
+        if m > 1 and np.allclose(pts[0], pts[-1], atol=1e-9, rtol=0.0):
+            pts, wr, wl = pts[:-1], wr[:-1], wl[:-1]
+        for label, w in (("width_right", wr), ("width_left", wl)):
+            bad = np.flatnonzero(~(np.isfinite(w) & (w > 0)))
+            if len(bad):
+                raise TrackError(f"{label} must be finite and > 0; point {bad[0]} has {w[bad[0]]!r}")
+        crossing = polyline_self_intersection(pts) if len(pts) >= 4 else None
+        if crossing is not None:
+            raise TrackError(f"centerline intersects itself: segment {crossing[0]} crosses segment {crossing[1]}")
+        try:
+            self.center = ClosedPath(pts, resolution=resolution)
+        except ValueError as err:
+            raise TrackError(str(err)) from err
+
+        self.name = name
+        self.points = pts
+        self.point_width_right = wr
+        self.point_width_left = wl
+        knots = np.concatenate([self.center.vertex_s, [self.length]])
+        self.width_right_grid = np.interp(self.center.s_grid, knots, np.append(wr, wr[0]))
+        self.width_left_grid = np.interp(self.center.s_grid, knots, np.append(wl, wl[0]))
+        self._knots = knots
+
+    def __repr__(self) -> str:
+        return f"Track({self.name!r}, length={self.length:.1f} m, {len(self.points)} points)"
+
+    # --- geometry along s -----------------------------------------------------------------------
+    @property
+    def length(self) -> float:
+        """Centerline length in metres."""
+        return self.center.length
+
+    def position(self, s: np.ndarray | float) -> np.ndarray:
+        return self.center.position(s)
+
+    def heading(self, s: np.ndarray | float) -> np.ndarray:
+        return self.center.heading(s)
+
+    def curvature(self, s: np.ndarray | float) -> np.ndarray:
+        return self.center.curvature(s)
+
+    def width_left(self, s: np.ndarray | float) -> np.ndarray:
+        """Distance from the centerline to the left boundary at s (linear between points)."""
+        return np.interp(self.center.wrap_s(s), self._knots, np.append(self.point_width_left, self.point_width_left[0]))
+
+    def width_right(self, s: np.ndarray | float) -> np.ndarray:
+        """Distance from the centerline to the right boundary at s (linear between points)."""
+        return np.interp(
+            self.center.wrap_s(s), self._knots, np.append(self.point_width_right, self.point_width_right[0])
+        )
+
+    def curvature_ahead(self, s: np.ndarray | float, distances: np.ndarray) -> np.ndarray:
+        """Centerline curvature at s + each of `distances`: shape (..., len(distances))."""
+        s = np.asarray(s, dtype=np.float64)
+        return self.curvature(s[..., None] + np.asarray(distances, dtype=np.float64))
+
+    # --- Frenet ---------------------------------------------------------------------------------
+    def to_frenet(self, xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(s, d) of points (..., 2); exact (Newton on the spline)."""
+        return self.center.to_frenet(xy)
+
+    def to_cartesian(self, s: np.ndarray | float, d: np.ndarray | float) -> np.ndarray:
+        """Points (..., 2) from Frenet (s, d)."""
+        return self.center.to_cartesian(s, d)
+
+    def on_track(self, xy: np.ndarray) -> np.ndarray:
+        """Whether points (..., 2) lie on the track surface."""
+        s, d = self.to_frenet(xy)
+        return (d <= self.width_left(s)) & (d >= -self.width_right(s))
+
+    # --- boundaries -----------------------------------------------------------------------------
+    @property
+    def left_boundary(self) -> np.ndarray:
+        """(K, 2) left boundary on the dense grid."""
+        return self.center.to_cartesian(self.center.s_grid, self.width_left_grid)
+
+    @property
+    def right_boundary(self) -> np.ndarray:
+        """(K, 2) right boundary on the dense grid."""
+        return self.center.to_cartesian(self.center.s_grid, -self.width_right_grid)
+
+    @classmethod
+    def circle(cls, radius: float = 20.0, width: float = 2.2, n_points: int = 400, name: str = "circle") -> Track:
+        """A counter-clockwise circular track centred at the origin (handy for tests and demos)."""
+        a = np.linspace(0.0, 2 * np.pi, n_points, endpoint=False)
+        pts = radius * np.stack([np.cos(a), np.sin(a)], axis=1)
+        return cls(pts, width / 2, width / 2, name=name)

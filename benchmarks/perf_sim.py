@@ -7,7 +7,7 @@ import time
 import numpy as np
 
 from f1race_env.controllers import DRIVER_KINDS, DriverBatch, DriverSpec
-from f1race_env.racelines import RACELINE_KINDS, standard_lines
+from f1race_env.racelines import standard_lines
 from f1race_env.sim import RaceSim, states_on_path
 from f1race_env.tracks import list_tracks, load_track
 
@@ -19,9 +19,11 @@ def _recorded_race(n_cars: int, track_name: str) -> tuple[RaceSim, np.ndarray, n
     """Drive `n_cars` scripted cars once and record their actions, so timing replays the same race."""
     track = load_track(track_name)
     lines = standard_lines(track)
-    specs = [DriverSpec(lines[RACELINE_KINDS[i % 4]], DRIVER_KINDS[i % 2], 0.85) for i in range(n_cars)]
+    # one line, one speed factor: nobody catches up, so no crash changes the work done per step
+    specs = [DriverSpec(lines["center"], DRIVER_KINDS[i % 2], 0.85) for i in range(n_cars)]
     sim = RaceSim(track, n_cars)  # collisions on, crash mode "stop", steering delay 2: the defaults
-    start = states_on_path(track.center, -2.0 * np.arange(n_cars), np.where(np.arange(n_cars) % 2, 0.5, -0.5))
+    # each car on its own line, 10 m apart: far enough not to crash into each other
+    start = np.concatenate([states_on_path(spec.line.path, [-10.0 * i]) for i, spec in enumerate(specs)])
     sim.reset(start)
     drivers = DriverBatch(specs)
     drivers.reset(sim.state)
@@ -29,6 +31,8 @@ def _recorded_race(n_cars: int, track_name: str) -> tuple[RaceSim, np.ndarray, n
     for k in range(STEPS):
         actions[k] = drivers.act(sim.state)
         sim.step(actions[k])
+    if sim.crashed.any():
+        raise RuntimeError(f"the recorded race crashed cars {np.flatnonzero(sim.crashed)}; the timing would be off")
     return sim, start, actions
 
 

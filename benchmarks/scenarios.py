@@ -16,6 +16,7 @@ Track specs: a built-in name (`f1race_env.tracks.list_tracks()`), the path of an
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import itertools
 import os
@@ -27,6 +28,7 @@ from pathlib import Path
 
 import numpy as np
 
+from f1race_env import vehicle
 from f1race_env.controllers import DRIVER_KINDS, DriverBatch, DriverSpec
 from f1race_env.racelines import DEFAULT_OFFSET, RACELINE_KINDS, standard_lines
 from f1race_env.sim import RaceSim, states_on_path
@@ -36,9 +38,12 @@ from f1race_env.tracks import generate_track, get_track, list_tracks
 SPEED_FACTORS = (0.75, 0.85, 1.0)
 TRACE_COLUMNS = ("x", "y", "theta", "v", "d", "s")
 X, Y, THETA, V, D, S = range(len(TRACE_COLUMNS))
+_CHECK_EVERY = 50  # steps between checks whether every trace has finished
 _GENERATED = re.compile(r"^generated[-:](\d+)$")
 #: Simulator modules whose source is fingerprinted into dataset cache keys (a change rebuilds the data).
 SIMULATOR_MODULES = ("vehicle", "path", "track", "racelines", "controllers", "sim", "io")
+#: The modules that turn traces into the cached arrays (also fingerprinted).
+DATASET_MODULES = ("benchmarks.scenarios", "benchmarks.dataset")
 
 
 class OffTrackError(RuntimeError):
@@ -73,7 +78,8 @@ def scenario_grid(
     for speed in speeds:
         if not 0.0 < float(speed) <= 2.0:
             raise ValueError(f"speed factors must lie in (0, 2], got {speed!r}")
-    grid = [Scenario(line, driver, float(speed)) for line, driver, speed in itertools.product(lines, drivers, speeds)]
+    combos = itertools.product(lines, drivers, speeds)
+    grid = [Scenario(line, driver, float(speed)) for line, driver, speed in combos]
     if not grid:
         raise ValueError("the scenario grid is empty: give at least one line, driver and speed factor")
     if len(set(grid)) != len(grid):
@@ -89,8 +95,13 @@ def resolve_track(spec: str | os.PathLike | Track) -> Track:
     if isinstance(spec, str):
         match = _GENERATED.match(spec)
         if match and spec not in list_tracks() and not os.path.exists(spec):
-            return generate_track(int(match.group(1)))
+            return _generated(int(match.group(1)))
     return get_track(spec)
+
+
+@functools.lru_cache(maxsize=32)
+def _generated(seed: int) -> Track:
+    return generate_track(seed)
 
 
 def track_identity(spec: str | os.PathLike | Track, track: Track) -> dict:
@@ -116,15 +127,16 @@ def track_identity(spec: str | os.PathLike | Track, track: Track) -> dict:
 
 
 def code_fingerprint() -> str:
-    """sha256 of the simulator sources and of this module: part of every dataset cache key."""
-    import importlib
+    """sha256 of the simulator sources and of the dataset modules: part of every dataset cache key."""
+    from importlib.util import find_spec
 
     digest = hashlib.sha256()
-    modules = [f"f1race_env.{m}" for m in SIMULATOR_MODULES] + [__name__]
-    for name in modules:
-        path = Path(importlib.import_module(name).__file__)
+    for name in [f"f1race_env.{m}" for m in SIMULATOR_MODULES] + list(DATASET_MODULES):
+        spec = find_spec(name)
+        if spec is None or spec.origin is None:
+            raise ImportError(f"cannot locate the source of {name} to fingerprint it")
         digest.update(name.encode())
-        digest.update(path.read_bytes())
+        digest.update(Path(spec.origin).read_bytes())
     return digest.hexdigest()
 
 
@@ -196,7 +208,8 @@ def simulate_grid(
     drivers = DriverBatch(specs)
     sim = RaceSim(track, n, dt=dt, integrator=integrator, collisions=False, crash_mode="ignore")
     start = np.concatenate(
-        [states_on_path(sp.line.path, np.zeros(1), 0.0, sp.speed_factor * sp.line.speed_grid[0]) for sp in specs]
+        [states_on_path(sp.line.path, np.zeros(1), 0.0, sp.speed_factor * sp.line.speed_grid[0])
+         for sp in specs]
     )
     sim.reset(start)
     drivers.reset(sim.state)
@@ -204,42 +217,48 @@ def simulate_grid(
     goal = laps * track.length
     expected = max(laps * sp.line.lap_time(sp.speed_factor) for sp in specs)
     max_steps = int(np.ceil(2.0 * expected / dt)) + 1000
-    states = np.empty((max_steps + 1, n, sim.state.shape[1]))
-    frenet = np.empty((max_steps + 1, 2, n))
-    states[0] = sim.state
-    frenet[0, 0] = sim.d
-    frenet[0, 1] = sim.s
-    length = np.zeros(n, dtype=np.int64)  # recorded states per trace, 0 while running
-    first_off = np.full(n, -1, dtype=np.int64)
+    # Per step only copies into preallocated arrays; ends and off-track events are found afterwards.
+    # Every _CHECK_EVERY steps the cars past their goal leave the simulation.
+    rows = max_steps + _CHECK_EVERY + 1
+    states = np.empty((rows, n, sim.state.shape[1]))
+    frenet = np.empty((rows, 2, n))  # d, s
+    progress_m = np.empty((rows, n))
+    off_track = np.empty((rows, n), dtype=np.bool_)
+    states[0], frenet[0, 0], frenet[0, 1] = sim.state, sim.d, sim.s
+    progress_m[0], off_track[0] = sim.progress, sim.off_track
     report = _progress(progress, int(np.ceil(expected / dt)))
-    running = n
     t = 0
-    while running:
-        if t == max_steps:
-            late = [sc.label for sc, k in zip(scenarios, length, strict=True) if k == 0]
-            raise OffTrackError(
-                f"on track {track.name!r}, {len(late)} trace(s) did not finish {laps} lap(s) in {max_steps} steps "
-                f"(twice the profile's time): {', '.join(late)}"
-            )
-        sim.step(drivers.act(sim.state))
-        t += 1
-        states[t] = sim.state
-        frenet[t, 0] = sim.d
-        frenet[t, 1] = sim.s
-        if sim.off_track.any():
-            new = sim.off_track & (length == 0) & (first_off < 0)
-            first_off[new] = t
-        done = sim.progress >= goal
-        if done.sum() > n - running:
-            newly = done & (length == 0)
-            length[newly] = t + 1
-            running = int(np.count_nonzero(length == 0))
+    while True:
+        for _ in range(_CHECK_EVERY):
+            sim.step(drivers.act(sim.state))
+            t += 1
+            states[t] = sim.state
+            frenet[t, 0] = sim.d
+            frenet[t, 1] = sim.s
+            progress_m[t] = sim.progress
+            off_track[t] = sim.off_track
         if report is not None and t % 500 == 0:
             report(t)
+        finished = sim.active & (sim.progress >= goal)
+        if finished.any():
+            if finished.sum() == sim.active.sum():
+                break
+            sim.remove(np.flatnonzero(finished))  # a finished car costs no more projections
+        if t >= max_steps:
+            late = [sc.label for sc, p in zip(scenarios, sim.progress, strict=True) if p < goal]
+            raise OffTrackError(
+                f"on track {track.name!r}, {len(late)} trace(s) did not finish {laps:g} lap(s) in {t} steps "
+                f"(twice the profile's time): {', '.join(late)}"
+            )
     if report is not None:
         report(t, final=True)
-    off = np.flatnonzero(first_off >= 0)
+    end = np.argmax(progress_m[: t + 1] >= goal, axis=0)  # the first state at the goal, per trace
+    length = end + 1
+    ran = np.arange(t + 1)[:, None] <= end[None, :]
+    left = off_track[: t + 1] & ran
+    off = np.flatnonzero(left.any(axis=0))
     if len(off):
+        first_off = np.argmax(left, axis=0)
         where = ", ".join(
             f"{scenarios[i].label} at step {first_off[i]} (s = {frenet[first_off[i], 1, i]:.1f} m, "
             f"d = {frenet[first_off[i], 0, i]:+.2f} m)"
@@ -252,10 +271,10 @@ def simulate_grid(
     for i in range(n):
         rows = slice(offsets[i], offsets[i + 1])
         k = length[i]
-        data[rows, X] = states[:k, i, 0]
-        data[rows, Y] = states[:k, i, 1]
-        data[rows, THETA] = states[:k, i, 4]
-        data[rows, V] = states[:k, i, 3]
+        data[rows, X] = states[:k, i, vehicle.X]
+        data[rows, Y] = states[:k, i, vehicle.Y]
+        data[rows, THETA] = states[:k, i, vehicle.PSI]  # the simulator never wraps the yaw
+        data[rows, V] = states[:k, i, vehicle.V]
         data[rows, D] = frenet[:k, 0, i]
         data[rows, S] = frenet[:k, 1, i]
     n_laps = int(np.ceil(laps))

@@ -53,18 +53,24 @@ def main(argv: list[str] | None = None) -> None:
     if args.cars < 1 or args.laps < 1:
         parser.error(f"--cars and --laps must be >= 1, got {args.cars} and {args.laps}")
     sim, specs, wall = race(args.track, args.cars, args.laps, args.seed)
-    print(f"{sim.track!r}: {args.cars} cars, {args.laps} laps, {sim.step_count} steps "
-          f"({sim.time:.1f} s simulated in {wall:.2f} s wall, {sim.step_count / wall:,.0f} steps/s)")
+    print(
+        f"{sim.track!r}: {args.cars} cars, {args.laps} laps, {sim.step_count} steps "
+        f"({sim.time:.1f} s simulated in {wall:.2f} s wall, {sim.step_count / wall:,.0f} steps/s)"
+    )
     order = sorted(range(args.cars), key=lambda i: (-sim.laps[i], sum(sim.lap_times[i]) or np.inf))
-    print(f"{'pos':>3} {'car':>4} {'driver':<13} {'line':<7} {'speed':>5} {'laps':>4} {'total s':>8} "
-          f"{'best lap s':>10}  status")
+    print(
+        f"{'pos':>3} {'car':>4} {'driver':<13} {'line':<7} {'speed':>5} {'laps':>4} {'total s':>8} "
+        f"{'best lap s':>10}  status"
+    )
     for pos, i in enumerate(order, 1):
         spec, times = specs[i], sim.lap_times[i]
         status = "crashed" if sim.crashed[i] else "finished" if sim.laps[i] >= args.laps else "running"
         total = f"{sum(times[: args.laps]):8.2f}" if len(times) >= args.laps else f"{'-':>8}"
         best = f"{min(times):10.2f}" if times else f"{'-':>10}"
-        print(f"{pos:>3} {i:>4} {spec.kind:<13} {spec.line.name:<7} {spec.speed_factor:>5.2f} "
-              f"{sim.laps[i]:>4} {total} {best}  {status}")
+        print(
+            f"{pos:>3} {i:>4} {spec.kind:<13} {spec.line.name:<7} {spec.speed_factor:>5.2f} "
+            f"{sim.laps[i]:>4} {total} {best}  {status}"
+        )
 
 
 if __name__ == "__main__":

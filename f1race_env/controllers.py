@@ -29,19 +29,27 @@ DRIVER_KINDS = ("pure_pursuit", "stanley")
 
 @dataclass(frozen=True)
 class PurePursuitGains:
-    """Pure pursuit: lookahead distance `lookahead + lookahead_gain * v` (m), never below `min_lookahead`."""
+    """Pure pursuit: lookahead distance `lookahead + lookahead_gain * v` (m), never below `min_lookahead`.
 
-    lookahead: float = 1.3
+    The default 1.0 m keeps the tracking error on the built-in tracks near 0.15-0.25 m at 8 m/s; the paper's
+    1.3 m (`PurePursuitGains(lookahead=1.3)`) cuts corners more; below about 0.7 m the loop goes unstable at
+    8 m/s with the F1TENTH bang-bang steering and 2-step delay.
+    """
+
+    lookahead: float = 1.0
     lookahead_gain: float = 0.0
     min_lookahead: float = 0.5
 
 
 @dataclass(frozen=True)
 class StanleyGains:
-    """Stanley: cross-track gain `k` (1/s) and softening speed (m/s) in atan(k e / (softening + v))."""
+    """Stanley: cross-track gain `k` (1/s) and softening speed (m/s) in atan(k e / (softening + v)).
 
-    k: float = 2.5
-    softening: float = 1.0
+    Tuned on the built-in tracks (tracking error about 0.12-0.16 m at 8 m/s); k = 2.5 leaves 0.4 m.
+    """
+
+    k: float = 10.0
+    softening: float = 3.0
 
 
 @dataclass(frozen=True)
@@ -160,7 +168,7 @@ class DriverBatch:
         return highlevel_to_raw(states, cmd[:, 0], cmd[:, 1], self.vehicle)
 
 
-_WINDOW_M = 2.0  # search window of the warm-started projection; a car moves < 0.3 m per step
+_WINDOW_M = 2.0  # longest walk of the warm-started projection; a car moves < 0.3 m per step
 
 
 @njit(cache=True)
@@ -173,12 +181,12 @@ def _drive(states, line_id, kind, factor, s_warm, starts, counts, ds, xy, speed,
         grid = xy[starts[line] : starts[line] + counts[line]]
         line_speed = speed[starts[line] : starts[line] + counts[line]]
         step = ds[line]
-        half_window = int(np.ceil(_WINDOW_M / step))
+        max_walk = int(np.ceil(_WINDOW_M / step))
         x, y, v, psi = states[i, 0], states[i, 1], states[i, 3], states[i, 4]
         c, s = np.cos(psi), np.sin(psi)
         if kind[i] == 0:  # pure pursuit from the rear axle
             rx, ry = x - lr * c, y - lr * s
-            s_near, _ = project_point_local(grid, step, rx, ry, s_warm[i], half_window)
+            s_near, _ = project_point_local(grid, step, rx, ry, s_warm[i], max_walk)
             l_d = max(lookahead + lookahead_gain * max(v, 0.0), min_lookahead)
             tx = interp_periodic(grid[:, 0], step, s_near + l_d)
             ty = interp_periodic(grid[:, 1], step, s_near + l_d)
@@ -187,7 +195,7 @@ def _drive(states, line_id, kind, factor, s_warm, starts, counts, ds, xy, speed,
             delta = np.arctan(2.0 * wheelbase * lateral / max(dx * dx + dy * dy, 1e-9))
         else:  # Stanley from the front axle
             fx, fy = x + lf * c, y + lf * s
-            s_near, e = project_point_local(grid, step, fx, fy, s_warm[i], half_window)
+            s_near, e = project_point_local(grid, step, fx, fy, s_warm[i], max_walk)
             hx, hy = _tangent_at(grid, step, s_near)
             heading_error = np.arctan2(c * hy - s * hx, c * hx + s * hy)
             delta = heading_error - np.arctan(k_stanley * e / (softening + max(v, 0.0)))

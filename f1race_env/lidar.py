@@ -33,8 +33,9 @@ MAX_SEGMENT = 0.5
 """Longest wall segment (m)."""
 CELL_SIZE = 3.0
 """Edge (m) of a spatial hash grid cell."""
-PARALLEL_MIN_CARS = 4
-"""From this many cars on, `scan` runs the cars on parallel threads (measured on 2 cores)."""
+PARALLEL_MIN_CARS = 32
+"""From this many cars on, `scan` runs the cars on parallel threads. Serial is robust and fast enough below
+(8 cars x 1080 beams take 0.1 to 0.3 ms); on a busy 2-core machine threads can cost more than they save."""
 
 _TWO_PI = 2.0 * math.pi
 # `_angle` approximates atan2 to within 2e-6 rad; the beam intervals are widened by more than that, and the
@@ -143,6 +144,7 @@ class Lidar:
             simplify_closed(track.right_boundary),
         )
         self._build_grid()
+        self._all_active: dict[int, np.ndarray] = {}
 
     # --- the spatial hash ---------------------------------------------------------------------------
     def _build_grid(self) -> None:
@@ -166,8 +168,7 @@ class Lidar:
         chained = np.zeros(len(order), dtype=np.bool_)
         chained[1:] = (cid[1:] == cid[:-1]) & (idx[1:] == idx[:-1] + 1) & (wid[1:] == wid[:-1])
         self._chained = chained
-        self._grid_origin = origin.astype(np.float64)
-        self._grid_shape = (int(shape[0]), int(shape[1]))
+        self._grid_shape = shape.astype(np.int64)
         self._half_segment = float(half.max())
         # offsets of the cells that can hold a segment within reach of a sensor in cell (0, 0), nearest first
         reach = self.max_range + self._half_segment
@@ -178,38 +179,37 @@ class Lidar:
         offsets = offsets[np.hypot(gap[:, 0], gap[:, 1]) <= reach]
         nearest_first = np.argsort(np.hypot(offsets[:, 0], offsets[:, 1]), kind="stable")
         self._cell_order = np.ascontiguousarray(offsets[nearest_first])
+        # the kernels' scalars in one array (one argument is much cheaper for numba's dispatcher than ten)
+        self._params = np.array([
+            self.mount_offset, 0.5 * self.vehicle.length, 0.5 * self.vehicle.width, origin[0], origin[1],
+            CELL_SIZE, self._half_segment, self.max_range, self._start, 1.0 / self._step,
+        ])
 
     # --- scanning -----------------------------------------------------------------------------------
-    def _check(self, states: np.ndarray, active: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
-        states = np.asarray(states, dtype=np.float64)
-        if states.ndim != 2 or states.shape[1] != STATE_DIM:
-            raise ValueError(f"states must have shape (N, {STATE_DIM}), got {states.shape}")
-        poses = np.ascontiguousarray(states[:, [X, Y, PSI]])
-        if not np.all(np.isfinite(poses)):
-            raise ValueError("states contain NaN or infinite x, y or psi")
-        if active is None:
-            act = np.ones(len(states), dtype=np.bool_)
-        else:
-            act = np.ascontiguousarray(np.asarray(active, dtype=np.bool_))
-            if act.shape != (len(states),):
-                raise ValueError(f"active must have shape ({len(states)},), got {act.shape}")
-        return poses, act
-
     def distances(self, states: np.ndarray, active: np.ndarray | None = None) -> np.ndarray:
         """Noise-free ranges (N, n_beams) in float64 for cars at `states` (N, 7).
 
         Every car gets a scan (an inactive car still sees the walls and the active cars); only active cars
         are obstacles for the others.
         """
-        poses, act = self._check(states, active)
-        out = np.empty((len(poses), self.n_beams))
-        kernel = _scan_parallel if len(poses) >= PARALLEL_MIN_CARS else _scan_serial
-        kernel(
-            poses, act, self.mount_offset, 0.5 * self.vehicle.length, 0.5 * self.vehicle.width,
-            self._segments, self._chained, self._cell_start, self._cell_order, self._grid_origin[0],
-            self._grid_origin[1], CELL_SIZE, self._grid_shape[0], self._grid_shape[1], self._half_segment,
-            self.max_range, self._start, 1.0 / self._step, self._cos, self._sin, out,
-        )
+        states = np.ascontiguousarray(states, dtype=np.float64)
+        if states.ndim != 2 or states.shape[1] != STATE_DIM:
+            raise ValueError(f"states must have shape (N, {STATE_DIM}), got {states.shape}")
+        n = len(states)
+        if active is None:
+            act = self._all_active.get(n)
+            if act is None:
+                act = self._all_active[n] = np.ones(n, dtype=np.bool_)
+        else:
+            act = np.ascontiguousarray(active, dtype=np.bool_)
+            if act.shape != (n,):
+                raise ValueError(f"active must have shape ({n},), got {act.shape}")
+        out = np.empty((n, self.n_beams))
+        kernel = _scan_parallel if n >= PARALLEL_MIN_CARS else _scan_serial
+        if not kernel(states, act, self._segments, self._chained, self._cell_start, self._cell_order,
+                      self._grid_shape, self._cos, self._sin, self._params, out):
+            bad = np.flatnonzero(~np.isfinite(states[:, [X, Y, PSI]]).all(axis=1))
+            raise ValueError(f"states of cars {bad.tolist()} have NaN or infinite x, y or psi")
         return out
 
     def scan(
@@ -223,10 +223,11 @@ class Lidar:
             rng: source of the Gaussian range noise (std `noise_std`); None means no noise.
         """
         ranges = self.distances(states, active)
-        if rng is not None and self.noise_std > 0.0:
-            ranges += self.noise_std * rng.standard_normal(ranges.shape)
-            np.clip(ranges, 0.0, self.max_range, out=ranges)
-        return ranges.astype(np.float32)
+        if rng is None or self.noise_std == 0.0:
+            return ranges.astype(np.float32)
+        out = np.empty(ranges.shape, dtype=np.float32)
+        _add_noise(ranges, rng.standard_normal(ranges.shape), self.noise_std, self.max_range, out)
+        return out
 
 
 # --- kernels ------------------------------------------------------------------------------------------
@@ -340,17 +341,19 @@ def _occluded(phi, half_angle, near, start, inv_step, row):
 
 @njit(cache=True)
 def _scan_car(
-    i, poses, active, mount, half_length, half_width, segments, chained, cell_start, cell_order,
-    gx0, gy0, cell, nx, ny, half_seg, max_range, start, inv_step, cos_b, sin_b, row,
+    i, states, active, segments, chained, cell_start, cell_order, grid_shape, cos_b, sin_b, params, row
 ):
     """One car's scan into `row` (n_beams,)."""
+    mount, half_length, half_width, gx0, gy0, cell, half_seg, max_range, start, inv_step = params[:10]
+    nx = grid_shape[0]
+    ny = grid_shape[1]
     n = row.shape[0]
     for k in range(n):
         row[k] = max_range
-    c = math.cos(poses[i, 2])
-    s = math.sin(poses[i, 2])
-    px = poses[i, 0] + mount * c
-    py = poses[i, 1] + mount * s
+    c = math.cos(states[i, PSI])
+    s = math.sin(states[i, PSI])
+    px = states[i, X] + mount * c
+    py = states[i, Y] + mount * s
 
     # Walls. Cells are visited from near to far (`cell_order` holds offsets sorted by distance), so that
     # near walls fill the z-buffer first and a far cell whose whole angular extent is already closer is
@@ -413,15 +416,15 @@ def _scan_car(
 
     # other active cars: the four edges of their body boxes
     car_reach = max_range + math.sqrt(half_length * half_length + half_width * half_width)
-    for m in range(poses.shape[0]):
+    for m in range(states.shape[0]):
         if m == i or not active[m]:
             continue
-        ox = poses[m, 0] - px
-        oy = poses[m, 1] - py
+        ox = states[m, X] - px
+        oy = states[m, Y] - py
         if ox * ox + oy * oy > car_reach * car_reach:
             continue
-        cm = math.cos(poses[m, 2])
-        sm = math.sin(poses[m, 2])
+        cm = math.cos(states[m, PSI])
+        sm = math.sin(states[m, PSI])
         # corners relative to the sensor in the world frame, then rotated into the sensor frame
         fx = half_length * cm
         fy = half_length * sm
@@ -441,20 +444,47 @@ def _scan_car(
 
 
 @njit(cache=True)
+def _add_noise(ranges, normals, std, max_range, out):
+    """out = clip(ranges + std * normals, 0, max_range) as float32."""
+    for i in range(ranges.shape[0]):
+        for k in range(ranges.shape[1]):
+            out[i, k] = min(max(ranges[i, k] + std * normals[i, k], 0.0), max_range)
+
+
+@njit(cache=True)
+def _poses_finite(states):
+    for i in range(states.shape[0]):
+        for col in (X, Y, PSI):
+            if not math.isfinite(states[i, col]):
+                return False
+    return True
+
+
+@njit(cache=True)
 def _scan_serial(
-    poses, active, mount, half_length, half_width, segments, chained, cell_start, cell_order,
-    gx0, gy0, cell, nx, ny, half_seg, max_range, start, inv_step, cos_b, sin_b, out,
+    states, active, segments, chained, cell_start, cell_order, grid_shape, cos_b, sin_b, params, out
 ):
-    for i in range(poses.shape[0]):
-        _scan_car(i, poses, active, mount, half_length, half_width, segments, chained, cell_start, cell_order,
-                  gx0, gy0, cell, nx, ny, half_seg, max_range, start, inv_step, cos_b, sin_b, out[i])
+    """All cars' scans into `out` (N, n_beams); False (and nothing written) if a pose is not finite."""
+    if not _poses_finite(states):
+        return False
+    for i in range(states.shape[0]):
+        _scan_car(
+            i, states, active, segments, chained, cell_start, cell_order, grid_shape, cos_b, sin_b, params,
+            out[i],
+        )
+    return True
 
 
 @njit(cache=True, parallel=True)
 def _scan_parallel(
-    poses, active, mount, half_length, half_width, segments, chained, cell_start, cell_order,
-    gx0, gy0, cell, nx, ny, half_seg, max_range, start, inv_step, cos_b, sin_b, out,
+    states, active, segments, chained, cell_start, cell_order, grid_shape, cos_b, sin_b, params, out
 ):
-    for i in prange(poses.shape[0]):
-        _scan_car(i, poses, active, mount, half_length, half_width, segments, chained, cell_start, cell_order,
-                  gx0, gy0, cell, nx, ny, half_seg, max_range, start, inv_step, cos_b, sin_b, out[i])
+    """`_scan_serial` with the cars on parallel threads."""
+    if not _poses_finite(states):
+        return False
+    for i in prange(states.shape[0]):
+        _scan_car(
+            i, states, active, segments, chained, cell_start, cell_order, grid_shape, cos_b, sin_b, params,
+            out[i],
+        )
+    return True

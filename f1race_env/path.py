@@ -139,12 +139,10 @@ class ClosedPath:
         d = np.einsum("ij,ij->i", p - self.position(s), self.normal(s))
         return s.reshape(shape), d.reshape(shape)
 
-    def project_local(
-        self, xy: np.ndarray, s_guess: np.ndarray, window: float = 2.0
-    ) -> tuple[np.ndarray, np.ndarray]:
+    def project_local(self, xy: np.ndarray, s_guess: np.ndarray, window: float = 2.0) -> tuple[np.ndarray, np.ndarray]:
         """Fast projection of points (N, 2) near known arc lengths `s_guess` (N,): returns (s, d).
 
-        Searches the dense polyline within +-`window` metres of the guess (the simulator's warm start).
+        Walks the dense polyline from the guess, at most `window` metres (the simulator's warm start).
         Accurate to the polyline's sagitta, about curvature * resolution**2 / 8.
         """
         xy = np.ascontiguousarray(xy, dtype=np.float64).reshape(-1, 2)
@@ -161,26 +159,46 @@ class ClosedPath:
 
 
 @njit(cache=True)
-def project_point_local(grid_xy, ds, px, py, s_guess, half_window):
-    """Nearest point of a closed uniform polyline to (px, py), searched near index s_guess / ds.
+def _dist2_to_vertex(grid_xy, i, px, py):
+    dx = grid_xy[i, 0] - px
+    dy = grid_xy[i, 1] - py
+    return dx * dx + dy * dy
 
+
+@njit(cache=True)
+def project_point_local(grid_xy, ds, px, py, s_guess, max_steps):
+    """Nearest point of a closed uniform polyline to (px, py), found by walking from index s_guess / ds.
+
+    Walks vertex by vertex towards the point (at most `max_steps` vertices), then projects onto the four
+    segments around the nearest vertex found. Correct while the point is closer to the polyline than its
+    radius of curvature and the guess is within `max_steps` vertices: true for cars on a track.
     Returns (s, d) with d positive to the left of the polyline's direction.
     """
     n = grid_xy.shape[0]
     length = n * ds
-    i0 = int(np.floor(s_guess / ds))
+    i = int(np.floor(s_guess / ds)) % n
+    best = _dist2_to_vertex(grid_xy, i, px, py)
+    for _ in range(max_steps):
+        forward = _dist2_to_vertex(grid_xy, (i + 1) % n, px, py)
+        if forward < best:
+            i, best = (i + 1) % n, forward
+            continue
+        backward = _dist2_to_vertex(grid_xy, (i - 1) % n, px, py)
+        if backward < best:
+            i, best = (i - 1) % n, backward
+            continue
+        break
     best = 1e300
     best_s = 0.0
     best_d = 0.0
-    for k in range(-half_window, half_window + 1):
-        i = (i0 + k) % n
-        j = (i + 1) % n
-        ax = grid_xy[i, 0]
-        ay = grid_xy[i, 1]
-        ex = grid_xy[j, 0] - ax
-        ey = grid_xy[j, 1] - ay
-        seg2 = ex * ex + ey * ey
-        t = ((px - ax) * ex + (py - ay) * ey) / seg2
+    for k in range(-2, 2):
+        a = (i + k) % n
+        b = (a + 1) % n
+        ax = grid_xy[a, 0]
+        ay = grid_xy[a, 1]
+        ex = grid_xy[b, 0] - ax
+        ey = grid_xy[b, 1] - ay
+        t = ((px - ax) * ex + (py - ay) * ey) / (ex * ex + ey * ey)
         if t < 0.0:
             t = 0.0
         elif t > 1.0:
@@ -190,18 +208,17 @@ def project_point_local(grid_xy, ds, px, py, s_guess, half_window):
         dist2 = qx * qx + qy * qy
         if dist2 < best:
             best = dist2
-            best_s = (i + t) * ds
+            best_s = (a + t) * ds
             cross = ex * (py - ay) - ey * (px - ax)
-            sign = 1.0 if cross >= 0.0 else -1.0
-            best_d = sign * np.sqrt(dist2)
+            best_d = np.sqrt(dist2) if cross >= 0.0 else -np.sqrt(dist2)
     return best_s % length, best_d
 
 
 @njit(cache=True)
-def project_polyline_local(grid_xy, ds, points, s_guess, half_window, out_s, out_d):
+def project_polyline_local(grid_xy, ds, points, s_guess, max_steps, out_s, out_d):
     """Batched `project_point_local` over points (N, 2), writing into out_s, out_d."""
     for k in range(points.shape[0]):
-        s, d = project_point_local(grid_xy, ds, points[k, 0], points[k, 1], s_guess[k], half_window)
+        s, d = project_point_local(grid_xy, ds, points[k, 0], points[k, 1], s_guess[k], max_steps)
         out_s[k] = s
         out_d[k] = d
 

@@ -5,18 +5,24 @@ right of it, and a minimum-curvature race line. Every line is a `ClosedPath` (ar
 grid) plus a speed profile on that grid; drivers scale the profile by a speed factor (0.75, 0.85, 1.0).
 
 Lateral offsets `d` follow the track convention: positive to the LEFT of the direction of travel. A line's
-body-safe corridor is `-(width_right - w_car/2 - margin) <= d <= width_left - w_car/2 - margin`, further
-narrowed on the inside of tight bends so that offset curves stay regular (`|kappa_center * d| <= 0.8`).
+corridor is `-(width_right - w_car/2 - margin) <= d <= width_left - w_car/2 - margin`, further narrowed on
+the inside of tight bends so that offset curves stay regular (`|kappa_center * d| <= 0.8`).
 
 Speed profile: `v = sqrt(a_lat / |kappa|)` capped at `v_max`, then a forward pass (acceleration) and a
 backward pass (braking), each limited by a friction ellipse that shares the tyre budget with the lateral
-acceleration in use, run cyclically so that the loop closes. The default limits are deliberately below the
-tyres' grip (`PROFILE_LATERAL_FACTOR` and friends) so that a pure-pursuit driver with speed-tracking lag
-still holds the line at speed factor 1.0.
+acceleration in use, run cyclically so that the loop closes.
+
+Defaults, chosen so that the scripted drivers (pure pursuit, Stanley) hold every standard line at speed
+factors up to 1.0 on the built-in and generated tracks: lateral 0.6 mu g (6.2 m/s^2), acceleration and
+braking 0.5 mu g (5.1 m/s^2; below a_max and below the a_max v_switch / v limit at 8 m/s), cap 8 m/s, and
+a 0.2 m clearance between the car body and the edge. The drivers' tracking errors reach about 0.15 m on
+the race line and 0.25 m on the offset lines at factor 1.0; with a 0.1 m clearance the body came within
+2 cm of the edge, with 0.2 m it keeps more than 0.1 m.
 """
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -25,8 +31,7 @@ import numpy as np
 from numba import njit
 from scipy import sparse
 from scipy.ndimage import maximum_filter1d, uniform_filter1d
-from scipy.optimize import lsq_linear
-from scipy.sparse.linalg import spsolve
+from scipy.sparse.linalg import splu
 
 from f1race_env.path import ClosedPath, polyline_self_intersection
 from f1race_env.vehicle import GRAVITY, VehicleParams
@@ -38,16 +43,15 @@ RACELINE_KINDS = ("center", "left", "right", "race")
 
 #: Speed cap of the profiles (m/s): the F1TENTH race-line collection caps its profiles at 8 m/s.
 PROFILE_V_MAX = 8.0
-#: Fractions of the friction limit mu * g used by the default profile. The single-track model's grip is
-#: about mu * g = 10.3 m/s^2; a pure-pursuit driver (1.3 m lookahead) with a proportional speed controller
-#: lags the profile by up to about 1 m/s when braking and cuts corners, so the profile keeps a wide reserve.
+#: Fractions of the friction limit mu * g (10.3 m/s^2 for the F1TENTH car) used by the default profile:
+#: a reserve for the drivers' tracking errors, speed-tracking lag and the tyres' slip at high lateral load.
 PROFILE_LATERAL_FACTOR = 0.6
 PROFILE_BRAKE_FACTOR = 0.5
 PROFILE_ACCEL_FACTOR = 0.5
 #: Lateral distance of the "left" and "right" standard lines from the centerline (m), as in the paper's data.
 DEFAULT_OFFSET = 0.5
-#: Clearance (m) kept between the car body and the track edge.
-DEFAULT_MARGIN = 0.1
+#: Clearance (m) kept between the car body and the track edge on the planned line (room for tracking error).
+DEFAULT_MARGIN = 0.2
 #: Largest |kappa_center * d| allowed on the inside of a bend (1 would fold the offset curve).
 MAX_CURVATURE_OFFSET = 0.8
 #: Half-length (m) of the transition over which an offset line eases into a narrowed corridor.
@@ -115,8 +119,7 @@ def velocity_profile(
         if not (np.isfinite(value) and value > 0):
             raise ValueError(f"{label} must be finite and > 0, got {value!r}")
     kappa_abs = np.abs(np.asarray(path.curvature_grid, dtype=np.float64))
-    with np.errstate(divide="ignore"):
-        v = np.minimum(np.sqrt(a_lat_max / kappa_abs), v_max)
+    v = np.sqrt(a_lat_max / np.maximum(kappa_abs, a_lat_max / v_max**2))  # = min(v_max, sqrt(a / |kappa|))
     start = int(np.argmin(v))
     _accel_limited(v, kappa_abs, path.ds, a_lat_max, a_accel_max, start, 1)
     _accel_limited(v, kappa_abs, path.ds, a_lat_max, a_brake_max, start, -1)
@@ -203,10 +206,11 @@ class RaceLine:
             p.s_grid,
             p.xy_grid[:, 0],
             p.xy_grid[:, 1],
-            np.mod(p.heading_grid, 2 * np.pi),
+            p.heading_grid,
             p.curvature_grid,
             self.speed_grid,
             self.acceleration_grid(),
+            lap_length=p.length,
         )
 
 
@@ -230,8 +234,7 @@ def lateral_bounds(
     upper = np.maximum(track.width_left(s) - clearance, 0.0)
     lower = np.minimum(clearance - track.width_right(s), 0.0)
     kappa = track.curvature(s)
-    with np.errstate(divide="ignore"):
-        inside = MAX_CURVATURE_OFFSET / np.abs(kappa)
+    inside = MAX_CURVATURE_OFFSET / np.maximum(np.abs(kappa), 1e-9)
     upper = np.where(kappa > 0, np.minimum(upper, inside), upper)
     lower = np.where(kappa < 0, np.maximum(lower, -inside), lower)
     return lower, upper
@@ -313,38 +316,66 @@ def _periodic_difference_operators(n: int) -> tuple[sparse.csr_matrix, sparse.cs
     return 0.5 * (ahead - behind), ahead - 2.0 * eye + behind
 
 
-def _box_least_squares(
-    a: sparse.csr_matrix, b: np.ndarray, lower: np.ndarray, upper: np.ndarray, max_iter: int = 200
-) -> np.ndarray:
-    """argmin ||a x - b||^2 subject to lower <= x <= upper, for sparse `a`.
+def _longest_step(v: np.ndarray, dv: np.ndarray) -> float:
+    """Largest step in (0, 1] keeping v + step * dv >= 0."""
+    shrinking = dv < 0
+    return min(1.0, float(np.min(-v[shrinking] / dv[shrinking]))) if np.any(shrinking) else 1.0
 
-    Primal-dual active-set iteration on the normal equations: guess which bounds are active from the
-    multipliers, solve the free variables exactly (sparse LU), repeat until the active sets settle
-    (typically a handful of sparse solves). Falls back to `scipy.optimize.lsq_linear` if they cycle.
+
+def _box_least_squares(
+    a: sparse.csr_matrix, b: np.ndarray, lower: np.ndarray, upper: np.ndarray, max_iter: int = 80
+) -> np.ndarray:
+    """argmin ||a x - b||^2 subject to lower <= x <= upper, for sparse `a` (a bounded least-squares QP).
+
+    Mehrotra predictor-corrector interior-point method on 1/2 x'Hx - c'x with H = a'a, c = a'b and
+    slacks s_lo = x - lower, s_hi = upper - x with multipliers z_lo, z_hi. The curvature problem is badly
+    conditioned (smooth offset changes barely change the curvature), which stalls
+    `scipy.optimize.lsq_linear` (trf/lsmr: no convergence in 100 iterations, 5 s on a 500 m track; bvls:
+    dense and slower); here every iteration is one sparse banded solve and 12-20 iterations reach 1e-10.
+    Variables with lower == upper are held there.
     """
-    n = a.shape[1]
+    x = np.array(lower, dtype=np.float64)
+    free = upper > lower
+    if not np.any(free):
+        return x
     hess = (a.T @ a).tocsr()
-    hess = hess + sparse.identity(n, format="csr") * (1e-12 * hess.diagonal().mean())
-    grad0 = a.T @ b
-    scale = hess.diagonal().mean()
-    pinned = lower >= upper
-    x = np.clip(np.zeros(n), lower, upper)
-    mult = grad0 - hess @ x  # minus the gradient of 1/2 x'Hx - grad0'x
-    prev = None
+    lin = (a.T @ b - hess[:, ~free] @ x[~free])[free]
+    hess, lo, hi = hess[free][:, free], lower[free], upper[free]
+    n = len(lin)
+    xf = 0.5 * (lo + hi)
+    scale = max(1.0, float(np.abs(hess @ xf - lin).max()))
+    z_lo, z_hi = np.full(n, scale), np.full(n, scale)
+    s_lo, s_hi = xf - lo, hi - xf  # kept as variables: recomputing them from x loses them to round-off
+    mu = np.inf
     for _ in range(max_iter):
-        at_upper = ~pinned & (mult + scale * (x - upper) > 0)
-        at_lower = ~pinned & (mult + scale * (x - lower) < 0)
-        key = (at_upper.tobytes(), at_lower.tobytes())
-        if key == prev:
-            return x
-        prev = key
-        free = ~(pinned | at_upper | at_lower)
-        x = np.where(at_upper, upper, np.where(pinned | at_lower, lower, 0.0))
-        if np.any(free):
-            rhs = grad0[free] - hess[free][:, ~free] @ x[~free]
-            x[free] = spsolve(hess[free][:, free].tocsc(), rhs)
-        mult = np.where(free, 0.0, grad0 - hess @ x)
-    return lsq_linear(a, b, bounds=(lower, upper), lsmr_tol="auto").x
+        residual = hess @ xf - lin - z_lo + z_hi
+        mu = (s_lo @ z_lo + s_hi @ z_hi) / (2 * n)
+        if mu < 1e-10 and np.abs(residual).max() < 1e-10 * scale:
+            break
+        lu = splu((hess + sparse.diags(z_lo / s_lo + z_hi / s_hi)).tocsc())
+        rhs_base = -residual - z_lo + z_hi  # Newton rhs for complementarity targets of zero
+        # predictor: affine-scaling step towards s z = 0
+        dx = lu.solve(rhs_base)
+        dz_lo, dz_hi = -z_lo - z_lo * dx / s_lo, -z_hi + z_hi * dx / s_hi
+        step_p = min(_longest_step(s_lo, dx), _longest_step(s_hi, -dx))
+        step_d = min(_longest_step(z_lo, dz_lo), _longest_step(z_hi, dz_hi))
+        mu_affine = (
+            (s_lo + step_p * dx) @ (z_lo + step_d * dz_lo) + (s_hi - step_p * dx) @ (z_hi + step_d * dz_hi)
+        ) / (2 * n)
+        # corrector: centring target sigma mu with sigma = (mu_affine / mu)^3, plus second-order terms
+        c_lo = (mu_affine / mu) ** 3 * mu - s_lo * z_lo - dx * dz_lo
+        c_hi = (mu_affine / mu) ** 3 * mu - s_hi * z_hi + dx * dz_hi
+        dx = lu.solve(-residual + c_lo / s_lo - c_hi / s_hi)
+        dz_lo, dz_hi = (c_lo - z_lo * dx) / s_lo, (c_hi + z_hi * dx) / s_hi
+        step_p = 0.99 * min(_longest_step(s_lo, dx), _longest_step(s_hi, -dx))
+        step_d = 0.99 * min(_longest_step(z_lo, dz_lo), _longest_step(z_hi, dz_hi))
+        xf = xf + step_p * dx
+        s_lo, s_hi = s_lo + step_p * dx, s_hi - step_p * dx
+        z_lo, z_hi = z_lo + step_d * dz_lo, z_hi + step_d * dz_hi
+    else:
+        warnings.warn(f"race-line QP stopped after {max_iter} iterations (mu = {mu:.1e})", stacklevel=3)
+    x[free] = np.clip(xf, lo, hi)
+    return x
 
 
 def min_curvature_offsets(
@@ -360,7 +391,7 @@ def min_curvature_offsets(
     r' frozen at the current line, the curvature kappa = (x' y'' - y' x'') / |r'|^3 is affine in alpha,
     kappa = kappa_0 + E (alpha - alpha_0), where r'' comes from a periodic second-difference operator.
     Each iteration solves the bounded least-squares problem min ||kappa||^2 over the corridor
-    (`lateral_bounds`) with scipy's `lsq_linear` on sparse matrices, then re-linearises at the solution.
+    (`lateral_bounds`) as a sparse QP (`_box_least_squares`), then re-linearises at the solution.
     """
     if iterations < 1:
         raise ValueError(f"iterations must be >= 1, got {iterations!r}")
@@ -401,13 +432,16 @@ def min_curvature_line(
 def make_raceline(track: Track, kind: str, **kw) -> RaceLine:
     """One of the standard lines by kind: "center", "left", "right" or "race".
 
-    Keyword arguments go to `centerline`, `offset_line` or `min_curvature_line`. For "left" and "right",
-    `offset` is the distance from the centerline (>= 0, default 0.5 m); the side comes from the kind.
+    Keyword arguments go to `centerline`, `offset_line` or `min_curvature_line`; `vehicle`, `margin`,
+    `offset` and the profile limits are accepted for every kind and ignored where they do not apply.
+    For "left" and "right", `offset` is the distance from the centerline (>= 0, default 0.5 m); the kind
+    gives the side.
     """
+    distance = kw.pop("offset", DEFAULT_OFFSET)
     if kind == "center":
+        kw.pop("margin", None)
         return centerline(track, **kw)
     if kind in ("left", "right"):
-        distance = kw.pop("offset", DEFAULT_OFFSET)
         if not distance >= 0:
             raise ValueError(f"offset for a {kind!r} line is a distance and must be >= 0, got {distance!r}")
         return offset_line(track, distance if kind == "left" else -distance, name=kind, **kw)
@@ -423,13 +457,10 @@ def standard_lines(
     offset: float = DEFAULT_OFFSET,
     **profile_kw: float,
 ) -> dict[str, RaceLine]:
-    """The four standard lines of a track, keyed by kind (order of RACELINE_KINDS)."""
-    shared = {"vehicle": vehicle, **profile_kw}
+    """The four standard lines of a track, keyed by kind in the order of RACELINE_KINDS."""
     return {
-        "center": centerline(track, **shared),
-        "left": make_raceline(track, "left", offset=offset, margin=margin, **shared),
-        "right": make_raceline(track, "right", offset=offset, margin=margin, **shared),
-        "race": min_curvature_line(track, margin=margin, **shared),
+        kind: make_raceline(track, kind, vehicle=vehicle, margin=margin, offset=offset, **profile_kw)
+        for kind in RACELINE_KINDS
     }
 
 

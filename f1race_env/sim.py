@@ -36,7 +36,7 @@ from f1race_env.vehicle import (
 
 CRASH_MODES = ("stop", "remove", "ignore")
 ACTION_TYPES = ("highlevel", "raw")
-_WINDOW_M = 1.5  # projection search window: a car moves at most v_max * dt = 0.2 m per step
+_WINDOW_M = 1.5  # longest walk of the warm-started projection: a car moves at most v_max * dt = 0.2 m a step
 
 
 def states_on_path(path: ClosedPath, s: np.ndarray, d: np.ndarray | float = 0.0, v: np.ndarray | float = 0.0):
@@ -105,7 +105,7 @@ class RaceSim:
         self._grid = np.ascontiguousarray(track.center.xy_grid)
         self._wl = np.ascontiguousarray(track.width_left_grid)
         self._wr = np.ascontiguousarray(track.width_right_grid)
-        self._half_window = int(np.ceil(_WINDOW_M / track.center.ds))
+        self._max_walk = int(np.ceil(_WINDOW_M / track.center.ds))
         self.reset(states_on_path(track.center, -np.arange(self.n_cars) * 2.0 * self.vehicle.length))
 
     # --- state ----------------------------------------------------------------------------------
@@ -171,7 +171,7 @@ class RaceSim:
         self._prev[:] = self.state
         if action_type == "highlevel":
             new = step_single_track_highlevel(
-                self.state, steer, actions[:, 1], self.dt, self.vehicle, self.substeps, self.integrator
+                self.state, steer, actions[:, 1].copy(), self.dt, self.vehicle, self.substeps, self.integrator
             )
         elif action_type == "raw":
             raw = np.stack([steer, actions[:, 1]], axis=1)
@@ -211,7 +211,7 @@ class RaceSim:
             self._wr,
             0.5 * v.length,
             0.5 * v.width,
-            self._half_window,
+            self._max_walk,
             first,
         )
         if self.collisions:
@@ -224,7 +224,7 @@ class RaceSim:
                 self.lap_times[i].append(crossing_time - self._lap_start[i])
                 self._lap_start[i] = crossing_time
         if self.crash_mode != "ignore" and not first:
-            hit = self.active & (self.collided | self.off_track)
+            hit = self.moving & (self.collided | self.off_track)  # newly crashed this step
             if hit.any():
                 self.crashed |= hit
                 self.moving[hit] = False
@@ -240,8 +240,25 @@ class RaceSim:
 
 @njit(cache=True)
 def _track_status(
-    state, prev, moving, active, s, d, progress, laps, lap_events, lap_fraction, off_track,
-    grid, ds, width_left, width_right, half_length, half_width, half_window, first,
+    state,
+    prev,
+    moving,
+    active,
+    s,
+    d,
+    progress,
+    laps,
+    lap_events,
+    lap_fraction,
+    off_track,
+    grid,
+    ds,
+    width_left,
+    width_right,
+    half_length,
+    half_width,
+    max_walk,
+    first,
 ):
     """Frenet update, progress and laps, off-track test of the body corners. Returns the number of laps."""
     n_grid = grid.shape[0]
@@ -256,7 +273,7 @@ def _track_status(
             off_track[i] = False
             continue
         x, y, psi = state[i, 0], state[i, 1], state[i, 4]
-        s_new, d_new = project_point_local(grid, ds, x, y, s[i], half_window)
+        s_new, d_new = project_point_local(grid, ds, x, y, s[i], max_walk)
         if not first:
             delta = (s_new - s[i] + 0.5 * length) % length - 0.5 * length
             before = progress[i]
@@ -276,7 +293,7 @@ def _track_status(
             b = half_width if corner % 2 == 0 else -half_width
             cx = x + a * c - b * sn
             cy = y + a * sn + b * c
-            sc, dc = project_point_local(grid, ds, cx, cy, s_new, half_window)
+            sc, dc = project_point_local(grid, ds, cx, cy, s_new, max_walk)
             if dc > interp_periodic(width_left, ds, sc) or -dc > interp_periodic(width_right, ds, sc):
                 outside = True
         off_track[i] = outside
@@ -312,7 +329,8 @@ def _car_collisions(state, active, half_length, half_width, collided):
             dx, dy = state[j, 0] - state[i, 0], state[j, 1] - state[i, 1]
             if dx * dx + dy * dy > reach:
                 continue
-            if boxes_overlap(state[i, 0], state[i, 1], state[i, 4], state[j, 0], state[j, 1], state[j, 4],
-                             half_length, half_width):
+            if boxes_overlap(
+                state[i, 0], state[i, 1], state[i, 4], state[j, 0], state[j, 1], state[j, 4], half_length, half_width
+            ):
                 collided[i] = True
                 collided[j] = True

@@ -19,6 +19,13 @@ from typing import NamedTuple
 import numpy as np
 from numba import njit
 
+__all__ = [
+    "BETA", "DEFAULT_PARAMS", "DELTA", "GRAVITY", "INPUT_DIM", "INPUT_NAMES", "PSI", "PSI_DOT", "STATE_DIM",
+    "STATE_NAMES", "STEER_DEADBAND", "V", "X", "Y", "ParamTuple", "VehicleParams", "constrain_inputs",
+    "highlevel_to_raw", "kinematic_bicycle_derivative", "single_track_derivative", "step_single_track",
+    "step_single_track_highlevel", "wrap_angle",
+]
+
 GRAVITY = 9.81
 """Gravitational acceleration in m/s^2, as in the F1TENTH gym."""
 
@@ -106,7 +113,7 @@ class VehicleParams:
                 raise ValueError(f"VehicleParams.{lo} must be < {hi}, got {lo}={getattr(self, lo)!r}, "
                                  f"{hi}={getattr(self, hi)!r}")
         if not self.v_min < 0.0:
-            raise ValueError(f"VehicleParams.v_min must be < 0 (it sets the braking gain), got {self.v_min!r}")
+            raise ValueError(f"VehicleParams.v_min must be < 0 (it sets a braking gain), got {self.v_min!r}")
         if not self.kinematic_speed < self.v_max:
             raise ValueError(f"VehicleParams.kinematic_speed must be < v_max={self.v_max!r}, "
                              f"got {self.kinematic_speed!r}")
@@ -135,7 +142,7 @@ DEFAULT_PARAMS = VehicleParams()
 # Per-car numba kernels (scalars in, tuples out)
 # ---------------------------------------------------------------------------------------------------------
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _constrain(delta, v, v_delta, a, p):
     """Gym input constraints: steering-rate and acceleration limits at the current state."""
     if (delta <= p.s_min and v_delta <= 0.0) or (delta >= p.s_max and v_delta >= 0.0):
@@ -154,7 +161,7 @@ def _constrain(delta, v, v_delta, a, p):
     return v_delta, a
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _rhs(s, v_delta_raw, a_raw, p):
     """Single-track derivative of the state tuple `s`, constraints applied; returns a 7-tuple."""
     delta, v, psi, psi_dot, beta = s[2], s[3], s[4], s[5], s[6]
@@ -176,11 +183,12 @@ def _rhs(s, v_delta_raw, a_raw, p):
     glf = GRAVITY * p.lf + a * p.h
     front = p.C_Sf * glr
     rear = p.C_Sr * glf
+    inv_v = 1.0 / v
     psi_ddot = p.mu * p.m / (p.I * lwb) * (
         p.lf * front * delta + (p.lr * rear - p.lf * front) * beta
-        - (p.lf * p.lf * front + p.lr * p.lr * rear) * psi_dot / v)
-    beta_dot = p.mu / (v * lwb) * (
-        front * delta - (rear + front) * beta + (rear * p.lr - front * p.lf) * psi_dot / v) - psi_dot
+        - (p.lf * p.lf * front + p.lr * p.lr * rear) * psi_dot * inv_v)
+    beta_dot = p.mu * inv_v / lwb * (
+        front * delta - (rear + front) * beta + (rear * p.lr - front * p.lf) * psi_dot * inv_v) - psi_dot
     return (v * math.cos(psi + beta), v * math.sin(psi + beta), v_delta, a, psi_dot, psi_ddot, beta_dot)
 
 
@@ -202,7 +210,7 @@ def _highlevel(delta, v, steer_cmd, speed_cmd, p):
     return v_delta, kp * dv
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _axpy(s, c, k):
     """s + c * k for 7-tuples."""
     return (s[0] + c * k[0], s[1] + c * k[1], s[2] + c * k[2], s[3] + c * k[3],
@@ -304,6 +312,7 @@ def _step_hl(states, steer_cmd, speed_cmd, dt, pv, substeps, rk4, out):
 # ---------------------------------------------------------------------------------------------------------
 
 _METHODS = {"rk4": True, "euler": False}
+_F64 = np.dtype(np.float64)
 
 
 def _rows(a, width: int, name: str) -> tuple[np.ndarray, bool]:
@@ -446,8 +455,10 @@ def step_single_track_highlevel(states: np.ndarray, steer_cmd: np.ndarray, speed
     """
     rk4 = _METHODS.get(method) if method.__class__ is str else None
     try:
-        fast = (rk4 is not None and dt.__class__ is float and dt > 0.0 and substeps.__class__ is int
-                and substeps >= 1 and states.ndim == 2 and steer_cmd.ndim == 1 and speed_cmd.ndim == 1)
+        fast = (rk4 is not None and dt.__class__ is float and 0.0 < dt < math.inf
+                and substeps.__class__ is int and substeps >= 1
+                and states.ndim == 2 and steer_cmd.ndim == 1 and speed_cmd.ndim == 1
+                and states.dtype is _F64 and steer_cmd.dtype is _F64 and speed_cmd.dtype is _F64)
     except AttributeError:  # not arrays
         fast = False
     if fast:

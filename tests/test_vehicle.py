@@ -310,7 +310,8 @@ def test_convergence_order(method, substeps, lo, hi):
     u = np.array([0.25, 1.0])
     truth = solve_ivp(lambda _t, s: single_track_derivative(s, u), (0.0, 1.0), x0, method="DOP853",
                       rtol=1e-13, atol=1e-13).y[:, -1]
-    errors = [np.abs(step_single_track(x0, u, 1.0, substeps=s, method=method) - truth).max() for s in substeps]
+    errors = [np.abs(step_single_track(x0, u, 1.0, substeps=k, method=method) - truth).max()
+              for k in substeps]
     slope = np.polyfit(np.log(1.0 / np.array(substeps)), np.log(errors), 1)[0]
     assert lo <= slope <= hi, (slope, errors)
 
@@ -329,6 +330,11 @@ def test_highlevel_step_converts_once_then_holds():
     fast = step_single_track_highlevel(x, steer, speed, 0.01)
     np.testing.assert_array_equal(step_single_track_highlevel(x.tolist(), steer.tolist(), speed, 0.01), fast)
     np.testing.assert_array_equal(step_single_track_highlevel(x[4], steer[4], speed[4], 0.01), fast[4])
+    x32 = x.astype(np.float32)
+    np.testing.assert_array_equal(step_single_track_highlevel(x32, steer, speed, 0.01),
+                                  step_single_track_highlevel(x32.astype(np.float64), steer, speed, 0.01))
+    np.testing.assert_array_equal(step_single_track_highlevel(x, steer, speed, 1, substeps=np.int64(1)),
+                                  step_single_track_highlevel(x, steer, speed, 1.0))
     np.testing.assert_array_equal(step_single_track_highlevel(x[:3], 0.1, 2.0, 0.01),
                                   step_single_track_highlevel(x[:3], np.full(3, 0.1), np.full(3, 2.0), 0.01))
     np.testing.assert_array_equal(step_single_track(x[4], highlevel_to_raw(x[4], steer[4], speed[4]), 0.01),
@@ -413,7 +419,7 @@ def test_kinematic_bicycle_shapes():
 
 
 def test_wrap_angle():
-    # nextafter(pi, 4): np.mod rounds up to exactly 2 pi there, which a naive pi - mod(pi - a, 2 pi) maps to -pi.
+    # nextafter(pi, 4): np.mod rounds up to exactly 2 pi there, so pi - mod(pi - a, 2 pi) alone gives -pi.
     a = np.array([0.0, np.pi, -np.pi, 3 * np.pi, -3 * np.pi, 2 * np.pi, 1e-17, -1e-17, 7.0, -7.0, 1e6,
                   np.nextafter(np.pi, 4.0)])
     w = wrap_angle(a)

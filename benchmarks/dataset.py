@@ -1,0 +1,970 @@
+"""The autonomous-racing motion-prediction dataset: windows, sensor noise, splits, cache, card and CLI.
+
+    from benchmarks.dataset import DatasetConfig, load_dataset
+
+    ds = load_dataset()                              # the paper-size default grid (cached after one call)
+    ds.history, ds.future, ds.context, ds.meta       # (N, 10, 5), (N, 60, 4), (N, 6), dict of (N,) arrays
+    parts = ds.split("id", seed=0)                   # {"train", "val", "test"} -> index arrays
+    train = ds.subset(parts["train"])
+    noisy = ds.history_noisy(seed=3)                 # sigma = 0.01 on x, y, theta, v, drawn from the seed
+    print(ds.card())
+
+`python -m benchmarks.dataset [--track NAME_OR_PATH] [--out DIR] [--laps L] [--split id|ood] [--rebuild]`
+generates (or loads) a dataset, shows progress and prints its card.
+
+Samples (PCMP paper, "Dataset"): every trace of the scenario grid (`benchmarks.scenarios`) is cut into input
+windows of `history` = 10 steps taken with `stride` = 10 (non-overlapping); the target is the next `horizon`
+= 60 steps. Window k of a trace covers input steps [10 k, 10 k + 10) and target steps [10 k + 10, 10 k + 70);
+a trace of T states gives floor((T - 70) / 10) + 1 windows.
+
+Defaults: 4 lines x 2 controllers x 3 speed factors on the built-in "speedway" (430 m), 2.8 laps per trace:
+about 43,270 samples against the paper's 43,358 (its per-combination counts run from 1,431 to 2,149; ours
+from 1,522 to 2,070). The paper drove two laps of Spielberg that took about 79 s each at speed factor 1; a
+speedway lap takes about 55 s, so 2.8 laps record about as long. Each car starts on its line at s = 0 at its
+scaled profile speed (no standing start), so every sample is racing.
+
+Arrays (float32 by default, `dtype=np.float64` on request; all C-contiguous):
+- `history` (N, l, 5): x, y (m), theta (rad, continuous along the trace, never wrapped), v (m/s), d (lateral
+  offset from the track centerline, m, positive left) of each input step.
+- `future` (N, n, 4): x, y, theta, v of the next n steps.
+- `context` (N, K + 1): track centerline curvature (1/m, + left) at `curvature_distances` = 0.5, 1, 2, 3
+  and 5 m of centerline arc length ahead of the last input point (up to the distance a car covers in the
+  0.6 s horizon at the profiles' 8 m/s cap, 4.8 m), then the Frenet s (m) of that point.
+- `meta`: dict of (N,) arrays: "track", "line", "driver" (str), "speed" (float64 speed factor), "trace"
+  (int64 trace number in this dataset), "start" (int64 index of the first input step in its trace),
+  "window" (int64 window number k in its trace), "sample_id" (int64 position in the dataset first loaded,
+  kept by `subset`; it seeds the noise).
+
+Sensor noise (paper: N(0, 0.01) on position and velocity): `history_noisy(seed, sigma)` adds Gaussian noise
+of standard deviation sigma (default `config.noise_sigma` = 0.01) to x, y, theta and v of every input step,
+drawn at read time from `numpy.random.default_rng(seed)`; the lateral offset d and the context stay clean,
+the clean data stays on disk once, and a sample's noise depends only on (seed, sample_id), so a subset sees
+the same draw as the full set. The authors also perturb the "last pose" handed to the model separately;
+here the last pose is the last row of the noisy history (`last_pose(seed)`), one draw, so a predictor
+starts from the pose it was shown. Average over noise seeds (the paper uses 30) with `noisy(seed)` views.
+
+Splits (`RacingDataset.split`), all stratified by trace (every trace is divided in the same proportions, so
+every (line, driver, speed) stratum appears in every split at about 80 / 10 / 10):
+- "id": train / val (calibration and validation) / test = 80 / 10 / 10 of every trace.
+- "ood" (paper): the centerline offsets (center, left, right) are split 80 / 10 / 10 into train / val /
+  test_id; "test" holds every race-line sample.
+- "tracks": samples of `test_tracks` form "test"; the other tracks are split into train / val / test_id.
+Modes: "blocks" (default) cuts every trace into `blocks_per_trace` contiguous blocks of windows and deals
+them to the splits; where blocks of different splits meet, the windows whose 70-step span (input and
+target) would overlap a window of the other split are dropped (6 windows with the defaults; they come off
+the train side). Guarantee: no recorded step of a trace is used (as input or target) by samples of two
+different splits. "interleaved" (the paper) deals single windows at random and uses every sample; it only
+guarantees that inputs of different splits never share a step (targets of window k overlap the inputs of
+windows k+1 .. k+6 of the same trace, which may sit in another split).
+
+Cache: `<cache dir>/<track>-<key>.npz` (uncompressed, no pickle) with a JSON sidecar (config, key, content
+hash, counts, versions), written atomically (temp file + os.replace). The key is a sha256 of the generating
+config: track identity (spec, name and a hash of the centerline data), grid, laps, windowing, curvature
+distances, and a fingerprint of the simulator and dataset sources (an edited simulator rebuilds the data).
+A sidecar that does not match the key, or an archive that cannot be read or whose content hash (sha256 of
+every array, stored in the sidecar) differs, is reported with a `DatasetCacheWarning` (and on stderr) and
+rebuilt, never used. The cache dir is `$F1RACE_CACHE_DIR/datasets` if that variable is set, else
+`~/.cache/f1race/datasets`; `cache_dir=` (CLI `--out`) overrides both.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import dataclasses
+import hashlib
+import json
+import os
+import platform
+import sys
+import tempfile
+import time
+import warnings
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from benchmarks.scenarios import (
+    SPEED_FACTORS,
+    D,
+    S,
+    Traces,
+    code_fingerprint,
+    resolve_track,
+    scenario_grid,
+    simulate_grid,
+    track_identity,
+)
+from f1race_env.controllers import DRIVER_KINDS
+from f1race_env.racelines import DEFAULT_OFFSET, RACELINE_KINDS
+from f1race_env.track import Track
+
+FORMAT_VERSION = 1
+HISTORY_FEATURES = ("x", "y", "theta", "v", "d")
+FUTURE_FEATURES = ("x", "y", "theta", "v")
+NOISY_FEATURES = 4  # noise goes on the first four history features: x, y, theta, v
+#: Default track and laps: chosen so the default grid has about the paper's 43,358 samples (see the card).
+DEFAULT_TRACK = "speedway"
+DEFAULT_LAPS = 2.8
+DEFAULT_CURVATURE_DISTANCES = (0.5, 1.0, 2.0, 3.0, 5.0)
+SPLIT_KINDS = ("id", "ood", "tracks")
+SPLIT_MODES = ("blocks", "interleaved")
+CACHE_ENV = "F1RACE_CACHE_DIR"
+_NAMES = {
+    "center": "Center",
+    "left": "Left",
+    "right": "Right",
+    "race": "Race",
+    "pure_pursuit": "Pure Pursuit",
+    "stanley": "Stanley",
+}
+_ARRAYS = (
+    "traces",
+    "trace_offsets",
+    "trace_line",
+    "trace_driver",
+    "trace_speed",
+    "lap_times",
+    "sample_trace",
+    "sample_start",
+    "context",
+)
+
+_generations = 0
+
+
+class DatasetCacheWarning(UserWarning):
+    """A cached dataset was unusable (corrupt, truncated, mismatched) and is being rebuilt."""
+
+
+def generation_count() -> int:
+    """How many datasets this process has simulated (a cache hit does not count)."""
+    return _generations
+
+
+# --- configuration -----------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class DatasetConfig:
+    """Everything that defines a dataset. All but `noise_sigma` (applied at read time) enter the cache key.
+
+    Args:
+        track: built-in name, F1TENTH centerline CSV path, ``"generated-<seed>"`` or a `Track`.
+        laps: centerline laps driven per trace (a fraction is allowed, e.g. for short test grids).
+        lines, drivers, speeds: the scenario grid (race line kinds, controller kinds, speed factors).
+        history, horizon, stride: input steps, target steps, and steps between window starts.
+        curvature_distances: metres ahead of the last input point at which the context samples curvature.
+        dt: control period (s); 0.01 records at 100 Hz.
+        integrator: "rk4" or "euler".
+        offset: distance (m) of the left and right lines from the centerline.
+        noise_sigma: default standard deviation of the read-time sensor noise.
+    """
+
+    track: str | Track = DEFAULT_TRACK
+    laps: float = DEFAULT_LAPS
+    lines: tuple[str, ...] = RACELINE_KINDS
+    drivers: tuple[str, ...] = DRIVER_KINDS
+    speeds: tuple[float, ...] = SPEED_FACTORS
+    history: int = 10
+    horizon: int = 60
+    stride: int = 10
+    curvature_distances: tuple[float, ...] = DEFAULT_CURVATURE_DISTANCES
+    dt: float = 0.01
+    integrator: str = "rk4"
+    offset: float = DEFAULT_OFFSET
+    noise_sigma: float = 0.01
+
+    def __post_init__(self):
+        if not isinstance(self.track, str | os.PathLike | Track):
+            raise TypeError(f"track must be a name, a path or a Track, got {type(self.track).__name__}")
+        if isinstance(self.track, os.PathLike):
+            object.__setattr__(self, "track", os.fspath(self.track))
+        for name in ("lines", "drivers"):
+            object.__setattr__(self, name, tuple(str(v) for v in getattr(self, name)))
+        for name in ("speeds", "curvature_distances"):
+            object.__setattr__(self, name, tuple(float(v) for v in getattr(self, name)))
+        scenario_grid(self.lines, self.drivers, self.speeds)  # validates the grid
+        for name in ("history", "horizon", "stride"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int | np.integer) or value < 1:
+                raise ValueError(f"{name} must be an integer >= 1, got {value!r}")
+            object.__setattr__(self, name, int(value))
+        if not (np.isfinite(self.laps) and self.laps > 0):
+            raise ValueError(f"laps must be a finite number > 0, got {self.laps!r}")
+        if not (np.isfinite(self.dt) and self.dt > 0):
+            raise ValueError(f"dt must be a finite number > 0, got {self.dt!r}")
+        if self.integrator not in ("rk4", "euler"):
+            raise ValueError(f"integrator must be 'rk4' or 'euler', got {self.integrator!r}")
+        if not (np.isfinite(self.offset) and self.offset >= 0):
+            raise ValueError(f"offset must be a distance >= 0, got {self.offset!r}")
+        if not (np.isfinite(self.noise_sigma) and self.noise_sigma >= 0):
+            raise ValueError(f"noise_sigma must be >= 0, got {self.noise_sigma!r}")
+        if not all(np.isfinite(d) and d >= 0 for d in self.curvature_distances):
+            raise ValueError(f"curvature_distances must be finite and >= 0, got {self.curvature_distances}")
+
+    def replace(self, **changes) -> DatasetConfig:
+        """A copy with some fields changed."""
+        return dataclasses.replace(self, **changes)
+
+    def generation_dict(self, track: Track | None = None) -> dict:
+        """The JSON-able config that the cache key hashes (track identity resolved, noise excluded)."""
+        track = resolve_track(self.track) if track is None else track
+        return {
+            "format_version": FORMAT_VERSION,
+            "track": track_identity(self.track, track),
+            "laps": float(self.laps),
+            "lines": list(self.lines),
+            "drivers": list(self.drivers),
+            "speeds": list(self.speeds),
+            "history": self.history,
+            "horizon": self.horizon,
+            "stride": self.stride,
+            "curvature_distances": list(self.curvature_distances),
+            "dt": float(self.dt),
+            "integrator": self.integrator,
+            "offset": float(self.offset),
+            "code": code_fingerprint(),
+        }
+
+
+def config_key(generation: dict) -> str:
+    """16 hex digits of the sha256 of the canonical JSON of a `generation_dict`."""
+    text = json.dumps(generation, sort_keys=True, separators=(",", ":"))
+    return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+
+# --- the dataset -------------------------------------------------------------------------------------
+
+
+@dataclass(eq=False)
+class RacingDataset:
+    """Windows of recorded racing traces: clean inputs, targets, context and metadata (see module doc).
+
+    Attributes:
+        history: (N, l, 5) [x, y, theta, v, d] of the input steps (clean; noisy in a `noisy()` view).
+        future: (N, n, 4) [x, y, theta, v] of the target steps.
+        context: (N, K + 1) curvature ahead at `config.curvature_distances`, then the Frenet s.
+        meta: dict of (N,) arrays ("track", "line", "driver", "speed", "trace", "start", "window",
+            "sample_id").
+        traces: (T_total, 6) float64 recorded states of all traces (`TRACE_COLUMNS`), shared by subsets.
+        trace_offsets: (n_traces + 1,) int64 rows of each trace in `traces`.
+        trace_meta: dict of (n_traces,) arrays ("track", "line", "driver", "speed", "length").
+        config: the `DatasetConfig` (the first one for a concatenation of tracks).
+        source: "generated" or "cache".
+        key: the cache key ("+"-joined for a concatenation).
+        cache_path: the .npz file, if cached.
+    """
+
+    history: np.ndarray
+    future: np.ndarray
+    context: np.ndarray
+    meta: dict[str, np.ndarray]
+    traces: np.ndarray
+    trace_offsets: np.ndarray
+    trace_meta: dict[str, np.ndarray]
+    config: DatasetConfig
+    source: str = "generated"
+    key: str = ""
+    cache_path: Path | None = None
+    lap_times: np.ndarray | None = field(default=None, repr=False)
+    noise_seed: int | None = None
+    _base_size: int = -1
+    _clean_history: np.ndarray | None = field(default=None, repr=False)
+
+    def __post_init__(self):
+        if self._base_size < 0:
+            self._base_size = len(self.history)
+        if self._clean_history is None:
+            self._clean_history = self.history
+
+    def __len__(self) -> int:
+        return len(self.history)
+
+    def __repr__(self) -> str:
+        tracks = ", ".join(sorted(set(self.trace_meta["track"].tolist())))
+        noise = "" if self.noise_seed is None else f", noise seed {self.noise_seed}"
+        return f"RacingDataset({len(self)} samples, {self.n_traces} traces on {tracks}{noise}, {self.source})"
+
+    @property
+    def n_traces(self) -> int:
+        return len(self.trace_offsets) - 1
+
+    def trace(self, i: int) -> np.ndarray:
+        """(T_i, 6) recorded states of trace i: columns x, y, theta, v, d, s."""
+        return self.traces[self.trace_offsets[i] : self.trace_offsets[i + 1]]
+
+    @property
+    def tracks(self) -> list[str]:
+        """Names of the tracks in the dataset, in order of first appearance."""
+        return list(dict.fromkeys(self.trace_meta["track"].tolist()))
+
+    # --- noise -----------------------------------------------------------------------------------
+    def noise(self, seed: int, sigma: float | None = None) -> np.ndarray:
+        """(N, l, 4) float64 Gaussian noise on the inputs' x, y, theta, v, from (seed, sample_id)."""
+        sigma = self.config.noise_sigma if sigma is None else float(sigma)
+        if not (np.isfinite(sigma) and sigma >= 0):
+            raise ValueError(f"sigma must be >= 0, got {sigma!r}")
+        shape = (len(self), self.history.shape[1], NOISY_FEATURES)
+        if sigma == 0.0:
+            return np.zeros(shape)
+        rng = np.random.default_rng(seed)
+        draw = rng.standard_normal((self._base_size, *shape[1:]))
+        return sigma * draw[self.meta["sample_id"]]
+
+    def history_noisy(self, seed: int, sigma: float | None = None) -> np.ndarray:
+        """The clean history plus `noise(seed, sigma)` on x, y, theta, v (d untouched), same dtype."""
+        clean = self._clean_history
+        out = clean.astype(np.float64, copy=True)
+        out[..., :NOISY_FEATURES] += self.noise(seed, sigma)
+        return np.ascontiguousarray(out, dtype=clean.dtype)
+
+    def noisy(self, seed: int, sigma: float | None = None) -> RacingDataset:
+        """A view whose `history` carries the noise of `seed` (future, context and meta are shared)."""
+        view = dataclasses.replace(self, history=self.history_noisy(seed, sigma), noise_seed=int(seed))
+        view._clean_history = self._clean_history
+        return view
+
+    def last_pose(self, seed: int | None = None, sigma: float | None = None) -> np.ndarray:
+        """(N, 4) pose the prediction starts from: the last history row (noisy when `seed` is given)."""
+        history = self.history if seed is None else self.history_noisy(seed, sigma)
+        return np.ascontiguousarray(history[:, -1, :4])
+
+    # --- subsets ---------------------------------------------------------------------------------
+    def subset(self, indices: np.ndarray | Sequence[int]) -> RacingDataset:
+        """The samples at `indices` (int positions or a boolean mask); traces are shared, not copied."""
+        idx = np.asarray(indices)
+        if idx.dtype == np.bool_:
+            if idx.shape != (len(self),):
+                raise ValueError(f"a boolean mask must have shape ({len(self)},), got {idx.shape}")
+            idx = np.flatnonzero(idx)
+        elif idx.size and not np.issubdtype(idx.dtype, np.integer):
+            raise TypeError(f"indices must be integers or a boolean mask, got dtype {idx.dtype}")
+        idx = idx.astype(np.int64).reshape(-1)
+        if idx.size and (idx.min() < -len(self) or idx.max() >= len(self)):
+            raise IndexError(f"indices out of range for a dataset of {len(self)} samples")
+        sub = dataclasses.replace(
+            self,
+            history=np.ascontiguousarray(self.history[idx]),
+            future=np.ascontiguousarray(self.future[idx]),
+            context=np.ascontiguousarray(self.context[idx]),
+            meta={k: v[idx] for k, v in self.meta.items()},
+        )
+        if self._clean_history is not self.history:  # a noisy view: keep its clean history in step
+            sub._clean_history = np.ascontiguousarray(self._clean_history[idx])
+        else:
+            sub._clean_history = sub.history
+        return sub
+
+    def strata(self) -> tuple[np.ndarray, list[tuple]]:
+        """(N,) stratum number of every sample and the strata as (track, line, driver, speed), table order."""
+        keys = list(zip(*(self.meta[k].tolist() for k in ("track", "line", "driver", "speed")), strict=True))
+        order = _table_order(self.trace_meta)
+        labels = sorted(set(keys), key=lambda k: order.get(k, (len(order), k)))
+        number = {k: i for i, k in enumerate(labels)}
+        return np.array([number[k] for k in keys], dtype=np.int64), labels
+
+    # --- splits ----------------------------------------------------------------------------------
+    def split(
+        self,
+        kind: str = "id",
+        seed: int = 0,
+        *,
+        mode: str = "blocks",
+        fractions: Sequence[float] = (0.8, 0.1, 0.1),
+        blocks_per_trace: int = 20,
+        test_tracks: Sequence[str] | None = None,
+        test_line: str = "race",
+    ) -> dict[str, np.ndarray]:
+        """Index arrays (sorted int64 positions) of the splits; see the module docstring.
+
+        Args:
+            kind: "id" -> train / val / test; "ood" -> train / val / test_id on the lines other than
+                `test_line` and test = all `test_line` samples; "tracks" -> train / val / test_id on the
+                tracks not in `test_tracks` and test = all samples of `test_tracks`.
+            seed: seed of the assignment (the same seed gives the same split).
+            mode: "blocks" (contiguous blocks, gaps between splits) or "interleaved" (the paper's).
+            fractions: shares of train, val and test (or test_id) within every trace.
+            blocks_per_trace: blocks each trace is cut into in "blocks" mode (20: 16 / 2 / 2).
+        """
+        if kind not in SPLIT_KINDS:
+            raise ValueError(f"split kind must be one of {SPLIT_KINDS}, got {kind!r}")
+        if mode not in SPLIT_MODES:
+            raise ValueError(f"split mode must be one of {SPLIT_MODES}, got {mode!r}")
+        fractions = np.asarray(fractions, dtype=np.float64)
+        if fractions.shape != (3,) or np.any(fractions < 0) or not np.isclose(fractions.sum(), 1.0):
+            raise ValueError(f"fractions must be three shares >= 0 adding up to 1, got {fractions.tolist()}")
+        if int(blocks_per_trace) < 1:
+            raise ValueError(f"blocks_per_trace must be >= 1, got {blocks_per_trace!r}")
+        if kind == "id":
+            held_out = np.zeros(len(self), dtype=np.bool_)
+            names = ("train", "val", "test")
+        elif kind == "ood":
+            present = set(self.meta["line"].tolist())
+            if test_line not in present or not present - {test_line}:
+                raise ValueError(
+                    f"an 'ood' split needs samples of the test line {test_line!r} and of other lines; "
+                    f"this dataset has lines {sorted(present)}"
+                )
+            held_out = self.meta["line"] == test_line
+            names = ("train", "val", "test_id")
+        else:
+            if not test_tracks:
+                raise ValueError("a 'tracks' split needs test_tracks (names of the held-out tracks)")
+            test_tracks = [test_tracks] if isinstance(test_tracks, str) else list(test_tracks)
+            present = set(self.meta["track"].tolist())
+            missing = [t for t in test_tracks if t not in present]
+            if missing or not present - set(test_tracks):
+                raise ValueError(
+                    f"test_tracks {test_tracks} must name some, not all, of the dataset's tracks "
+                    f"{sorted(present)}"
+                )
+            held_out = np.isin(self.meta["track"], test_tracks)
+            names = ("train", "val", "test_id")
+        rest = np.flatnonzero(~held_out)
+        gap = self._gap(mode)
+        labels = _assign(self.meta["trace"][rest], self.meta["window"][rest], fractions, mode, seed,
+                         int(blocks_per_trace), gap)
+        out = {name: rest[labels == k] for k, name in enumerate(names)}
+        if kind != "id":
+            out["test"] = np.flatnonzero(held_out)
+        return out
+
+    def _gap(self, mode: str) -> int:
+        """Windows to leave between samples of different splits (see the module docstring)."""
+        c = self.config
+        span = c.history + c.horizon if mode == "blocks" else c.history
+        return max(0, -(-span // c.stride) - 1)
+
+    # --- the card --------------------------------------------------------------------------------
+    def card(self, splits: dict[str, np.ndarray] | None = None, title: str | None = None) -> str:
+        """The dataset card: samples per line x driver x speed and split, in the layout of the paper's table.
+
+        `splits` defaults to `split("id", seed=0)` (blocks mode).
+        """
+        if splits is None:
+            splits = self.split("id", seed=0)
+        return render_card(self, splits, title)
+
+
+# --- assigning windows to splits ---------------------------------------------------------------------
+
+
+def _shares(fractions: np.ndarray, total: int) -> np.ndarray:
+    """Integer counts adding up to `total` in the given proportions (largest remainder), each > 0 share
+    getting at least one when `total` allows."""
+    raw = fractions * total
+    counts = np.floor(raw).astype(np.int64)
+    for i in np.argsort(-(raw - counts), kind="stable")[: total - counts.sum()]:
+        counts[i] += 1
+    for i in np.flatnonzero((fractions > 0) & (counts == 0)):
+        donor = int(np.argmax(counts))
+        if counts[donor] > 1:
+            counts[donor] -= 1
+            counts[i] += 1
+    return counts
+
+
+def _assign(traces, windows, fractions, mode, seed, blocks_per_trace, gap) -> np.ndarray:
+    """Split label (0, 1, 2, or -1 for a dropped gap window) of each sample, trace by trace."""
+    labels = np.full(len(traces), -1, dtype=np.int64)
+    order = np.lexsort((windows, traces))
+    bounds = np.flatnonzero(np.diff(traces[order])) + 1
+    for group in np.split(order, bounds):
+        if len(group) == 0:
+            continue
+        rng = np.random.default_rng([int(seed), int(traces[group[0]])])
+        m = len(group)
+        if mode == "interleaved":
+            lab = rng.permutation(np.repeat(np.arange(3), _shares(fractions, m)))
+        else:
+            n_blocks = min(blocks_per_trace, m)
+            edges = np.round(np.linspace(0, m, n_blocks + 1)).astype(np.int64)
+            counts = _shares(fractions, n_blocks)
+            held = int(counts[1] + counts[2])
+            if counts[0] >= held - 1:  # room to put a train block between any two val / test blocks
+                slots = np.sort(rng.choice(n_blocks - held + 1, size=held, replace=False)) + np.arange(held)
+                block_labels = np.zeros(n_blocks, dtype=np.int64)
+                block_labels[slots] = rng.permutation(np.repeat([1, 2], counts[1:]))
+            else:
+                block_labels = rng.permutation(np.repeat(np.arange(3), counts))
+            lab = np.repeat(block_labels, np.diff(edges))
+        labels[group] = _enforce_gap(windows[group], lab, gap)
+    return labels
+
+
+def _enforce_gap(windows: np.ndarray, lab: np.ndarray, gap: int) -> np.ndarray:
+    """Drop windows (label -1) so that windows of different splits are more than `gap` windows apart.
+
+    Windows of split 0 (train) yield: val / test windows are kept unless they come within `gap` of an
+    earlier kept window of the other non-train split; then train windows within `gap` of any kept non-train
+    window are dropped. `windows` is sorted.
+    """
+    if gap <= 0 or len(lab) == 0:
+        return lab
+    lab = lab.copy()
+    other = np.flatnonzero(lab > 0)
+    last = {1: -(10**18), 2: -(10**18)}
+    for i in other:
+        mine = lab[i]
+        theirs = 3 - mine
+        if windows[i] - last[theirs] <= gap:
+            lab[i] = -1
+        else:
+            last[mine] = windows[i]
+    kept = windows[lab > 0]
+    train = np.flatnonzero(lab == 0)
+    if len(kept) and len(train):
+        w = windows[train]
+        lo = np.searchsorted(kept, w - gap, side="left")
+        hi = np.searchsorted(kept, w + gap, side="right")
+        lab[train[hi > lo]] = -1
+    return lab
+
+
+# --- building the arrays ------------------------------------------------------------------------------
+
+
+def window_starts(
+    lengths: np.ndarray, history: int, horizon: int, stride: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """(trace, start) of every window: starts 0, stride, 2 stride, ... while start + history + horizon <= T.
+
+    `lengths` are the traces' numbers of recorded states T.
+    """
+    lengths = np.asarray(lengths, dtype=np.int64)
+    counts = np.maximum((lengths - history - horizon) // stride + 1, 0)
+    trace = np.repeat(np.arange(len(lengths), dtype=np.int64), counts)
+    first = np.concatenate([[0], np.cumsum(counts)[:-1]])
+    start = (np.arange(counts.sum(), dtype=np.int64) - np.repeat(first, counts)) * stride
+    return trace, start
+
+
+def _arrays_from_traces(traces: Traces, config: DatasetConfig) -> dict[str, np.ndarray]:
+    """The arrays stored in the cache (names `_ARRAYS`) for recorded traces."""
+    sample_trace, sample_start = window_starts(traces.lengths, config.history, config.horizon, config.stride)
+    last = traces.offsets[sample_trace] + sample_start + config.history - 1
+    s_last = traces.data[last, S]
+    context = np.empty((len(last), len(config.curvature_distances) + 1))
+    if len(config.curvature_distances):
+        context[:, :-1] = traces.track.curvature_ahead(s_last, np.asarray(config.curvature_distances))
+    context[:, -1] = s_last
+    return {
+        "traces": traces.data,
+        "trace_offsets": traces.offsets,
+        "trace_line": np.array([sc.line for sc in traces.scenarios], dtype=np.str_),
+        "trace_driver": np.array([sc.driver for sc in traces.scenarios], dtype=np.str_),
+        "trace_speed": np.array([sc.speed for sc in traces.scenarios], dtype=np.float64),
+        "lap_times": traces.lap_times,
+        "sample_trace": sample_trace,
+        "sample_start": sample_start,
+        "context": context,
+    }
+
+
+def _dataset_from_arrays(
+    arrays: dict, config: DatasetConfig, track_name: str, dtype, **extra
+) -> RacingDataset:
+    """Materialise history / future / context / meta from the stored arrays."""
+    data = arrays["traces"]
+    offsets = arrays["trace_offsets"].astype(np.int64)
+    sample_trace = arrays["sample_trace"].astype(np.int64)
+    start = arrays["sample_start"].astype(np.int64)
+    l, n = config.history, config.horizon
+    rows0 = offsets[sample_trace] + start
+    hist_rows = rows0[:, None] + np.arange(l)
+    fut_rows = rows0[:, None] + np.arange(l, l + n)
+    hist_src = np.ascontiguousarray(data[:, : D + 1], dtype=dtype)
+    fut_src = np.ascontiguousarray(data[:, : len(FUTURE_FEATURES)], dtype=dtype)
+    history = np.take(hist_src, hist_rows, axis=0)
+    future = np.take(fut_src, fut_rows, axis=0)
+    n_traces = len(offsets) - 1
+    trace_meta = {
+        "track": np.array([track_name] * n_traces, dtype=np.str_),
+        "line": arrays["trace_line"],
+        "driver": arrays["trace_driver"],
+        "speed": arrays["trace_speed"].astype(np.float64),
+        "length": np.diff(offsets),
+    }
+    meta = {
+        "track": trace_meta["track"][sample_trace],
+        "line": trace_meta["line"][sample_trace],
+        "driver": trace_meta["driver"][sample_trace],
+        "speed": trace_meta["speed"][sample_trace],
+        "trace": sample_trace,
+        "start": start,
+        "window": start // config.stride,
+        "sample_id": np.arange(len(start), dtype=np.int64),
+    }
+    return RacingDataset(
+        history=history,
+        future=future,
+        context=np.ascontiguousarray(arrays["context"], dtype=dtype),
+        meta=meta,
+        traces=data,
+        trace_offsets=offsets,
+        trace_meta=trace_meta,
+        config=config,
+        lap_times=arrays["lap_times"],
+        **extra,
+    )
+
+
+# --- cache ---------------------------------------------------------------------------------------
+
+
+def default_cache_dir() -> Path:
+    """`$F1RACE_CACHE_DIR/datasets` if the variable is set, else `~/.cache/f1race/datasets`."""
+    root = os.environ.get(CACHE_ENV)
+    base = Path(root).expanduser() if root else Path.home() / ".cache" / "f1race"
+    return base / "datasets"
+
+
+def content_hash(arrays: dict[str, np.ndarray]) -> str:
+    """sha256 over the names, dtypes, shapes and bytes of the arrays, in name order."""
+    digest = hashlib.sha256()
+    for name in sorted(arrays):
+        arr = np.ascontiguousarray(arrays[name])
+        digest.update(f"{name}|{arr.dtype.str}|{arr.shape}|".encode())
+        digest.update(memoryview(arr).cast("B"))
+    return digest.hexdigest()
+
+
+def cache_files(key: str, track_name: str, cache_dir: str | os.PathLike | None = None) -> tuple[Path, Path]:
+    """(archive, sidecar) paths of a cache entry."""
+    folder = Path(cache_dir) if cache_dir is not None else default_cache_dir()
+    stem = "".join(ch if ch.isalnum() or ch in "-_." else "_" for ch in track_name) + f"-{key}"
+    return folder / f"{stem}.npz", folder / f"{stem}.json"
+
+
+def _write_atomic(path: Path, write) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            write(fh)
+        os.replace(tmp, path)
+    except BaseException:
+        with contextlib.suppress(OSError):
+            os.unlink(tmp)
+        raise
+
+
+def _versions() -> dict:
+    import numba
+
+    try:
+        from importlib.metadata import version
+
+        f1race = version("f1race")
+    except Exception:  # noqa: BLE001 - not installed as a distribution
+        f1race = "unknown"
+    return {"python": platform.python_version(), "numpy": np.__version__, "numba": numba.__version__,
+            "f1race": f1race}
+
+
+def write_cache(arrays: dict, generation: dict, key: str, npz: Path, sidecar: Path, seconds: float) -> None:
+    """Write the archive and then its sidecar, each atomically."""
+    _write_atomic(npz, lambda fh: np.savez(fh, **arrays))
+    lengths = np.diff(arrays["trace_offsets"])
+    info = {
+        "format_version": FORMAT_VERSION,
+        "key": key,
+        "config": generation,
+        "content_sha256": content_hash(arrays),
+        "counts": {
+            "samples": int(len(arrays["sample_start"])),
+            "traces": int(len(lengths)),
+            "steps": int(lengths.sum()),
+            "trace_steps": lengths.tolist(),
+        },
+        "versions": _versions(),
+        "created": time.strftime("%Y-%m-%dT%H:%M:%S"),
+        "generation_seconds": round(seconds, 3),
+    }
+    _write_atomic(sidecar, lambda fh: fh.write(json.dumps(info, indent=2).encode()))
+
+
+def read_cache(npz: Path, sidecar: Path, generation: dict, key: str) -> tuple[dict | None, str | None]:
+    """(arrays, None) for a valid entry, else (None, reason); the reason is None when there is no entry."""
+    if not npz.exists() and not sidecar.exists():
+        return None, None
+    try:
+        info = json.loads(sidecar.read_text())
+    except (OSError, ValueError) as err:
+        return None, f"sidecar {sidecar} unreadable ({err.__class__.__name__}: {err})"
+    if info.get("key") != key or info.get("config") != generation:
+        return None, f"sidecar {sidecar} does not match the requested config (key {info.get('key')} != {key})"
+    try:
+        with np.load(npz, allow_pickle=False) as z:
+            arrays = {name: z[name] for name in z.files}
+    except Exception as err:  # noqa: BLE001 - any failure to read means a corrupt archive
+        return None, f"archive {npz} unreadable ({err.__class__.__name__}: {err})"
+    if sorted(arrays) != sorted(_ARRAYS):
+        return None, f"archive {npz} holds arrays {sorted(arrays)}, expected {sorted(_ARRAYS)}"
+    if content_hash(arrays) != info.get("content_sha256"):
+        return None, f"archive {npz} content hash does not match its sidecar (altered or truncated)"
+    return arrays, None
+
+
+# --- loading -------------------------------------------------------------------------------------
+
+
+def load_dataset(
+    config: DatasetConfig | None = None,
+    *,
+    cache_dir: str | os.PathLike | None = None,
+    use_cache: bool = True,
+    rebuild: bool = False,
+    progress: bool = False,
+    dtype=np.float32,
+    timings: dict | None = None,
+    **overrides,
+) -> RacingDataset:
+    """Load the dataset of `config` from the cache, or simulate it (and cache it).
+
+    Args:
+        config: the `DatasetConfig` (default: the paper-size grid); keyword `overrides` replace its fields,
+            e.g. `load_dataset(track="chicane", laps=1.0)`.
+        cache_dir: where the cache lives (default `default_cache_dir()`).
+        use_cache: False to neither read nor write the cache.
+        rebuild: regenerate and overwrite even if a valid entry exists.
+        progress: show progress (tqdm) while simulating.
+        dtype: float dtype of history, future and context (traces stay float64).
+        timings: if given, filled with wall-clock seconds per stage.
+    """
+    global _generations
+    config = (config or DatasetConfig()).replace(**overrides) if overrides else (config or DatasetConfig())
+    dtype = np.dtype(dtype)
+    if dtype.kind != "f":
+        raise ValueError(f"dtype must be a float dtype, got {dtype}")
+    t0 = time.perf_counter()
+    track = resolve_track(config.track)
+    generation = config.generation_dict(track)
+    key = config_key(generation)
+    npz, sidecar = cache_files(key, track.name, cache_dir)
+    if use_cache and not rebuild:
+        arrays, problem = read_cache(npz, sidecar, generation, key)
+        if arrays is not None:
+            if timings is not None:
+                timings["read"] = time.perf_counter() - t0
+            return _dataset_from_arrays(arrays, config, track.name, dtype, source="cache", key=key,
+                                        cache_path=npz)
+        if problem is not None:
+            message = f"dataset cache entry unusable, rebuilding: {problem}"
+            warnings.warn(message, DatasetCacheWarning, stacklevel=2)
+            print(message, file=sys.stderr)
+    if progress:
+        n_traces = len(config.lines) * len(config.drivers) * len(config.speeds)
+        print(f"generating dataset {key} on {track!r}: {n_traces} traces of {config.laps:g} laps",
+              file=sys.stderr, flush=True)
+    stage: dict = {}
+    traces = simulate_grid(
+        track,
+        scenario_grid(config.lines, config.drivers, config.speeds),
+        laps=config.laps,
+        dt=config.dt,
+        integrator=config.integrator,
+        offset=config.offset,
+        progress=progress,
+        timings=stage,
+    )
+    _generations += 1
+    t1 = time.perf_counter()
+    arrays = _arrays_from_traces(traces, config)
+    stage["windows"] = time.perf_counter() - t1
+    if use_cache:
+        t2 = time.perf_counter()
+        write_cache(arrays, generation, key, npz, sidecar, time.perf_counter() - t0)
+        stage["write"] = time.perf_counter() - t2
+    t3 = time.perf_counter()
+    ds = _dataset_from_arrays(arrays, config, track.name, dtype, source="generated", key=key,
+                              cache_path=npz if use_cache else None)
+    stage["materialise"] = time.perf_counter() - t3
+    if timings is not None:
+        timings.update(stage)
+        timings["total"] = time.perf_counter() - t0
+    return ds
+
+
+def concat_datasets(datasets: Sequence[RacingDataset]) -> RacingDataset:
+    """One dataset from several (e.g. one per track): traces renumbered, sample ids re-based.
+
+    All parts must share the windowing (history, horizon, stride) and the number of curvature distances,
+    and no two parts may come from different tracks with the same name.
+    """
+    datasets = list(datasets)
+    if not datasets:
+        raise ValueError("concat_datasets needs at least one dataset")
+    first = datasets[0].config
+    for ds in datasets[1:]:
+        c = ds.config
+        if (c.history, c.horizon, c.stride, c.curvature_distances) != (
+            first.history, first.horizon, first.stride, first.curvature_distances
+        ):
+            raise ValueError(
+                "datasets to concatenate must share history, horizon, stride and curvature_distances"
+            )
+        if ds.history.dtype != datasets[0].history.dtype:
+            raise ValueError("datasets to concatenate must share a dtype")
+    names = [name for ds in datasets for name in ds.tracks]
+    if len(set(names)) != len(names):
+        raise ValueError(f"datasets to concatenate must come from distinct tracks (by name), got {names}")
+    row_shift = np.cumsum([0] + [len(ds.traces) for ds in datasets[:-1]])
+    trace_shift = np.cumsum([0] + [ds.n_traces for ds in datasets[:-1]])
+    base_shift = np.cumsum([0] + [ds._base_size for ds in datasets[:-1]])
+    offsets = np.concatenate(
+        [ds.trace_offsets[:-1] + r for ds, r in zip(datasets, row_shift, strict=True)]
+        + [[row_shift[-1] + len(datasets[-1].traces)]]
+    ).astype(np.int64)
+    meta = {}
+    for k in datasets[0].meta:
+        parts = [ds.meta[k] for ds in datasets]
+        if k == "trace":
+            parts = [p + s for p, s in zip(parts, trace_shift, strict=True)]
+        elif k == "sample_id":
+            parts = [p + s for p, s in zip(parts, base_shift, strict=True)]
+        meta[k] = np.concatenate(parts)
+    trace_meta = {k: np.concatenate([ds.trace_meta[k] for ds in datasets]) for k in datasets[0].trace_meta}
+    noisy = any(ds.noise_seed is not None for ds in datasets)
+    if noisy:
+        raise ValueError("concatenate clean datasets, then take a noisy() view of the result")
+    return RacingDataset(
+        history=np.concatenate([ds.history for ds in datasets]),
+        future=np.concatenate([ds.future for ds in datasets]),
+        context=np.concatenate([ds.context for ds in datasets]),
+        meta=meta,
+        traces=np.concatenate([ds.traces for ds in datasets]),
+        trace_offsets=offsets,
+        trace_meta=trace_meta,
+        config=first,
+        source="+".join(dict.fromkeys(ds.source for ds in datasets)),
+        key="+".join(ds.key for ds in datasets),
+        _base_size=int(sum(ds._base_size for ds in datasets)),
+    )
+
+
+def load_tracks(
+    tracks: Sequence[str | Track], config: DatasetConfig | None = None, **kwargs
+) -> RacingDataset:
+    """The same grid on several tracks (one cached simulation each), concatenated.
+
+    `kwargs` go to `load_dataset` (cache_dir, progress, dtype, config overrides). Split it with
+    `ds.split("tracks", test_tracks=[...])`, e.g. training on built-ins and testing on generated tracks:
+    `load_tracks(["hairpin", "chicane", "generated-1"]).split("tracks", test_tracks=["generated-1"])`.
+    """
+    config = config or DatasetConfig()
+    return concat_datasets([load_dataset(config.replace(track=t), **kwargs) for t in tracks])
+
+
+# --- the card ------------------------------------------------------------------------------------
+
+
+def _table_order(trace_meta: dict) -> dict[tuple, tuple]:
+    """Sort keys putting strata in the order of the paper's table (tracks as they appear)."""
+    tracks = list(dict.fromkeys(trace_meta["track"].tolist()))
+    order = {}
+    for t, line, driver, speed in zip(*(trace_meta[k].tolist() for k in ("track", "line", "driver", "speed")),
+                                      strict=True):
+        li = RACELINE_KINDS.index(line) if line in RACELINE_KINDS else len(RACELINE_KINDS)
+        di = DRIVER_KINDS.index(driver) if driver in DRIVER_KINDS else len(DRIVER_KINDS)
+        order[(t, line, driver, speed)] = (tracks.index(t), li, line, di, driver, speed)
+    return order
+
+
+def render_card(ds: RacingDataset, splits: dict[str, np.ndarray], title: str | None = None) -> str:
+    """Markdown card: one row per (track,) line, driver, speed with the sample count of every split."""
+    stratum, labels = ds.strata()
+    names = list(splits)
+    counts = np.zeros((len(labels), len(names)), dtype=np.int64)
+    for j, name in enumerate(names):
+        counts[:, j] = np.bincount(stratum[splits[name]], minlength=len(labels))
+    used = np.zeros(len(ds), dtype=np.bool_)
+    for idx in splits.values():
+        used[idx] = True
+    multi = len(ds.tracks) > 1
+    heads = ["Track"] if multi else []
+    heads += ["Race Line", "Controller", "Speed"] + [_split_title(n) for n in names]
+    rows = []
+    previous = (None, None, None)
+    for (track, line, driver, speed), row in zip(labels, counts, strict=True):
+        cells = [track] if multi else []
+        cells += [
+            _NAMES.get(line, line) if (track, line) != previous[:2] else "",
+            _NAMES.get(driver, driver) if (track, line, driver) != previous else "",
+            f"{speed:.2f}",
+        ]
+        if multi and track == previous[0]:
+            cells[0] = ""
+        previous = (track, line, driver)
+        rows.append(cells + [str(v) for v in row])
+    total = ["Total"] + [""] * (len(heads) - 1 - len(names)) + [str(v) for v in counts.sum(axis=0)]
+    c = ds.config
+    track_lengths = ", ".join(ds.tracks)
+    lines_out = [
+        title or f"Dataset card: {track_lengths}",
+        "",
+        f"- {len(ds)} samples from {ds.n_traces} traces of {c.laps:g} laps "
+        f"({int(ds.trace_meta['length'].sum())} recorded steps at {1 / c.dt:g} Hz); key {ds.key}",
+        f"- windows: {c.history} input steps, {c.horizon} target steps, stride {c.stride}; context: "
+        f"curvature at {', '.join(f'{d:g}' for d in c.curvature_distances)} m ahead + s; "
+        f"noise sigma {c.noise_sigma:g} at read time",
+        f"- split: {', '.join(f'{n} {len(splits[n])}' for n in names)}; {int((~used).sum())} samples unused "
+        "(gaps between splits)",
+        "",
+        _markdown_table(heads, rows + [total], numeric=len(names)),
+    ]
+    return "\n".join(lines_out)
+
+
+def _split_title(name: str) -> str:
+    return {"train": "Training", "val": "Validation", "test": "Test", "test_id": "Test (ID)"}.get(name, name)
+
+
+def _markdown_table(heads: list[str], rows: list[list[str]], numeric: int) -> str:
+    """A markdown table whose last `numeric` columns are right-aligned."""
+    widths = [max(len(h), *(len(r[i]) for r in rows)) for i, h in enumerate(heads)]
+    right = [i >= len(heads) - numeric for i in range(len(heads))]
+
+    def fmt(cells):
+        out = [c.rjust(w) if r else c.ljust(w) for c, w, r in zip(cells, widths, right, strict=True)]
+        return "| " + " | ".join(out) + " |"
+
+    rule = "|".join("-" * (w + 1) + ":" if r else "-" * (w + 2) for w, r in zip(widths, right, strict=True))
+    return "\n".join([fmt(heads), f"|{rule}|"] + [fmt(r) for r in rows])
+
+
+# --- CLI -----------------------------------------------------------------------------------------
+
+
+def main(argv: list[str] | None = None) -> RacingDataset:
+    parser = argparse.ArgumentParser(prog="python -m benchmarks.dataset", description=__doc__.splitlines()[0])
+    parser.add_argument("--track", default=DEFAULT_TRACK,
+                        help=f"built-in name, centerline CSV or generated-SEED (default {DEFAULT_TRACK})")
+    parser.add_argument("--out", metavar="DIR", help=f"cache directory (default ${CACHE_ENV}/datasets or "
+                                                     "~/.cache/f1race/datasets)")
+    parser.add_argument("--laps", type=float, default=DEFAULT_LAPS,
+                        help=f"laps per trace (default {DEFAULT_LAPS:g})")
+    parser.add_argument("--split", choices=("id", "ood"), default="id",
+                        help="split shown on the card (default id)")
+    parser.add_argument("--mode", choices=SPLIT_MODES, default="blocks", help="split mode (default blocks)")
+    parser.add_argument("--seed", type=int, default=0, help="split seed (default 0)")
+    parser.add_argument("--rebuild", action="store_true", help="regenerate even if cached")
+    args = parser.parse_args(argv)
+    if not args.laps > 0:
+        parser.error(f"--laps must be > 0, got {args.laps}")
+    timings: dict = {}
+    config = DatasetConfig(track=args.track, laps=args.laps)
+    ds = load_dataset(config, cache_dir=args.out, rebuild=args.rebuild, progress=True, timings=timings)
+    where = f"{ds.cache_path}" if ds.cache_path else "memory"
+    spent = ", ".join(f"{k} {v:.2f} s" for k, v in timings.items())
+    print(f"{ds.source} {where} ({spent})")
+    print()
+    print(ds.card(ds.split(args.split, seed=args.seed, mode=args.mode)))
+    return ds
+
+
+if __name__ == "__main__":
+    main()

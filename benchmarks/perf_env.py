@@ -1,0 +1,109 @@
+"""Throughput of the PettingZoo ParallelEnv and the time from a fresh process to its first observation.
+
+`run(repeats)` measures `env.step(actions)` per second at 1, 2 and 8 cars, with the default state
+observation and with `observation="state+lidar"` (1080 beams), as the median of `repeats` replays of one
+recorded race: scripted drivers (pure pursuit on the left / right lines matching the grid columns, speed
+factor 0.85) drive the cars once, their commands are stored as the normalised action dicts the env
+takes, and each timed replay resets with the same seed and feeds the stored dicts (so no action is built
+inside the timed loop and every replay drives the same race). It also spawns
+`python -c "import f1race_env; env = f1race_env.parallel_env(); env.reset(seed=0)"` a few times (after
+one untimed run that fills numba's caches) and reports the median wall time of the whole process.
+
+Goals against the F1TENTH gym measured on the development machine (4,046 / 588 / 28 env steps/s with
+LiDAR at 1 / 2 / 8 cars): 2x, 10x and 20x with LiDAR, 20,000 steps/s at 2 cars without, first
+observation within 3 s.
+"""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+import time
+
+import numpy as np
+
+from f1race_env.controllers import DriverBatch, DriverSpec
+from f1race_env.parallel import RaceParallelEnv
+from f1race_env.racelines import make_raceline
+
+CAR_COUNTS = (1, 2, 8)
+TRACK = "sweeper"
+STEPS = {False: 2000, True: 1000}
+F1TENTH_LIDAR_STEPS_PER_S = {1: 4046.0, 2: 588.0, 8: 28.0}
+GOAL_FACTOR = {1: 2.0, 2: 10.0, 8: 20.0}
+GOAL_NO_LIDAR_2_CARS = 20_000.0
+GOAL_FIRST_OBS_S = 3.0
+FIRST_OBS_CODE = "import f1race_env; env = f1race_env.parallel_env(); env.reset(seed=0)"
+
+
+def recorded_actions(env: RaceParallelEnv, steps: int, seed: int = 0) -> list[dict]:
+    """Drive every car with a scripted driver once and return the normalised action dicts it sent."""
+    track, vehicle, core = env.track, env.core.vehicle, env.core
+    lines = {kind: make_raceline(track, kind, vehicle=vehicle) for kind in ("left", "right")}
+    specs = [DriverSpec(lines["left" if k % 2 == 0 else "right"], "pure_pursuit", 0.85)
+             for k in range(core.n_cars)]
+    drivers = DriverBatch(specs, vehicle=vehicle)
+    env.reset(seed=seed)
+    drivers.reset(env.sim.state)
+    scale, offset = core._scale, core._offset
+    recorded = []
+    for _ in range(steps):
+        normalised = ((drivers.act(env.sim.state) - offset) / scale).astype(np.float32)
+        actions = {agent: normalised[k] for k, agent in enumerate(env.possible_agents)}
+        recorded.append(actions)
+        env.step(actions)
+        if not env.agents:
+            break
+    return recorded
+
+
+def steps_per_second(n_cars: int, lidar: bool, repeats: int) -> float:
+    """Median env steps/s of `repeats` replays of a recorded race."""
+    env = RaceParallelEnv(TRACK, n_cars, observation="state+lidar" if lidar else "state", max_steps=None)
+    actions = recorded_actions(env, STEPS[lidar])
+    rates = []
+    for _ in range(repeats):
+        env.reset(seed=0)
+        step = env.step
+        t0 = time.perf_counter()
+        for a in actions:
+            step(a)
+        rates.append(len(actions) / (time.perf_counter() - t0))
+    return float(np.median(rates))
+
+
+def first_observation_seconds(repeats: int) -> float:
+    """Median wall time of a fresh Python process that imports f1race_env and resets a ParallelEnv."""
+    subprocess.run([sys.executable, "-c", FIRST_OBS_CODE], check=True)  # fills numba's caches
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        subprocess.run([sys.executable, "-c", FIRST_OBS_CODE], check=True)
+        times.append(time.perf_counter() - t0)
+    return float(np.median(times))
+
+
+def run(repeats: int = 5) -> dict:
+    figures: dict = {"track": TRACK}
+    with_lidar, without = {}, {}
+    for n in CAR_COUNTS:
+        without[str(n)] = steps_per_second(n, False, repeats)
+        with_lidar[str(n)] = steps_per_second(n, True, repeats)
+    figures["steps_per_s_state"] = without
+    figures["steps_per_s_lidar_1080"] = with_lidar
+    figures["speedup_vs_f1tenth_lidar"] = {
+        str(n): with_lidar[str(n)] / F1TENTH_LIDAR_STEPS_PER_S[n] for n in CAR_COUNTS
+    }
+    figures["speedup_goal"] = {str(n): GOAL_FACTOR[n] for n in CAR_COUNTS}
+    figures["first_observation_s"] = first_observation_seconds(max(3, min(repeats, 5)))
+    goals = [with_lidar[str(n)] >= GOAL_FACTOR[n] * F1TENTH_LIDAR_STEPS_PER_S[n] for n in CAR_COUNTS]
+    goals.append(without["2"] >= GOAL_NO_LIDAR_2_CARS)
+    goals.append(figures["first_observation_s"] <= GOAL_FIRST_OBS_S)
+    figures["goals_met"] = all(goals)
+    return figures
+
+
+if __name__ == "__main__":
+    import json
+
+    print(json.dumps(run(), indent=2))

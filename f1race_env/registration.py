@@ -1,0 +1,68 @@
+"""Factories and registrations of the f1race environments.
+
+- `parallel_env(**kwargs)`: the PettingZoo `RaceParallelEnv`; `env(**kwargs)`: its AEC form through
+  `pettingzoo.utils.conversions.parallel_to_aec` (which adds PettingZoo's order-enforcing wrapper).
+- `register_envs()`: registers ``F1Race-v0`` with Gymnasium (entry point `f1race_env.single:F1RaceEnv`,
+  ``max_episode_steps=6000``) and ``f1race/F1Race-v0`` in PettingZoo's parallel and AEC registries
+  (``pettingzoo.make("parallel", "f1race/F1Race-v0")``; PettingZoo's ``max_cycles`` becomes our
+  ``max_steps``). Calling it again does nothing. Importing this module calls it.
+"""
+
+from __future__ import annotations
+
+GYM_ID = "F1Race-v0"
+PETTINGZOO_ID = "f1race/F1Race-v0"
+MAX_EPISODE_STEPS = 6000
+
+
+def parallel_env(**kwargs):
+    """A `RaceParallelEnv` (PettingZoo ParallelEnv); keyword arguments as its constructor's."""
+    from f1race_env.parallel import RaceParallelEnv
+
+    return RaceParallelEnv(**kwargs)
+
+
+def env(**kwargs):
+    """The ParallelEnv as a PettingZoo AEC env (`parallel_to_aec`); keyword arguments as `parallel_env`."""
+    from pettingzoo.utils.conversions import parallel_to_aec
+
+    return parallel_to_aec(parallel_env(**kwargs))
+
+
+def _with_max_cycles(factory, kwargs: dict):
+    max_cycles = kwargs.pop("max_cycles", None)
+    if max_cycles is not None:
+        kwargs["max_steps"] = max_cycles
+    return factory(**kwargs)
+
+
+def pettingzoo_parallel_entry(**kwargs):
+    """PettingZoo registry entry point: `parallel_env` with ``max_cycles`` accepted as ``max_steps``."""
+    return _with_max_cycles(parallel_env, kwargs)
+
+
+def pettingzoo_aec_entry(**kwargs):
+    """PettingZoo registry entry point: `env` with ``max_cycles`` accepted as ``max_steps``."""
+    return _with_max_cycles(env, kwargs)
+
+
+def register_envs() -> None:
+    """Register F1Race-v0 with Gymnasium and f1race/F1Race-v0 with PettingZoo (idempotent)."""
+    import gymnasium
+
+    if GYM_ID not in gymnasium.registry:
+        gymnasium.register(GYM_ID, entry_point="f1race_env.single:F1RaceEnv",
+                           max_episode_steps=MAX_EPISODE_STEPS)
+    try:
+        import pettingzoo
+    except ImportError:  # pragma: no cover - pettingzoo is a dependency; the registry is a bonus
+        return
+    if not hasattr(pettingzoo, "register"):  # PettingZoo releases before the registry (< 1.27)
+        return
+    if PETTINGZOO_ID not in pettingzoo.parallel_registry:
+        pettingzoo.register("parallel", PETTINGZOO_ID, entry_point=f"{__name__}:pettingzoo_parallel_entry")
+    if PETTINGZOO_ID not in pettingzoo.aec_registry:
+        pettingzoo.register("aec", PETTINGZOO_ID, entry_point=f"{__name__}:pettingzoo_aec_entry")
+
+
+register_envs()

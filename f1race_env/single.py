@@ -1,0 +1,319 @@
+"""Gymnasium F1Race-v0: one learning car among scripted opponents."""
+
+from __future__ import annotations
+
+import weakref
+from collections.abc import Sequence
+
+import gymnasium as gym
+import numpy as np
+
+from f1race_env.controllers import DRIVER_KINDS, DriverBatch, DriverSpec
+from f1race_env.core import DEFAULT_MAX_SPEED, Display, RaceCore
+from f1race_env.observations import DEFAULT_CURVATURE_DISTANCES
+from f1race_env.rewards import RewardConfig
+from f1race_env.sim import states_on_path
+from f1race_env.starts import GridLayout
+from f1race_env.vehicle import VehicleParams, highlevel_to_raw
+
+DEFAULT_TRACK = "sweeper"
+#: Race lines the opponents pick from by default. The minimum-curvature "race" line is left out because
+#: building it takes several seconds per track at the moment; pass it in `opponent_lines` to use it.
+DEFAULT_OPPONENT_LINES = ("center", "left", "right")
+DEFAULT_SPEED_FACTORS = (0.75, 0.85, 1.0)
+
+# Race lines built so far, per track (weakly: a track that goes away takes its lines with it).
+_LINES: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+_EGO = np.zeros(1, dtype=np.int64)
+
+#: Opponent following ("adaptive cruise"): a car counts as ahead when it lies within this many metres
+#: straight ahead and within FOLLOW_BAND metres to either side (car frame).
+FOLLOW_RANGE = 12.0
+FOLLOW_BAND = 0.45
+#: Bumper-to-bumper gap (m) the follower settles at, and the gain (1/s) of the gap term.
+FOLLOW_GAP = 0.6
+FOLLOW_GAIN = 2.0
+
+
+def follow_speed_limits(states: np.ndarray, active: np.ndarray, rows: np.ndarray,
+                        car_length: float) -> np.ndarray:
+    """Speed caps (len(rows),) for the cars `rows` so that they do not run into a car ahead.
+
+    For each follower the cap is min over cars ahead of v_lead + FOLLOW_GAIN * (gap - FOLLOW_GAP), where
+    v_lead is the leader's speed along the follower's heading and gap the bumper-to-bumper distance;
+    inf when nothing is ahead; never below 0.
+    """
+    x, y, v, psi = states[:, 0], states[:, 1], states[:, 3], states[:, 4]
+    fx, fy, fpsi = x[rows, None], y[rows, None], psi[rows, None]
+    c, s = np.cos(fpsi), np.sin(fpsi)
+    dx, dy = x[None, :] - fx, y[None, :] - fy
+    along = c * dx + s * dy
+    lateral = -s * dx + c * dy
+    ahead = (along > 0.0) & (along < FOLLOW_RANGE) & (np.abs(lateral) < FOLLOW_BAND) & active[None, :]
+    ahead[np.arange(len(rows)), rows] = False
+    lead_speed = v[None, :] * np.cos(psi[None, :] - fpsi)
+    cap = np.where(ahead, lead_speed + FOLLOW_GAIN * (along - car_length - FOLLOW_GAP), np.inf)
+    return np.maximum(cap.min(axis=1), 0.0)
+
+
+def race_line(track, kind: str, vehicle: VehicleParams):
+    """The standard race line `kind` of `track` for `vehicle`, built once and cached."""
+    from f1race_env.racelines import make_raceline
+
+    per_track = _LINES.setdefault(track, {})
+    key = (kind, vehicle)
+    if key not in per_track:
+        per_track[key] = make_raceline(track, kind, vehicle=vehicle)
+    return per_track[key]
+
+
+class F1RaceEnv(gym.Env):
+    """One learning ("ego") F1TENTH car racing scripted opponents (Gymnasium API, id ``F1Race-v0``).
+
+    The ego car is car 0 of a `RaceSim`; the opponents (cars 1..M) follow race lines with pure pursuit or
+    Stanley controllers at speed factors of the line's speed profile. Each opponent's driver, line and
+    speed factor are drawn from ``self.np_random`` at every reset. With ``opponent_follow`` (default) an
+    opponent caps its speed behind a car straight ahead (`follow_speed_limits`: a simple adaptive cruise
+    control), so that scripted cars do not rear-end each other or the ego car; they never overtake.
+    Observation, reward and episode-end code is the ParallelEnv's (`f1race_env.core.RaceCore`).
+
+    ## Action Space
+
+    ``Box(-1, 1, (2,), float32)``: [steering angle, speed] mapped linearly onto [-0.4189, 0.4189] rad and
+    [0, max_speed] m/s (8 by default); ``action_type="raw"``: [steering rate, acceleration] on
+    [-3.2, 3.2] rad/s and [-9.51, 9.51] m/s^2. Out-of-range actions are clipped; NaN raises ValueError.
+
+    ## Observation Space
+
+    As the ParallelEnv's (see `f1race_env.observations`): by default a flat float32 ``Box`` of 28 features
+    (own speed, yaw rate, slip, steering, Frenet offset, heading error, room to both edges, curvature at
+    0/1/2/4/8 m ahead, then 3 opponent slots of present, dx, dy, dheading, dspeed, nearest first, padded
+    with [0, 20, 0, 0, 0]), clipped into finite bounds; optional LiDAR (``observation="lidar"``,
+    ``"state+lidar"`` or ``"dict"``).
+
+    ## Rewards
+
+    Metres of centerline progress per step (x ``progress``) minus ``collision`` / ``off_track`` penalties
+    (10 each) on steps with contact, minus ``step``, plus ``finish`` on completing the race.
+
+    ## Starting State
+
+    ``start="shuffled_grid"`` (default): all cars on a staggered grid behind s = 0, the ego car's slot and
+    the opponents' order drawn from the seed, at rest; each opponent is then moved sideways onto its own
+    race line (level with its slot), so that no scripted car swerves across the grid. ``"grid"`` puts the
+    ego car on pole; ``"random"`` spreads the cars along the centerline (opponents then moved onto their
+    lines). ``options={"states": (M + 1, 7)}`` places every car exactly as given.
+
+    ## Episode End
+
+    Terminated when the ego car completes ``laps`` laps (default 1) or, with ``crash_mode`` "stop"
+    (default) or "remove", touches a wall or another car. Truncated by Gymnasium's ``TimeLimit``
+    (``max_episode_steps=6000`` = 60 s for ``gym.make("F1Race-v0")``), or after ``max_steps`` if given.
+    Crashed opponents stay as obstacles ("stop") or leave ("remove"); the episode goes on.
+
+    ## Info
+
+    ``lap``, ``progress`` (m), ``lap_times`` (s), ``collided``, ``off_track``, ``crashed``, ``time`` (s) of
+    the ego car; ``ego_state`` (7,), ``opponent_states`` (M, 7) ``[x, y, delta, v, psi, psi_dot, beta]``,
+    ``opponent_poses`` (M, 4) ``[x, y, theta, v]``, ``opponent_active`` (M,), ``opponent_progress`` (M,):
+    new arrays every step, so a predictor can keep them.
+
+    ## Arguments
+
+    ``track`` ("sweeper"), ``n_opponents`` (3), ``opponent_drivers`` (pure_pursuit, stanley),
+    ``opponent_lines`` (center, left, right), ``opponent_speed_factors`` (0.75, 0.85, 1.0),
+    ``opponent_follow`` (True), and the
+    ParallelEnv's ``start``, ``grid``, ``start_line``, ``action_type``, ``normalize_actions``,
+    ``max_speed``, ``allow_reverse``, ``observation``, ``lidar``, ``observed_opponents``,
+    ``curvature_distances``, ``opponent_range``, ``reward``, ``laps``, ``crash_mode``, ``max_steps``
+    (None), ``vehicle``, ``dt``, ``steer_delay``, ``render_mode``, ``render_size``.
+
+    ## Rendering
+
+    ``render_fps`` 50: human mode draws every second 100 Hz step. ``add_overlay`` / ``set_overlays`` add
+    objects with ``draw(canvas)`` to every frame.
+    """
+
+    metadata = {"render_modes": ["human", "rgb_array"], "render_fps": 50}
+
+    def __init__(
+        self,
+        track=DEFAULT_TRACK,
+        n_opponents: int = 3,
+        *,
+        opponent_drivers: Sequence[str] = DRIVER_KINDS,
+        opponent_lines: Sequence[str] = DEFAULT_OPPONENT_LINES,
+        opponent_speed_factors: Sequence[float] = DEFAULT_SPEED_FACTORS,
+        opponent_follow: bool = True,
+        start: str = "shuffled_grid",
+        grid: GridLayout | None = None,
+        start_line=None,
+        action_type: str = "highlevel",
+        normalize_actions: bool = True,
+        max_speed: float = DEFAULT_MAX_SPEED,
+        allow_reverse: bool = False,
+        observation: str = "state",
+        lidar=None,
+        observed_opponents: int = 3,
+        curvature_distances: Sequence[float] = DEFAULT_CURVATURE_DISTANCES,
+        opponent_range: float = 20.0,
+        reward: RewardConfig | dict | None = None,
+        laps: int = 1,
+        crash_mode: str = "stop",
+        max_steps: int | None = None,
+        vehicle: VehicleParams | None = None,
+        dt: float = 0.01,
+        steer_delay: int = 2,
+        render_mode: str | None = None,
+        render_size: tuple[int, int] = (800, 800),
+    ):
+        from f1race_env.racelines import RACELINE_KINDS
+
+        if isinstance(n_opponents, bool) or int(n_opponents) != n_opponents or n_opponents < 0:
+            raise ValueError(f"n_opponents must be an integer >= 0, got {n_opponents!r}")
+        for label, values, allowed in (("opponent_drivers", opponent_drivers, DRIVER_KINDS),
+                                       ("opponent_lines", opponent_lines, RACELINE_KINDS)):
+            bad = [v for v in values if v not in allowed]
+            if not values or bad:
+                raise ValueError(f"{label} must be a non-empty subset of {allowed}, got {list(values)}")
+        factors = [float(f) for f in opponent_speed_factors]
+        if not factors or not all(0.0 < f <= 2.0 for f in factors):
+            raise ValueError(f"opponent_speed_factors must be non-empty and in (0, 2], got {factors}")
+        if max_steps is not None and (isinstance(max_steps, bool) or int(max_steps) != max_steps
+                                      or max_steps < 1):
+            raise ValueError(f"max_steps must be an integer >= 1 or None, got {max_steps!r}")
+        self.core = RaceCore(
+            track, int(n_opponents) + 1, vehicle=vehicle, action_type=action_type,
+            normalize_actions=normalize_actions, max_speed=max_speed, allow_reverse=allow_reverse,
+            observation=observation, lidar=lidar, curvature_distances=curvature_distances,
+            observed_opponents=observed_opponents, opponent_range=opponent_range, reward=reward, laps=laps,
+            crash_mode=crash_mode, start=start, grid=grid, start_line=start_line, dt=dt,
+            steer_delay=steer_delay,
+        )
+        self.n_opponents = int(n_opponents)
+        self.opponent_drivers = tuple(opponent_drivers)
+        self.opponent_lines = tuple(opponent_lines)
+        self.opponent_speed_factors = tuple(factors)
+        self.opponent_follow = bool(opponent_follow)
+        self._opponent_rows = np.arange(1, self.n_opponents + 1)
+        self.max_steps = None if max_steps is None else int(max_steps)
+        self.observation_space = self.core.observer.make_space()
+        self.action_space = self.core.make_action_space()
+        self.render_mode = render_mode
+        labels = ["ego"] + [f"opp_{k}" for k in range(1, self.n_opponents + 1)]
+        self._display = Display(self.core, render_mode, self.metadata["render_modes"],
+                                self.metadata["render_fps"], labels=labels, size=render_size)
+        self.drivers: DriverBatch | None = None
+        self.opponent_specs: list[DriverSpec] = []
+
+    @property
+    def feature_names(self) -> tuple[str, ...]:
+        return self.core.observer.feature_names
+
+    @property
+    def sim(self):
+        """The underlying `RaceSim` (read its arrays; do not step it directly)."""
+        return self.core.sim
+
+    @property
+    def track(self):
+        return self.core.track
+
+    # --- API ------------------------------------------------------------------------------------
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        super().reset(seed=seed)
+        rng = self.np_random
+        options = options or {}
+        core = self.core
+        specs = []
+        for _ in range(self.n_opponents):
+            kind = self.opponent_drivers[int(rng.integers(len(self.opponent_drivers)))]
+            line = self.opponent_lines[int(rng.integers(len(self.opponent_lines)))]
+            factor = self.opponent_speed_factors[int(rng.integers(len(self.opponent_speed_factors)))]
+            specs.append(DriverSpec(race_line(core.track, line, core.vehicle), kind, factor))
+        self.opponent_specs = specs
+        states = options.get("states")
+        core.reset(rng, states=states, start=options.get("start"))
+        if states is None and specs:
+            # each opponent starts on its own line, level with its slot, so no one swerves at the start
+            placed = core.sim.state.copy()
+            for k, spec in enumerate(specs, start=1):
+                s_line, _ = spec.line.path.to_frenet(placed[k, :2])
+                placed[k] = states_on_path(spec.line.path, s_line, 0.0, placed[k, 3])[0]
+            core.reset(rng, states=placed)
+        if specs:
+            self.drivers = DriverBatch(specs, vehicle=core.vehicle)
+            self.drivers.reset(core.sim.state[1:])
+        observation = core.observer.row(core.observe(rng), 0)
+        info = self._info()
+        self._display.after_step()
+        return observation, info
+
+    def step(self, action):
+        core = self.core
+        a = np.asarray(action, dtype=np.float64)
+        if a.shape != (2,):
+            raise ValueError(f"action must have shape (2,), got shape {a.shape}: {action!r}")
+        if core.set_actions(a.reshape(1, 2), _EGO) >= 0:
+            raise ValueError(f"action of the ego car must be finite, got {action!r}")
+        if self.n_opponents:
+            core.inputs[1:] = self._opponent_inputs()
+        core.step()
+        observation = core.observer.row(core.observe(self.np_random), 0)
+        reward = float(core.reward[0])
+        terminated = bool(core.finished[0] or core.crashed_now[0])
+        truncated = self.max_steps is not None and core.sim.step_count >= self.max_steps
+        info = self._info()
+        self._display.after_step()
+        return observation, reward, terminated, truncated, info
+
+    def render(self):
+        return self._display.render()
+
+    def _opponent_inputs(self) -> np.ndarray:
+        """The scripted opponents' inputs (M, 2) in the env's action type."""
+        sim = self.core.sim
+        others = sim.state[1:]
+        cmd = self.drivers.act(others)
+        if self.opponent_follow:
+            cap = follow_speed_limits(sim.state, sim.active, self._opponent_rows, self.core.vehicle.length)
+            np.minimum(cmd[:, 1], cap, out=cmd[:, 1])
+        if self.core.action_type == "raw":
+            return highlevel_to_raw(others, cmd[:, 0], cmd[:, 1], self.core.vehicle)
+        return cmd
+
+    def close(self):
+        self._display.close()
+
+    # --- overlays -------------------------------------------------------------------------------
+    def set_overlays(self, overlays) -> None:
+        """Replace the overlays drawn on every frame (objects with a ``draw(canvas)`` method)."""
+        self._display.overlays = list(overlays)
+
+    def add_overlay(self, overlay) -> None:
+        """Draw `overlay` (an object with ``draw(canvas)``) on every frame from now on."""
+        self._display.overlays.append(overlay)
+
+    def clear_overlays(self) -> None:
+        self._display.overlays = []
+
+    @property
+    def overlays(self) -> list:
+        return self._display.overlays
+
+    def _info(self) -> dict:
+        sim = self.core.sim
+        return {
+            "lap": int(sim.laps[0]),
+            "progress": float(sim.progress[0]),
+            "lap_times": list(sim.lap_times[0]),
+            "collided": bool(sim.collided[0]),
+            "off_track": bool(sim.off_track[0]),
+            "crashed": bool(sim.crashed[0]),
+            "time": float(sim.time),
+            "ego_state": sim.state[0].copy(),
+            "opponent_states": sim.state[1:].copy(),
+            "opponent_poses": sim.poses[1:],
+            "opponent_active": sim.active[1:].copy(),
+            "opponent_progress": sim.progress[1:].copy(),
+        }

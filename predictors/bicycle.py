@@ -1,0 +1,285 @@
+"""Differentiable kinematic bicycle on prediction poses `p = [x, y, theta, v]` with controls `u = [delta, a]`.
+
+Three variants of the surrogate dynamics, all with the wheelbase `L` as a parameter:
+
+- ``"cog"`` (default): the standard kinematic bicycle referenced at the centre of gravity, identical to
+  `f1race_env.vehicle.kinematic_bicycle_derivative` (the simulator's pose is the CoG):
+  beta = atan(l_r / L tan delta), x' = v cos(theta + beta), y' = v sin(theta + beta),
+  theta' = v cos(beta) tan(delta) / L, v' = a.
+- ``"rear"``: the simple form referenced at the rear axle (beta = 0): x' = v cos theta, y' = v sin theta,
+  theta' = v tan(delta) / L, v' = a.
+- ``"paper"``: the equation as printed in the PCMP paper and run by the authors' code:
+  x' = (v + L/2) cos theta, y' = (v + L/2) sin theta, theta' = v tan(delta) / L, v' = a. The L/2 is a
+  dimensionally inconsistent constant speed offset (0.165 m/s for the F1TENTH car), kept so that its effect
+  can be measured.
+
+All three share one form, x' = (v + c) cos(theta + beta), y' = (v + c) sin(theta + beta),
+theta' = v cos(beta) tan(delta) / L, v' = a, with (beta, c) = (atan(l_r / L tan delta), 0), (0, 0), (0, L/2).
+
+Two rollouts integrate a control sequence from an initial pose with the control held over each step:
+
+- `rollout_loop`: the textbook loop, one `rk4_step` / `euler_step` per time step over any derivative
+  function (the reference; works for any dynamics model).
+- `rollout`: the same numbers from a handful of tensor operations over the whole horizon. The right-hand
+  side above does not depend on x or y, and v' = a does not depend on the state, so within every RK4 step
+  the speeds of all four stages are known from the controls alone (v, v + h a / 2, v + h a), the heading
+  increment is exact, h kappa (v + h a / 2) with kappa = cos(beta) tan(delta) / L, and the stage headings
+  follow from a cumulative sum. The positions are then one more cumulative sum of the stage-weighted
+  velocity components. This is classical RK4 (or Euler), not an approximation: tests check it against the
+  loop and against the numpy model to 1e-10 in float64. It replaces 60 x 4 sequential derivative
+  evaluations by about 30 vectorised operations, which is what makes PCMP training fast on a CPU.
+
+Everything is batched: poses (B, 4), controls (B, T, 2) -> future poses (B, T, 4) (the initial pose is not
+repeated in the output). Any float dtype; no input limits are applied (bound the controls upstream).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import torch
+from torch import Tensor
+
+from f1race_env.vehicle import DEFAULT_PARAMS
+
+VARIANTS = ("cog", "rear", "paper")
+INTEGRATORS = ("rk4", "euler")
+
+#: Wheelbase and CoG-to-rear-axle distance of the F1TENTH car (from `VehicleParams`, the single source).
+DEFAULT_WHEELBASE = DEFAULT_PARAMS.wheelbase
+DEFAULT_REAR_AXLE = DEFAULT_PARAMS.lr
+
+Deriv = Callable[[Tensor, Tensor], Tensor]
+
+
+def check_variant(variant: str) -> str:
+    if variant not in VARIANTS:
+        raise ValueError(f"bicycle variant must be one of {VARIANTS}, got {variant!r}")
+    return variant
+
+
+def check_integrator(integrator: str) -> str:
+    if integrator not in INTEGRATORS:
+        raise ValueError(f"integrator must be one of {INTEGRATORS}, got {integrator!r}")
+    return integrator
+
+
+def resolve_geometry(wheelbase: float | None, rear_axle: float | None) -> tuple[float, float]:
+    """(L, l_r) with defaults: L from `VehicleParams`, l_r keeping the F1TENTH ratio l_r / L when not given."""
+    length = DEFAULT_WHEELBASE if wheelbase is None else float(wheelbase)
+    if not length > 0.0:
+        raise ValueError(f"wheelbase must be > 0, got {wheelbase!r}")
+    rear = length * DEFAULT_REAR_AXLE / DEFAULT_WHEELBASE if rear_axle is None else float(rear_axle)
+    if not 0.0 <= rear <= length:
+        raise ValueError(f"rear_axle (CoG to rear axle) must lie in [0, wheelbase={length}], got {rear_axle!r}")
+    return length, rear
+
+
+def _slip_and_offset(tan_delta: Tensor, wheelbase: float, rear_axle: float, variant: str):
+    """(cos beta, sin beta or None, speed offset c) of a variant; beta = 0 gives (1, None, c)."""
+    if variant == "cog":
+        u = (rear_axle / wheelbase) * tan_delta
+        cos_beta = torch.rsqrt(1.0 + u * u)  # cos(atan u), without the slow atan / cos
+        return cos_beta, u * cos_beta, 0.0
+    return None, None, (0.5 * wheelbase if variant == "paper" else 0.0)
+
+
+def derivative(poses: Tensor, controls: Tensor, wheelbase: float = DEFAULT_WHEELBASE,
+               rear_axle: float = DEFAULT_REAR_AXLE, variant: str = "cog") -> Tensor:
+    """d pose / dt for poses (..., 4) = [x, y, theta, v] and controls (..., 2) = [delta, a]."""
+    check_variant(variant)
+    theta, v = poses[..., 2], poses[..., 3]
+    delta, accel = controls[..., 0], controls[..., 1]
+    tan_d = torch.tan(delta)
+    cos_beta, sin_beta, offset = _slip_and_offset(tan_d, wheelbase, rear_axle, variant)
+    speed = v + offset
+    cos_t, sin_t = torch.cos(theta), torch.sin(theta)
+    if cos_beta is None:
+        return torch.stack([speed * cos_t, speed * sin_t, v * tan_d / wheelbase, accel], dim=-1)
+    cos_h = cos_t * cos_beta - sin_t * sin_beta  # cos(theta + beta)
+    sin_h = sin_t * cos_beta + cos_t * sin_beta
+    return torch.stack([speed * cos_h, speed * sin_h, v * cos_beta * tan_d / wheelbase, accel], dim=-1)
+
+
+def euler_step(deriv: Deriv, x: Tensor, u: Tensor, dt: float) -> Tensor:
+    """One explicit Euler step: x + dt f(x, u)."""
+    return x + dt * deriv(x, u)
+
+
+def rk4_step(deriv: Deriv, x: Tensor, u: Tensor, dt: float) -> Tensor:
+    """One classical RK4 step with u held; every stage is evaluated at its own intermediate state."""
+    k1 = deriv(x, u)
+    k2 = deriv(x + 0.5 * dt * k1, u)
+    k3 = deriv(x + 0.5 * dt * k2, u)
+    k4 = deriv(x + dt * k3, u)
+    return x + (dt / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+
+
+def rollout_loop(p0: Tensor, controls: Tensor, dt: float = 0.01, wheelbase: float = DEFAULT_WHEELBASE,
+                 rear_axle: float = DEFAULT_REAR_AXLE, variant: str = "cog", integrator: str = "rk4",
+                 deriv: Deriv | None = None) -> Tensor:
+    """Reference rollout, one integrator step per control: p0 (B, 4), controls (B, T, m) -> (B, T, 4).
+
+    `deriv(poses, controls)` defaults to the kinematic bicycle `derivative` of `variant`; any other batched
+    derivative function may be passed.
+    """
+    step = rk4_step if check_integrator(integrator) == "rk4" else euler_step
+    if deriv is None:
+        check_variant(variant)
+
+        def deriv(p: Tensor, u: Tensor) -> Tensor:
+            return derivative(p, u, wheelbase, rear_axle, variant)
+
+    poses = []
+    p = p0
+    for t in range(controls.shape[1]):
+        p = step(deriv, p, controls[:, t], dt)
+        poses.append(p)
+    return torch.stack(poses, dim=1)
+
+
+def _reverse_cumsum(g: Tensor) -> Tensor:
+    """Adjoint of a cumulative sum over dim 1: out[:, j] = sum of g[:, i] for i >= j."""
+    return g.flip(1).cumsum(1).flip(1)
+
+
+class _Rollout(torch.autograd.Function):
+    """The whole-horizon kinematic bicycle rollout with a hand-written backward pass (see `rollout`).
+
+    Stage quantities are laid out as (K, B, T) (K = 4 RK4 stages, 1 for Euler) so that the stage sums are
+    plain additions of contiguous blocks.
+    """
+
+    @staticmethod
+    def forward(ctx, p0, controls, h, wheelbase, rear_axle, variant, rk4):
+        x0, y0, theta0, v0 = (p0[:, k : k + 1] for k in range(4))
+        delta, accel = controls[..., 0], controls[..., 1]
+        # Speeds at the start, midpoint (stages 2 and 3) and end (stage 4) of every step.
+        v_end = torch.cumsum(accel, 1).mul_(h).add_(v0)
+        v_start = v_end - h * accel
+        tan_d = torch.tan(delta)
+        if variant == "cog":
+            u = tan_d * (rear_axle / wheelbase)
+            cos_b = torch.rsqrt(u * u + 1.0)  # cos(atan u): no slow atan / cos needed
+            sin_b = u * cos_b
+            hk = (cos_b * tan_d).mul_(h / wheelbase)  # h kappa, theta' = kappa v
+        else:
+            cos_b = sin_b = None
+            hk = tan_d * (h / wheelbase)
+        offset = 0.5 * wheelbase if variant == "paper" else 0.0
+        if rk4:
+            v_mid = torch.add(v_start, accel, alpha=0.5 * h)
+            d_theta = hk * v_mid  # exact: theta' is linear in time within a step
+        else:
+            v_mid = v_start  # unused placeholder
+            d_theta = hk * v_start
+        theta_end = torch.cumsum(d_theta, 1).add_(theta0)
+        theta_start = theta_end - d_theta
+        if rk4:
+            half = 0.5 * hk
+            # Stage headings theta, theta + h/2 k1, theta + h/2 k2, theta + h k3 (the last is theta_end).
+            angles = torch.stack([theta_start, torch.addcmul(theta_start, half, v_start),
+                                  torch.addcmul(theta_start, half, v_mid), theta_end])
+            weights = torch.stack([v_start + offset, 2.0 * (v_mid + offset), 2.0 * (v_mid + offset),
+                                   v_end + offset]).mul_(h / 6.0)
+        else:
+            angles = theta_start.unsqueeze(0)
+            weights = ((v_start + offset) * h).unsqueeze(0)
+        cos_a, sin_a = torch.cos(angles), torch.sin(angles)
+        if cos_b is not None:  # directions theta + beta, beta held over the step
+            cos_a, sin_a = cos_a * cos_b - sin_a * sin_b, sin_a * cos_b + cos_a * sin_b
+        x = torch.cumsum((weights * cos_a).sum(0), 1).add_(x0)
+        y = torch.cumsum((weights * sin_a).sum(0), 1).add_(y0)
+        ctx.save_for_backward(tan_d, tan_d if cos_b is None else cos_b, hk, v_start, v_mid, cos_a, sin_a,
+                              weights)
+        ctx.setup = (h, wheelbase, rear_axle, variant, rk4)
+        return torch.stack([x, y, theta_end, v_end], dim=-1)
+
+    @staticmethod
+    @torch.autograd.function.once_differentiable
+    def backward(ctx, grad):
+        tan_d, cos_b, hk, v_start, v_mid, cos_a, sin_a, weights = ctx.saved_tensors
+        h, wheelbase, rear_axle, variant, rk4 = ctx.setup
+        g_x, g_y, g_theta, g_v = grad.unbind(-1)
+        # x = x0 + cumsum(sum_k w_k cos psi_k): adjoints of the position sums and of the stage directions.
+        gx_sum, gy_sum = _reverse_cumsum(g_x), _reverse_cumsum(g_y)
+        g_w = gx_sum * cos_a + gy_sum * sin_a
+        g_psi = weights * (gy_sum * cos_a - gx_sum * sin_a)
+        g_psi_total = g_psi.sum(0)  # also the gradient on beta, which every stage direction contains
+        g_theta_end = g_theta + g_psi_total  # stages 1-3 reach theta_end through theta_start, stage 4 directly
+        if rk4:
+            g1, g2, g3, _ = g_psi.unbind(0)
+            gw1, gw2, gw3, gw4 = g_w.unbind(0)
+            g_d_theta = _reverse_cumsum(g_theta_end) - (g1 + g2 + g3)
+            g_hk = 0.5 * (g2 * v_start + g3 * v_mid) + g_d_theta * v_mid
+            g_v_mid = 0.5 * hk * g3 + (h / 3.0) * (gw2 + gw3) + hk * g_d_theta
+            g_v_start = 0.5 * hk * g2 + (h / 6.0) * gw1 + g_v_mid
+            g_v_end = g_v + (h / 6.0) * gw4 + g_v_start
+            g_accel = (0.5 * h) * g_v_mid
+        else:
+            g_d_theta = _reverse_cumsum(g_theta_end) - g_psi_total
+            g_hk = g_d_theta * v_start
+            g_v_start = hk * g_d_theta + h * g_w[0]
+            g_v_end = g_v + g_v_start
+            g_accel = 0.0
+        g_accel = g_accel - h * g_v_start + h * _reverse_cumsum(g_v_end)
+        # h kappa and beta as functions of t = tan(delta); then dt / d delta = 1 + t^2.
+        if variant == "cog":
+            cos_b2 = cos_b * cos_b  # d(h kappa)/dt = h cos^3(beta) / L, d beta / dt = (l_r / L) cos^2(beta)
+            g_tan = g_hk * cos_b2 * cos_b * (h / wheelbase) + g_psi_total * cos_b2 * (rear_axle / wheelbase)
+        else:
+            g_tan = g_hk * (h / wheelbase)
+        g_delta = g_tan * (1.0 + tan_d * tan_d)
+        g_p0 = torch.stack([gx_sum[:, 0], gy_sum[:, 0], g_theta_end.sum(1), g_v_end.sum(1)], dim=-1)
+        g_controls = torch.stack([g_delta, torch.broadcast_to(g_accel, g_delta.shape)], dim=-1)
+        return g_p0, g_controls, None, None, None, None, None
+
+
+def rollout(p0: Tensor, controls: Tensor, dt: float = 0.01, wheelbase: float = DEFAULT_WHEELBASE,
+            rear_axle: float = DEFAULT_REAR_AXLE, variant: str = "cog", integrator: str = "rk4") -> Tensor:
+    """Kinematic bicycle rollout as whole-horizon tensor operations: p0 (B, 4), controls (B, T, 2) -> (B, T, 4).
+
+    The same numbers as `rollout_loop` (the module docstring explains why the RK4 stages vectorise over
+    time), with an analytic backward pass (checked by `torch.autograd.gradcheck` in the tests) that reuses
+    the forward trigonometry instead of recording some 100 autograd nodes.
+    """
+    check_variant(variant)
+    check_integrator(integrator)
+    if p0.ndim != 2 or p0.shape[1] != 4 or controls.ndim != 3 or controls.shape[2] != 2 \
+            or controls.shape[0] != p0.shape[0]:
+        raise ValueError(f"rollout needs p0 (B, 4) and controls (B, T, 2), got {tuple(p0.shape)} and "
+                         f"{tuple(controls.shape)}")
+    return _Rollout.apply(p0, controls, float(dt), float(wheelbase), float(rear_axle), variant,
+                          integrator == "rk4")
+
+
+class KinematicBicycle(torch.nn.Module):
+    """The rollout as a module with fixed geometry: forward(p0 (B, 4), controls (B, T, 2)) -> (B, T, 4).
+
+    Args:
+        wheelbase: L (m); default from `VehicleParams`.
+        rear_axle: CoG to rear axle l_r (m); default keeps the F1TENTH ratio l_r / L (used by "cog" only).
+        variant: "cog", "rear" or "paper" (module docstring).
+        integrator: "rk4" or "euler".
+        dt: step (s).
+        fused: use the vectorised `rollout` (default) or the step-by-step `rollout_loop`.
+    """
+
+    def __init__(self, wheelbase: float | None = None, rear_axle: float | None = None, variant: str = "cog",
+                 integrator: str = "rk4", dt: float = 0.01, fused: bool = True):
+        super().__init__()
+        self.wheelbase, self.rear_axle = resolve_geometry(wheelbase, rear_axle)
+        self.variant = check_variant(variant)
+        self.integrator = check_integrator(integrator)
+        if not dt > 0.0:
+            raise ValueError(f"dt must be > 0, got {dt!r}")
+        self.dt = float(dt)
+        self.fused = bool(fused)
+
+    def forward(self, p0: Tensor, controls: Tensor) -> Tensor:
+        fn = rollout if self.fused else rollout_loop
+        return fn(p0, controls, self.dt, self.wheelbase, self.rear_axle, self.variant, self.integrator)
+
+    def extra_repr(self) -> str:
+        return (f"variant={self.variant!r}, integrator={self.integrator!r}, wheelbase={self.wheelbase:.4f}, "
+                f"rear_axle={self.rear_axle:.4f}, dt={self.dt}")

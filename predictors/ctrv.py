@@ -1,0 +1,122 @@
+"""Physics baselines without learning: constant velocity (CV) and constant turn rate and velocity (CTRV).
+
+Both extrapolate from the observed history only (the context is ignored) and return [x, y, theta, v] at
+t_k = k dt, k = 1..n after the last observed step.
+
+CTRV moves on a circular arc: theta(t) = theta_0 + omega t and, in closed form (stable as omega -> 0),
+x(t) = x_0 + v t sinc(omega t / 2) cos(theta_0 + omega t / 2) (sin for y), sinc(u) = sin(u) / u.
+Its modes choose the state it starts from:
+
+- ``"lsq"`` (default, the fair baseline): a least-squares straight line through the whole history of theta
+  gives the yaw rate omega (its slope) and theta_0 (its value at the last step); another through the speeds
+  gives v (its value at the last step, which follows an accelerating car without lag). The position is
+  the last observed one.
+- ``"paper"`` (the authors' code): omega = (theta[-1] - theta[-2]) / dt, v and theta_0 from the last
+  step; with sensor noise sigma = 0.01 this yaw rate carries about 1.4 rad/s of noise.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from predictors.base import DT, HORIZON, BasePredictor, config_from_kwargs
+
+CTRV_MODES = ("lsq", "paper")
+
+
+@dataclass
+class CVConfig:
+    horizon: int = HORIZON
+    dt: float = DT
+
+    def __post_init__(self) -> None:
+        _check_horizon(self.horizon, self.dt)
+
+
+@dataclass
+class CTRVConfig:
+    horizon: int = HORIZON
+    dt: float = DT
+    mode: str = "lsq"
+
+    def __post_init__(self) -> None:
+        _check_horizon(self.horizon, self.dt)
+        if self.mode not in CTRV_MODES:
+            raise ValueError(f"CTRV mode must be one of {CTRV_MODES}, got {self.mode!r}")
+
+
+def _check_horizon(horizon: int, dt: float) -> None:
+    if isinstance(horizon, bool) or not isinstance(horizon, int) or horizon < 1:
+        raise ValueError(f"horizon must be an integer >= 1, got {horizon!r}")
+    if not dt > 0.0:
+        raise ValueError(f"dt must be > 0, got {dt!r}")
+
+
+def ctrv_poses(x0, y0, theta0, v, omega, horizon: int, dt: float) -> np.ndarray:
+    """Poses (B, horizon, 4) on the CTRV arc from per-sample (B,) start values; omega = 0 is a straight line."""
+    t = dt * np.arange(1, horizon + 1, dtype=np.float64)[None, :]
+    x0, y0, theta0, v, omega = (np.asarray(a, dtype=np.float64)[:, None] for a in (x0, y0, theta0, v, omega))
+    half = 0.5 * omega * t
+    chord = v * t * np.sinc(half / np.pi)  # np.sinc(x) = sin(pi x) / (pi x)
+    mid = theta0 + half
+    out = np.empty((x0.shape[0], horizon, 4))
+    out[..., 0] = x0 + chord * np.cos(mid)
+    out[..., 1] = y0 + chord * np.sin(mid)
+    out[..., 2] = theta0 + omega * t
+    out[..., 3] = v
+    return out
+
+
+def line_fit_at_end(values: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
+    """Least-squares line through (B, l) samples at times (k - l + 1) dt: (value at the last step, slope)."""
+    n = values.shape[1]
+    t = dt * (np.arange(n, dtype=np.float64) - (n - 1))
+    tc = t - t.mean()
+    mean = values.mean(axis=1)
+    slope = (values - mean[:, None]) @ tc / (tc @ tc)
+    return mean + slope * (t[-1] - t.mean()), slope
+
+
+class ConstantVelocity(BasePredictor):
+    """CV: keeps the last observed heading and speed (straight line)."""
+
+    kind = "cv"
+    config_cls = CVConfig
+
+    def __init__(self, **config) -> None:
+        super().__init__(config_from_kwargs(CVConfig, self.kind, config))
+
+    def _predict(self, history: np.ndarray, context: np.ndarray) -> np.ndarray:
+        last = history[:, -1, :4].astype(np.float64)
+        zero = np.zeros(len(last))
+        out = ctrv_poses(last[:, 0], last[:, 1], last[:, 2], last[:, 3], zero, self.cfg.horizon, self.cfg.dt)
+        return out.astype(np.float32)
+
+
+class CTRV(BasePredictor):
+    """CTRV: constant yaw rate and speed fitted to the history (see the module docstring for the modes)."""
+
+    kind = "ctrv"
+    config_cls = CTRVConfig
+
+    def __init__(self, **config) -> None:
+        super().__init__(config_from_kwargs(CTRVConfig, self.kind, config))
+
+    def estimate(self, history: np.ndarray) -> dict[str, np.ndarray]:
+        """The CTRV start state per sample: x0, y0, theta0, v, omega (each (B,))."""
+        h = np.asarray(history, dtype=np.float64)
+        dt = self.cfg.dt
+        if self.cfg.mode == "paper":
+            theta0, v = h[:, -1, 2], h[:, -1, 3]
+            omega = (h[:, -1, 2] - h[:, -2, 2]) / dt
+        else:
+            theta0, omega = line_fit_at_end(h[:, :, 2], dt)
+            v, _ = line_fit_at_end(h[:, :, 3], dt)
+        return {"x0": h[:, -1, 0], "y0": h[:, -1, 1], "theta0": theta0, "v": v, "omega": omega}
+
+    def _predict(self, history: np.ndarray, context: np.ndarray) -> np.ndarray:
+        s = self.estimate(history)
+        out = ctrv_poses(s["x0"], s["y0"], s["theta0"], s["v"], s["omega"], self.cfg.horizon, self.cfg.dt)
+        return out.astype(np.float32)

@@ -1,0 +1,404 @@
+"""The LSTM baseline, and the pieces every learned predictor shares: frames, input encoder, MLP head and the
+`NeuralPredictor` wrapper (fit / predict / save / load around a torch module).
+
+Network (the paper's and its code's, about 5.5k parameters with 10 input features): a 2-layer LSTM with
+hidden size 16 reads the l = 10 history steps; the final hidden states of both layers are concatenated and
+go through an MLP 8-8-8 (Linear, BatchNorm, ELU at each width) to a linear output layer. The context is
+concatenated to every LSTM input step (``context_mode="input"``, as in the paper's Figure 1) or to the
+final hidden states (``"head"``), or not used (``"none"``).
+
+Inputs, internally (world frame at the interface either way):
+- ``frame="last_pose"`` (default): the history's x, y, theta are expressed in the frame of the last
+  observed pose (translate to its position, rotate by minus its heading), so that the network sees the
+  same numbers for the same manoeuvre anywhere on any track; v and the extra features are unchanged.
+  ``frame="world"``: world coordinates as they come (the paper).
+- ``standardize=True`` (default): every input feature and context entry is shifted and scaled by its mean
+  and standard deviation over the training set (stored as buffers, saved with the weights); ``False`` feeds
+  the raw values (the paper).
+
+LSTM baseline output: 60 steps of (x, y, theta) offsets from the last observed pose, in the chosen frame
+(rotated back to the world frame for ``"last_pose"``); with ``standardize`` the raw outputs are scaled by
+the per-step, per-dimension standard deviation of the training offsets and shifted by their mean, so an
+untrained network predicts the mean manoeuvre. The speed is ``velocity="diff"`` (default): the distance
+between consecutive predicted positions over dt (the first from the last observed position), since the
+paper's targets and loss hold no speed; or ``"output"``: a fourth output per step, an offset from the last
+observed speed (trained only when the loss weight on v is > 0).
+"""
+
+from __future__ import annotations
+
+import copy
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, ClassVar
+
+import numpy as np
+import torch
+from torch import Tensor, nn
+
+from predictors.base import (
+    DT,
+    HISTORY_LEN,
+    HORIZON,
+    POSE_DIM,
+    BasePredictor,
+    Samples,
+    TrainLog,
+    config_from_kwargs,
+)
+
+FRAMES = ("last_pose", "world")
+CONTEXT_MODES = ("input", "head", "none")
+VELOCITY_MODES = ("diff", "output")
+_STD_FLOOR = 1e-3  # smallest scale used when standardising (a constant feature must not divide by zero)
+
+
+# ---------------------------------------------------------------------------------------------------------
+# Frames
+# ---------------------------------------------------------------------------------------------------------
+
+def to_pose_frame(history: Tensor, origin: Tensor) -> Tensor:
+    """History (B, l, F) with x, y, theta relative to `origin` poses (B, >= 3); other features unchanged."""
+    c, s = torch.cos(origin[:, 2:3]), torch.sin(origin[:, 2:3])
+    dx = history[..., 0] - origin[:, 0:1]
+    dy = history[..., 1] - origin[:, 1:2]
+    local = torch.stack([c * dx + s * dy, c * dy - s * dx, history[..., 2] - origin[:, 2:3]], dim=-1)
+    return torch.cat([local, history[..., 3:]], dim=-1)
+
+
+def from_pose_frame(xy_theta: Tensor, origin: Tensor) -> Tensor:
+    """(B, n, 3) x, y, theta in the frame of `origin` (B, >= 3) -> world frame."""
+    c, s = torch.cos(origin[:, 2:3]), torch.sin(origin[:, 2:3])
+    x, y = xy_theta[..., 0], xy_theta[..., 1]
+    return torch.stack([origin[:, 0:1] + c * x - s * y, origin[:, 1:2] + s * x + c * y,
+                        origin[:, 2:3] + xy_theta[..., 2]], dim=-1)
+
+
+# ---------------------------------------------------------------------------------------------------------
+# Modules
+# ---------------------------------------------------------------------------------------------------------
+
+def make_mlp(in_dim: int, widths: tuple[int, ...], out_dim: int) -> nn.Sequential:
+    """Linear -> BatchNorm -> ELU for each width, then a linear output layer."""
+    layers: list[nn.Module] = []
+    for width in widths:
+        layers += [nn.Linear(in_dim, width), nn.BatchNorm1d(width), nn.ELU()]
+        in_dim = width
+    layers.append(nn.Linear(in_dim, out_dim))
+    return nn.Sequential(*layers)
+
+
+class HistoryEncoder(nn.Module):
+    """History (B, l, F) and context (B, C), world frame -> features (B, layers * hidden [+ C for "head"])."""
+
+    def __init__(self, n_features: int, context_dim: int, hidden: int = 16, layers: int = 2,
+                 context_mode: str = "input", frame: str = "last_pose", standardize: bool = True):
+        super().__init__()
+        self.n_features, self.context_dim = int(n_features), int(context_dim)
+        self.context_mode, self.frame, self.standardize = context_mode, frame, bool(standardize)
+        use_context = context_mode != "none" and self.context_dim > 0
+        in_dim = self.n_features + (self.context_dim if use_context and context_mode == "input" else 0)
+        self.lstm = nn.LSTM(in_dim, hidden, layers, batch_first=True)
+        self.out_dim = layers * hidden + (self.context_dim if use_context and context_mode == "head" else 0)
+        self._use_context = use_context
+        self.register_buffer("feature_mean", torch.zeros(self.n_features))
+        self.register_buffer("feature_std", torch.ones(self.n_features))
+        self.register_buffer("context_mean", torch.zeros(self.context_dim))
+        self.register_buffer("context_std", torch.ones(self.context_dim))
+
+    def inputs(self, history: Tensor, context: Tensor) -> tuple[Tensor, Tensor]:
+        """The normalised history and context the network sees."""
+        h = to_pose_frame(history, history[:, -1]) if self.frame == "last_pose" else history
+        if self.standardize:
+            h = (h - self.feature_mean) / self.feature_std
+            context = (context - self.context_mean) / self.context_std
+        return h, context
+
+    @torch.no_grad()
+    def fit_normalizer(self, history: Tensor, context: Tensor) -> None:
+        """Set the standardisation buffers from training inputs (no-op without `standardize`)."""
+        if not self.standardize:
+            return
+        h = to_pose_frame(history, history[:, -1]) if self.frame == "last_pose" else history
+        flat = h.reshape(-1, h.shape[-1]).double()
+        self.feature_mean.copy_(flat.mean(0))
+        self.feature_std.copy_(flat.std(0).clamp_min(_STD_FLOOR))
+        if self.context_dim:
+            self.context_mean.copy_(context.double().mean(0))
+            self.context_std.copy_(context.double().std(0).nan_to_num(1.0).clamp_min(_STD_FLOOR))
+
+    def forward(self, history: Tensor, context: Tensor) -> Tensor:
+        h, c = self.inputs(history, context)
+        if self._use_context and self.context_mode == "input":
+            h = torch.cat([h, c.unsqueeze(1).expand(-1, h.shape[1], -1)], dim=-1)
+        _, (h_n, _) = self.lstm(h)
+        features = h_n.transpose(0, 1).reshape(h.shape[0], -1)  # final hidden state of every layer
+        if self._use_context and self.context_mode == "head":
+            features = torch.cat([features, c], dim=-1)
+        return features
+
+
+class LSTMNet(nn.Module):
+    """LSTM baseline network: forward(history, context) -> world-frame poses (B, n, 4)."""
+
+    def __init__(self, n_features: int, context_dim: int, horizon: int = HORIZON, dt: float = DT,
+                 hidden: int = 16, layers: int = 2, mlp: tuple[int, ...] = (8, 8, 8),
+                 context_mode: str = "input", frame: str = "last_pose", standardize: bool = True,
+                 velocity: str = "diff"):
+        super().__init__()
+        self.encoder = HistoryEncoder(n_features, context_dim, hidden, layers, context_mode, frame, standardize)
+        self.horizon, self.dt, self.velocity = int(horizon), float(dt), velocity
+        self.n_out = 4 if velocity == "output" else 3
+        self.head = make_mlp(self.encoder.out_dim, tuple(mlp), self.horizon * self.n_out)
+        self.register_buffer("target_mean", torch.zeros(self.horizon, self.n_out))
+        self.register_buffer("target_std", torch.ones(self.horizon, self.n_out))
+
+    def _offsets(self, history: Tensor, future: Tensor) -> Tensor:
+        last = history[:, -1, :POSE_DIM]
+        if self.encoder.frame == "last_pose":
+            rel = to_pose_frame(future[..., :3], last)
+        else:
+            rel = future[..., :3] - last[:, None, :3]
+        if self.n_out == 4:
+            rel = torch.cat([rel, (future[..., 3] - last[:, None, 3]).unsqueeze(-1)], dim=-1)
+        return rel
+
+    @torch.no_grad()
+    def fit_normalizer(self, history: Tensor, context: Tensor, future: Tensor) -> None:
+        self.encoder.fit_normalizer(history, context)
+        if self.encoder.standardize:
+            rel = self._offsets(history, future).double()
+            self.target_mean.copy_(rel.mean(0))
+            self.target_std.copy_(rel.std(0).nan_to_num(1.0).clamp_min(_STD_FLOOR))
+
+    def forward(self, history: Tensor, context: Tensor) -> Tensor:
+        raw = self.head(self.encoder(history, context)).view(-1, self.horizon, self.n_out)
+        rel = raw * self.target_std + self.target_mean if self.encoder.standardize else raw
+        last = history[:, -1, :POSE_DIM]
+        if self.encoder.frame == "last_pose":
+            xyt = from_pose_frame(rel[..., :3], last)
+        else:
+            xyt = last[:, None, :3] + rel[..., :3]
+        if self.n_out == 4:
+            v = last[:, None, 3] + rel[..., 3]
+        else:  # speed from the predicted positions
+            xy = torch.cat([last[:, None, :2], xyt[..., :2]], dim=1)
+            v = torch.linalg.vector_norm(xy[:, 1:] - xy[:, :-1], dim=-1) / self.dt
+        return torch.cat([xyt, v.unsqueeze(-1)], dim=-1)
+
+
+# ---------------------------------------------------------------------------------------------------------
+# Predictor wrappers
+# ---------------------------------------------------------------------------------------------------------
+
+@dataclass
+class NeuralConfig:
+    """Configuration shared by the learned predictors (see the module docstring for the options).
+
+    `n_features` and `context_dim` are inferred from the training data when None. `train` holds overrides
+    of `predictors.train.TrainConfig` (recorded with the weights; not part of the checkpoint match).
+    """
+
+    history_len: int = HISTORY_LEN
+    horizon: int = HORIZON
+    dt: float = DT
+    n_features: int | None = None
+    context_dim: int | None = None
+    hidden: int = 16
+    layers: int = 2
+    mlp: tuple[int, ...] = (8, 8, 8)
+    context_mode: str = "input"
+    frame: str = "last_pose"
+    standardize: bool = True
+    train: dict[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        self.mlp = tuple(int(w) for w in self.mlp)
+        for name in ("history_len", "horizon", "hidden", "layers"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+                raise ValueError(f"{name} must be an integer >= 1, got {value!r}")
+        if not self.dt > 0:
+            raise ValueError(f"dt must be > 0, got {self.dt!r}")
+        if self.n_features is not None and self.n_features < POSE_DIM:
+            raise ValueError(f"n_features must be >= {POSE_DIM} (x, y, theta, v first), got {self.n_features!r}")
+        if self.context_dim is not None and self.context_dim < 0:
+            raise ValueError(f"context_dim must be >= 0, got {self.context_dim!r}")
+        if any(w < 1 for w in self.mlp):
+            raise ValueError(f"mlp widths must be >= 1, got {self.mlp!r}")
+        if self.context_mode not in CONTEXT_MODES:
+            raise ValueError(f"context_mode must be one of {CONTEXT_MODES}, got {self.context_mode!r}")
+        if self.frame not in FRAMES:
+            raise ValueError(f"frame must be one of {FRAMES}, got {self.frame!r}")
+        from predictors.train import TrainConfig  # validate the overrides now, not at fit time
+
+        self.train = dict(self.train)
+        config_from_kwargs(TrainConfig, "training", self.train)
+
+
+@dataclass
+class LSTMConfig(NeuralConfig):
+    velocity: str = "diff"
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        if self.velocity not in VELOCITY_MODES:
+            raise ValueError(f"velocity must be one of {VELOCITY_MODES}, got {self.velocity!r}")
+
+
+class NeuralPredictor(BasePredictor):
+    """A torch module behind the `Predictor` interface. Subclasses define `build_module()`,
+    `default_train` (TrainConfig defaults of the kind) and `presets` (named config overrides)."""
+
+    default_train: ClassVar[dict[str, Any]] = {}
+    presets: ClassVar[dict[str, dict[str, Any]]] = {}
+    #: Config keys that do not change the weights' meaning: ignored when matching a checkpoint.
+    runtime_keys: ClassVar[tuple[str, ...]] = ("train",)
+
+    def __init__(self, preset: str | None = None, **config) -> None:
+        if preset is not None:
+            if preset not in self.presets:
+                raise ValueError(f"unknown {self.kind} preset {preset!r}; available: {sorted(self.presets)}")
+            base = copy.deepcopy(self.presets[preset])
+            config = {**base, **config, "train": {**base.get("train", {}), **config.get("train", {})}}
+        super().__init__(config_from_kwargs(self.config_cls, self.kind, config))
+        self.module: nn.Module | None = None
+        self.log = TrainLog()
+        if self.cfg.n_features is not None and self.cfg.context_dim is not None:
+            self.module = self._build()
+
+    # --- module -----------------------------------------------------------------------------------
+    def build_module(self) -> nn.Module:
+        raise NotImplementedError
+
+    def _build(self, seed: int | None = None) -> nn.Module:
+        with torch.random.fork_rng(devices=[]):
+            if seed is not None:
+                torch.manual_seed(seed)
+            module = self.build_module()
+        return module.float().eval()
+
+    @property
+    def n_parameters(self) -> int:
+        """Number of trainable parameters (0 before the feature counts are known)."""
+        return 0 if self.module is None else sum(p.numel() for p in self.module.parameters())
+
+    def train_config(self, **overrides):
+        """The `TrainConfig` this predictor trains with: kind defaults < config["train"] < overrides."""
+        from predictors.train import TrainConfig
+
+        return config_from_kwargs(TrainConfig, "training", {**self.default_train, **self.cfg.train, **overrides})
+
+    # --- learning ---------------------------------------------------------------------------------
+    def fit(self, train: Samples, val: Samples | None = None, *, checkpoint_dir=None, resume: bool = True,
+            progress: bool = True, callback=None, **train_overrides) -> TrainLog:
+        """Train from scratch (or resume from `checkpoint_dir`) with `predictors.train.fit_module`.
+
+        Keyword arguments override `TrainConfig` fields (epochs, lr, seed, curriculum, ...). With a
+        `checkpoint_dir`, the last and best checkpoints are written there every epoch and an interrupted
+        run with the same configuration and data resumes where it stopped. The predictor ends with the
+        best (by validation loss) or last weights, as `keep` says.
+        """
+        from predictors.train import fit_module
+
+        self._check_samples(train, "train", need_future=True)
+        if val is not None:
+            self._check_samples(val, "val", need_future=True)
+        if self.cfg.n_features is None:
+            self.cfg.n_features = train.n_features
+        if self.cfg.context_dim is None:
+            self.cfg.context_dim = train.context_dim
+        cfg = self.train_config(**train_overrides)
+        module = self._build(seed=cfg.seed)
+        t = torch.from_numpy
+        module.fit_normalizer(t(train.history), t(train.context), t(train.future[:, : self.cfg.horizon]))
+        self.module = module
+        self.log = fit_module(module, train, val, cfg, model_config=self._match_config(), name=self.name,
+                              checkpoint_dir=checkpoint_dir, resume=resume, progress=progress,
+                              callback=callback)
+        self.module.eval()
+        return self.log
+
+    def _check_samples(self, samples: Samples, label: str, need_future: bool) -> None:
+        if not isinstance(samples, Samples):
+            raise TypeError(f"{label} must be a predictors.Samples, got {type(samples).__name__}")
+        cfg = self.cfg
+        problems = []
+        if samples.history_len != cfg.history_len:
+            problems.append(f"history length {samples.history_len} != history_len {cfg.history_len}")
+        if cfg.n_features is not None and samples.n_features != cfg.n_features:
+            problems.append(f"{samples.n_features} history features != n_features {cfg.n_features}")
+        if cfg.context_dim is not None and samples.context_dim != cfg.context_dim:
+            problems.append(f"context size {samples.context_dim} != context_dim {cfg.context_dim}")
+        if need_future and (samples.future is None or samples.future.shape[1] < cfg.horizon):
+            got = None if samples.future is None else samples.future.shape[1]
+            problems.append(f"future must hold >= horizon={cfg.horizon} steps, got {got}")
+        if problems:
+            raise ValueError(f"{label} samples do not fit this {self.kind} predictor: " + "; ".join(problems))
+
+    def _match_config(self) -> dict[str, Any]:
+        return {k: v for k, v in self.config.items() if k not in self.runtime_keys}
+
+    # --- prediction -------------------------------------------------------------------------------
+    def _require_module(self) -> nn.Module:
+        if self.module is None:
+            raise RuntimeError(f"this {self.kind} predictor has no weights yet: call fit() or load() first")
+        return self.module
+
+    def _tensors(self, history: np.ndarray, context: np.ndarray) -> tuple[Tensor, Tensor]:
+        self._require_module()
+        cfg = self.cfg
+        if history.shape[1] != cfg.history_len or history.shape[2] != cfg.n_features \
+                or context.shape[1] != cfg.context_dim:
+            raise ValueError(f"this {self.kind} predictor expects history (B, {cfg.history_len}, "
+                             f"{cfg.n_features}) and context (B, {cfg.context_dim}), got {history.shape} "
+                             f"and {context.shape}")
+        return torch.from_numpy(history), torch.from_numpy(context)
+
+    def _predict(self, history: np.ndarray, context: np.ndarray) -> np.ndarray:
+        h, c = self._tensors(history, context)
+        module = self.module.eval()
+        with torch.inference_mode():
+            return module(h, c).numpy()
+
+    # --- persistence ------------------------------------------------------------------------------
+    def _save_weights(self, path: Path) -> None:
+        from predictors.train import atomic_torch_save
+
+        module = self._require_module()
+        atomic_torch_save({"state_dict": module.state_dict(), "log": self.log.to_dict()}, path)
+
+    def _load_weights(self, path: Path) -> None:
+        if not path.is_file():
+            raise FileNotFoundError(f"{path} is missing: the saved {self.kind} predictor has no weights")
+        payload = torch.load(path, weights_only=True, map_location="cpu")
+        module = self._build()
+        missing, unexpected = module.load_state_dict(payload["state_dict"], strict=False)
+        if missing or unexpected:
+            raise ValueError(f"weights in {path} do not fit the {self.kind} network: missing {missing}, "
+                             f"unexpected {unexpected}")
+        self.module = module.eval()
+        self.log = TrainLog.from_dict(payload.get("log", {}))
+
+
+class LSTMPredictor(NeuralPredictor):
+    """The LSTM baseline: predicts the future poses directly (module docstring)."""
+
+    kind = "lstm"
+    config_cls = LSTMConfig
+    default_train: ClassVar[dict[str, Any]] = {"optimizer": "adam", "lr": 1e-3, "weight_decay": 1e-5}
+    presets: ClassVar[dict[str, dict[str, Any]]] = {
+        "paper": {
+            "frame": "world",
+            "standardize": False,
+            "context_mode": "input",
+            "train": {"optimizer": "adam", "lr": 1e-3, "weight_decay": 1e-5, "epochs": 350, "keep": "last",
+                      "loss_weights": (0.5, 0.5, 4.0, 0.0), "val_noise": True},
+        },
+    }
+
+    def build_module(self) -> nn.Module:
+        c = self.cfg
+        return LSTMNet(c.n_features, c.context_dim, c.horizon, c.dt, c.hidden, c.layers, c.mlp, c.context_mode,
+                       c.frame, c.standardize, c.velocity)
+

@@ -1,0 +1,148 @@
+"""PCMP: physics-constrained motion prediction (Tumu et al., IEEE IV 2023).
+
+Intent prediction: the LSTM encoder and MLP of the LSTM baseline (`predictors.lstm`, paper size by default)
+output 60 steps of (steering angle, acceleration) logits z, bounded by w * tanh(z / 2) (the authors' code;
+the paper prints w tanh(z)). ``bounds="paper"`` uses w = (7 pi / 16, 20 m/s^2), as the paper;
+``"vehicle"`` uses the car's physical limits from `VehicleParams` (s_max, a_max); a pair (w_delta, w_a)
+gives them directly.
+
+Trajectory prediction: a differentiable kinematic bicycle (`predictors.bicycle`) integrates the controls
+from the last observed pose (world frame) with RK4 (default) or Euler at dt = 0.01. Control k drives step
+k -> k + 1, so 60 controls give the 60 future poses (the authors' code never applies its first control).
+``dynamics="cog"`` (default) is the CoG bicycle of `f1race_env.vehicle.kinematic_bicycle_derivative`;
+``"rear"`` the rear-axle form; ``"paper"`` the printed x' = (v + L/2) cos theta. The wheelbase is a
+parameter (default from `VehicleParams`; the paper sweeps it), `rear_axle` (CoG to rear axle, "cog" only)
+defaults to the car's ratio l_r / L.
+
+Every prediction is dynamically feasible by construction: it is the bicycle's response to bounded controls,
+which `predict_with_controls` returns as the interpretable intent (steering > 0 turns left here, as the
+simulator's convention; the paper's text states the opposite sign for its own frame).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any, ClassVar
+
+import numpy as np
+import torch
+from torch import Tensor, nn
+
+from f1race_env.vehicle import DEFAULT_PARAMS
+from predictors.bicycle import INTEGRATORS, VARIANTS, KinematicBicycle
+from predictors.lstm import HistoryEncoder, NeuralConfig, NeuralPredictor, make_mlp
+
+PAPER_BOUNDS = (7.0 * math.pi / 16.0, 20.0)
+VEHICLE_BOUNDS = (DEFAULT_PARAMS.s_max, DEFAULT_PARAMS.a_max)
+_TAN_SAFE = 0.5 * math.pi * 0.98  # steering bounds must stay clear of tan's pole at pi / 2
+
+
+def resolve_bounds(bounds) -> tuple[float, float]:
+    """(w_delta, w_a) from "paper", "vehicle" or a pair of positive numbers."""
+    if isinstance(bounds, str):
+        table = {"paper": PAPER_BOUNDS, "vehicle": VEHICLE_BOUNDS}
+        if bounds not in table:
+            raise ValueError(f"bounds must be 'paper', 'vehicle' or (max_steer, max_accel), got {bounds!r}")
+        return table[bounds]
+    try:
+        steer, accel = (float(b) for b in bounds)
+    except (TypeError, ValueError):
+        raise ValueError(f"bounds must be 'paper', 'vehicle' or (max_steer, max_accel), got {bounds!r}") from None
+    if not (0.0 < steer < _TAN_SAFE and 0.0 < accel and math.isfinite(accel)):
+        raise ValueError(f"bounds need 0 < max_steer < {_TAN_SAFE:.4f} rad (tan's pole) and a finite max_accel "
+                         f"> 0, got {bounds!r}")
+    return steer, accel
+
+
+@dataclass
+class PCMPConfig(NeuralConfig):
+    bounds: Any = "paper"
+    dynamics: str = "cog"
+    integrator: str = "rk4"
+    wheelbase: float | None = None
+    rear_axle: float | None = None
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        if not isinstance(self.bounds, str):
+            self.bounds = list(resolve_bounds(self.bounds))
+        resolve_bounds(self.bounds)
+        if self.dynamics not in VARIANTS:
+            raise ValueError(f"dynamics must be one of {VARIANTS}, got {self.dynamics!r}")
+        if self.integrator not in INTEGRATORS:
+            raise ValueError(f"integrator must be one of {INTEGRATORS}, got {self.integrator!r}")
+        KinematicBicycle(self.wheelbase, self.rear_axle)  # validates the geometry
+
+
+class PCMPNet(nn.Module):
+    """Intent network + bicycle: forward(history, context) -> world-frame poses (B, n, 4)."""
+
+    def __init__(self, n_features: int, context_dim: int, horizon: int = 60, dt: float = 0.01,
+                 hidden: int = 16, layers: int = 2, mlp: tuple[int, ...] = (8, 8, 8),
+                 context_mode: str = "input", frame: str = "last_pose", standardize: bool = True,
+                 bounds=PAPER_BOUNDS, dynamics: str = "cog", integrator: str = "rk4",
+                 wheelbase: float | None = None, rear_axle: float | None = None):
+        super().__init__()
+        self.encoder = HistoryEncoder(n_features, context_dim, hidden, layers, context_mode, frame, standardize)
+        self.horizon = int(horizon)
+        self.head = make_mlp(self.encoder.out_dim, tuple(mlp), 2 * self.horizon)
+        self.register_buffer("bounds", torch.tensor(resolve_bounds(bounds), dtype=torch.float32))
+        self.bicycle = KinematicBicycle(wheelbase, rear_axle, dynamics, integrator, dt)
+
+    @torch.no_grad()
+    def fit_normalizer(self, history: Tensor, context: Tensor, future: Tensor | None = None) -> None:
+        self.encoder.fit_normalizer(history, context)
+
+    def controls(self, history: Tensor, context: Tensor) -> Tensor:
+        """Bounded controls (B, n, 2) = [steering angle, acceleration]: w * tanh(z / 2)."""
+        z = self.head(self.encoder(history, context)).view(-1, self.horizon, 2)
+        return (2.0 * torch.sigmoid(z) - 1.0) * self.bounds  # tanh(z/2) = 2 sigmoid(z) - 1, and faster
+
+    def forward_with_controls(self, history: Tensor, context: Tensor) -> tuple[Tensor, Tensor]:
+        u = self.controls(history, context)
+        return self.bicycle(history[:, -1, :4], u), u
+
+    def forward(self, history: Tensor, context: Tensor) -> Tensor:
+        return self.forward_with_controls(history, context)[0]
+
+
+class PCMP(NeuralPredictor):
+    """Physics-constrained motion prediction (module docstring). `predict_with_controls` gives the intent."""
+
+    kind = "pcmp"
+    config_cls = PCMPConfig
+    default_train: ClassVar[dict[str, Any]] = {"optimizer": "adam", "lr": 3e-3, "weight_decay": 1e-5}
+    presets: ClassVar[dict[str, dict[str, Any]]] = {
+        "paper": {
+            "frame": "world",
+            "standardize": False,
+            "context_mode": "input",
+            "bounds": "paper",
+            "dynamics": "paper",
+            "integrator": "euler",
+            "train": {"optimizer": "sgd", "lr": 1e-3, "momentum": 0.8, "weight_decay": 1e-5, "epochs": 350,
+                      "keep": "last", "loss_weights": (0.5, 0.5, 4.0, 0.0), "val_noise": True},
+        },
+    }
+
+    def build_module(self) -> nn.Module:
+        c = self.cfg
+        return PCMPNet(c.n_features, c.context_dim, c.horizon, c.dt, c.hidden, c.layers, c.mlp, c.context_mode,
+                       c.frame, c.standardize, c.bounds, c.dynamics, c.integrator, c.wheelbase, c.rear_axle)
+
+    @property
+    def bounds(self) -> tuple[float, float]:
+        """(max |steering angle| in rad, max |acceleration| in m/s^2) of the predicted controls."""
+        return resolve_bounds(self.cfg.bounds)
+
+    def predict_with_controls(self, history: np.ndarray, context: np.ndarray | None = None
+                              ) -> tuple[np.ndarray, np.ndarray]:
+        """(poses (B, n, 4), controls (B, n, 2) = [steering angle, acceleration]); one sample gives (n, .)."""
+        h, c, single = self.check_inputs(history, context)
+        ht, ct = self._tensors(h, c)
+        module = self.module.eval()
+        with torch.inference_mode():
+            poses, controls = module.forward_with_controls(ht, ct)
+        poses, controls = poses.numpy(), controls.numpy()
+        return (poses[0], controls[0]) if single else (poses, controls)

@@ -1,0 +1,294 @@
+"""One training loop for every learned predictor (`fit_module`), with its configuration (`TrainConfig`).
+
+Loss: weighted L1, the mean over samples and loss steps of sum_d lambda_d |p_hat_d - p_d| over
+d = (x, y, theta, v) with lambda = (1, 1, 4, 0) by default: the paper's lambda read as per-dimension
+weights. The authors' code computes mean L1 over (x, y) jointly + 4 x mean L1 over theta, which is
+lambda = (0.5, 0.5, 4, 0) here (an effective 1 : 1 : 8 of x : y : theta); the "paper" presets use that.
+theta is continuous (never wrapped) in the data and in the predictions, so its error is a plain difference.
+
+Curriculum (increasing horizon, the paper's Equation 5): at epoch e (0-based) the loss covers the first
+h = clip(e // k, 1, n) steps, k = `curriculum_every` = 2, so the full n = 60 from epoch 120. Validation
+always uses the full horizon, so validation losses compare across epochs.
+
+Noise (paper): Gaussian sigma = `noise_std` (0.01) on x, y, theta, v of every history step of every
+training batch, drawn afresh from the run's seeded `torch.Generator`. The model starts its prediction from
+the noisy last pose, as at test time. Validation is clean unless `val_noise` (then one fixed draw per run,
+the same at every epoch).
+
+Reproducibility: `seed` seeds the weight initialisation (the predictors draw it from the global RNG under
+`torch.random.fork_rng`, leaving the caller's RNG untouched) and the run's `torch.Generator`, which draws
+the batch order and the noise; `num_threads` (default 1: the fastest for these small models, and
+immune to oversubscription on a busy machine) is set for the run and restored after it. The same seed, data and config give bit-identical weights on the same machine.
+
+Checkpoints (with `checkpoint_dir`): `last.pt` after every epoch (weights, optimiser state, generator state,
+epoch, log, best loss and a fingerprint of the model config, training config and data) and `best.pt`
+(weights of the best epoch), both written atomically (temp file + os.replace) and read with
+`torch.load(weights_only=True)`; `train_config.json` records the run. A run interrupted at any point
+resumes from the last completed epoch and ends bit-identical to an uninterrupted one. `epochs` is not part
+of the fingerprint, so a finished run can be extended (with "cosine" the schedule then stretches).
+"""
+
+from __future__ import annotations
+
+import copy
+import hashlib
+import json
+import math
+import os
+import tempfile
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from torch import Tensor, nn
+from tqdm.auto import tqdm
+
+from predictors.base import POSE_DIM, Samples, TrainLog, atomic_write_text
+
+OPTIMIZERS = ("adam", "sgd")
+SCHEDULES = ("constant", "cosine")
+KEEP = ("best", "last")
+LAST_FILE, BEST_FILE, RUN_FILE = "last.pt", "best.pt", "train_config.json"
+_EVAL_BATCH = 8192
+
+
+@dataclass
+class TrainConfig:
+    """Training settings (module docstring). The paper: SGD lr 1e-3 momentum 0.8 wd 1e-5 (PCMP), Adam lr 1e-3
+    wd 1e-5 (LSTM), batch 512, 350 epochs, last checkpoint kept."""
+
+    epochs: int = 100
+    batch_size: int = 512
+    optimizer: str = "adam"
+    lr: float = 1e-3
+    momentum: float = 0.8
+    weight_decay: float = 1e-5
+    lr_schedule: str = "constant"
+    loss_weights: tuple[float, float, float, float] = (1.0, 1.0, 4.0, 0.0)
+    noise_std: float = 0.01
+    val_noise: bool = False
+    curriculum: bool = False
+    curriculum_every: int = 2
+    grad_clip: float | None = None
+    keep: str = "best"
+    seed: int = 0
+    num_threads: int | None = 1
+
+    def __post_init__(self) -> None:
+        self.loss_weights = tuple(float(w) for w in self.loss_weights)
+        for name in ("epochs", "batch_size", "curriculum_every"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value < (0 if name == "epochs" else 1):
+                raise ValueError(f"{name} must be an integer >= {0 if name == 'epochs' else 1}, got {value!r}")
+        if self.batch_size < 2:
+            raise ValueError(f"batch_size must be >= 2 (BatchNorm), got {self.batch_size!r}")
+        if self.optimizer not in OPTIMIZERS:
+            raise ValueError(f"optimizer must be one of {OPTIMIZERS}, got {self.optimizer!r}")
+        if self.lr_schedule not in SCHEDULES:
+            raise ValueError(f"lr_schedule must be one of {SCHEDULES}, got {self.lr_schedule!r}")
+        if self.keep not in KEEP:
+            raise ValueError(f"keep must be one of {KEEP}, got {self.keep!r}")
+        if len(self.loss_weights) != POSE_DIM or any(w < 0 or not math.isfinite(w) for w in self.loss_weights) \
+                or not any(self.loss_weights):
+            raise ValueError(f"loss_weights must be {POSE_DIM} finite weights >= 0, not all 0, got "
+                             f"{self.loss_weights!r}")
+        for name in ("lr", "noise_std", "weight_decay", "momentum"):
+            value = getattr(self, name)
+            if not (value >= 0 and math.isfinite(value)) or (name == "lr" and value == 0):
+                raise ValueError(f"{name} must be finite and {'> 0' if name == 'lr' else '>= 0'}, got {value!r}")
+        if self.grad_clip is not None and not self.grad_clip > 0:
+            raise ValueError(f"grad_clip must be > 0 or None, got {self.grad_clip!r}")
+        if self.num_threads is not None and (not isinstance(self.num_threads, int) or self.num_threads < 1):
+            raise ValueError(f"num_threads must be an integer >= 1 or None, got {self.num_threads!r}")
+
+    def horizon_at(self, epoch: int, horizon: int) -> int:
+        """Loss horizon of a (0-based) epoch."""
+        if not self.curriculum:
+            return horizon
+        return int(min(max(epoch // self.curriculum_every, 1), horizon))
+
+    def lr_at(self, epoch: int) -> float:
+        if self.lr_schedule == "cosine":
+            return self.lr * 0.5 * (1.0 + math.cos(math.pi * epoch / max(self.epochs, 1)))
+        return self.lr
+
+
+def atomic_torch_save(obj, path: str | Path) -> None:
+    """torch.save through a temp file in the same directory and os.replace (never half a file)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
+    os.close(fd)
+    try:
+        torch.save(obj, tmp)
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def weighted_l1(pred: Tensor, target: Tensor, weights: Tensor) -> Tensor:
+    """Mean over samples and steps of sum_d w_d |pred_d - target_d|; pred, target (B, h, 4)."""
+    return (pred - target).abs().mul_(weights).sum() / (pred.shape[0] * pred.shape[1])
+
+
+def data_fingerprint(*samples: Samples | None) -> str:
+    """sha256 over the arrays (and shapes) of the given sample sets."""
+    digest = hashlib.sha256()
+    for s in samples:
+        if s is None:
+            digest.update(b"none")
+            continue
+        for arr in (s.history, s.context, s.future):
+            digest.update(str(arr.shape).encode())
+            digest.update(np.ascontiguousarray(arr).tobytes())
+    return digest.hexdigest()
+
+
+def _make_optimizer(params, cfg: TrainConfig) -> torch.optim.Optimizer:
+    if cfg.optimizer == "sgd":
+        return torch.optim.SGD(params, lr=cfg.lr, momentum=cfg.momentum, weight_decay=cfg.weight_decay,
+                               foreach=True)
+    return torch.optim.Adam(params, lr=cfg.lr, weight_decay=cfg.weight_decay, foreach=True)
+
+
+@torch.no_grad()
+def evaluate(module: nn.Module, samples: Samples, weights: Tensor, horizon: int,
+             noise: Tensor | None = None) -> float:
+    """Weighted L1 of `module` (eval mode) on `samples` at `horizon` steps; optional history noise (N, l, 4)."""
+    module.eval()
+    total = 0.0
+    n = len(samples)
+    for start in range(0, n, _EVAL_BATCH):
+        sl = slice(start, start + _EVAL_BATCH)
+        history = torch.from_numpy(samples.history[sl])
+        if noise is not None:
+            history = history.clone()
+            history[..., :POSE_DIM] += noise[sl]
+        pred = module(history, torch.from_numpy(samples.context[sl]))
+        target = torch.from_numpy(samples.future[sl, :horizon])
+        total += float(weighted_l1(pred[:, :horizon], target, weights)) * history.shape[0]
+    return total / n
+
+
+def fit_module(module: nn.Module, train: Samples, val: Samples | None, cfg: TrainConfig, *,
+               model_config: dict[str, Any] | None = None, name: str = "model",
+               checkpoint_dir: str | Path | None = None, resume: bool = True, progress: bool = True,
+               callback: Callable[[int, TrainLog], None] | None = None) -> TrainLog:
+    """Train `module` in place and return its log (module docstring for loss, noise, curriculum, resume).
+
+    `module(history (B, l, F), context (B, C)) -> poses (B, >= h, 4)` in the world frame, already
+    initialised (and its normalisation fitted). `model_config` goes into the checkpoint fingerprint.
+    `callback(epoch, log)` runs after each epoch's checkpoint is written (raise to stop, e.g. in tests).
+    At the end the module holds the best-validation weights (`keep="best"`, needs `val`) or the last ones.
+    """
+    if train.future is None or len(train) < 2:
+        raise ValueError("training needs at least 2 samples with a future")
+    horizon = int(getattr(module, "horizon", train.future.shape[1]))
+    if train.future.shape[1] < horizon or (val is not None and val.future.shape[1] < horizon):
+        raise ValueError(f"samples must hold at least the model's horizon of {horizon} future steps")
+    if val is not None and len(val) == 0:
+        val = None
+    previous_threads = torch.get_num_threads()
+    if cfg.num_threads is not None:
+        torch.set_num_threads(cfg.num_threads)
+    try:
+        return _run(module, train, val, cfg, horizon, model_config or {}, name, checkpoint_dir, resume,
+                    progress, callback)
+    finally:
+        torch.set_num_threads(previous_threads)
+
+
+def _run(module, train, val, cfg, horizon, model_config, name, checkpoint_dir, resume, progress, callback):
+    weights = torch.tensor(cfg.loss_weights, dtype=torch.float32)
+    run_cfg = {k: v for k, v in asdict(cfg).items() if k != "epochs"}
+    fingerprint = hashlib.sha256(json.dumps({"model": model_config, "train": run_cfg, "horizon": horizon,
+                                             "data": data_fingerprint(train, val)}, sort_keys=True,
+                                            default=str).encode()).hexdigest()
+    generator = torch.Generator().manual_seed(cfg.seed)
+    optimizer = _make_optimizer(module.parameters(), cfg)
+    log = TrainLog()
+    best_loss, best_state, start = math.inf, None, 0
+    folder = Path(checkpoint_dir) if checkpoint_dir is not None else None
+    if folder is not None:
+        folder.mkdir(parents=True, exist_ok=True)
+        last_file = folder / LAST_FILE
+        if resume and last_file.is_file():
+            state = torch.load(last_file, weights_only=True, map_location="cpu")
+            if state.get("fingerprint") != fingerprint:
+                raise ValueError(f"{last_file} was written by a run with another model config, training config "
+                                 f"or data; pass resume=False to start over or use another checkpoint_dir")
+            module.load_state_dict(state["model"])
+            optimizer.load_state_dict(state["optimizer"])
+            generator.set_state(state["generator"])
+            log = TrainLog.from_dict(state["log"])
+            best_loss, start = float(state["best_loss"]), int(state["epoch"]) + 1
+            if (folder / BEST_FILE).is_file():
+                best_state = torch.load(folder / BEST_FILE, weights_only=True, map_location="cpu")["model"]
+        atomic_write_text(folder / RUN_FILE, json.dumps({"name": name, "model": model_config, "train": asdict(cfg),
+                                                          "fingerprint": fingerprint}, indent=2, default=str))
+    val_noise = None
+    if val is not None and cfg.val_noise and cfg.noise_std > 0:
+        g = torch.Generator().manual_seed(cfg.seed + 1)
+        val_noise = cfg.noise_std * torch.randn(val.history.shape[:2] + (POSE_DIM,), generator=g)
+
+    history, context = torch.from_numpy(train.history), torch.from_numpy(train.context)
+    future = torch.from_numpy(np.ascontiguousarray(train.future[:, :horizon]))
+    n, bs = len(train), cfg.batch_size
+    bar = tqdm(range(start, cfg.epochs), desc=f"train {name}", unit="epoch", disable=not progress,
+               initial=start, total=cfg.epochs, leave=False)
+    for epoch in bar:
+        t0 = time.perf_counter()
+        h = cfg.horizon_at(epoch, horizon)
+        lr = cfg.lr_at(epoch)
+        for group in optimizer.param_groups:
+            group["lr"] = lr
+        module.train()
+        order = torch.randperm(n, generator=generator)
+        total, count = 0.0, 0
+        for begin in range(0, n, bs):
+            idx = order[begin : begin + bs]
+            if len(idx) < 2:  # BatchNorm cannot train on a single sample
+                continue
+            hist = history[idx]
+            if cfg.noise_std > 0:
+                noise = torch.randn((len(idx),) + hist.shape[1:2] + (POSE_DIM,), generator=generator)
+                hist[..., :POSE_DIM] += cfg.noise_std * noise
+            pred = module(hist, context[idx])
+            loss = weighted_l1(pred[:, :h], future[idx, :h], weights)
+            optimizer.zero_grad(set_to_none=True)
+            loss.backward()
+            if cfg.grad_clip is not None:
+                torch.nn.utils.clip_grad_norm_(module.parameters(), cfg.grad_clip, foreach=True)
+            optimizer.step()
+            total += loss.item() * len(idx)
+            count += len(idx)
+        train_loss = total / max(count, 1)
+        val_loss = evaluate(module, val, weights, horizon, val_noise) if val is not None else math.nan
+        log.append(epoch, train_loss, val_loss, h, lr, time.perf_counter() - t0)
+        if not math.isfinite(train_loss):
+            raise FloatingPointError(f"training loss became {train_loss} at epoch {epoch} (lr {lr}); lower the "
+                                     f"learning rate or set grad_clip")
+        improved = val is not None and val_loss < best_loss
+        if improved:
+            best_loss = val_loss
+            best_state = copy.deepcopy(module.state_dict())
+        if folder is not None:
+            if improved:
+                atomic_torch_save({"model": best_state, "epoch": epoch, "val_loss": val_loss}, folder / BEST_FILE)
+            atomic_torch_save({"model": module.state_dict(), "optimizer": optimizer.state_dict(),
+                                "generator": generator.get_state(), "epoch": epoch, "log": log.to_dict(),
+                                "best_loss": best_loss, "fingerprint": fingerprint}, folder / LAST_FILE)
+        bar.set_postfix(h=h, train=f"{train_loss:.4f}", val=f"{val_loss:.4f}")
+        if callback is not None:
+            callback(epoch, log)
+    bar.close()
+    if cfg.keep == "best" and best_state is not None:
+        module.load_state_dict(best_state)
+    module.eval()
+    return log

@@ -1,0 +1,193 @@
+"""Gymnasium F1Race-v0: registration, Gymnasium's and SB3's env checkers, opponents drawn from the seed,
+info for predictors, episode end, bad input, shared code with the ParallelEnv."""
+
+import warnings
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env as gym_check_env
+
+import f1race_env
+from f1race_env.parallel import RaceParallelEnv
+from f1race_env.sim import states_on_path
+from f1race_env.single import F1RaceEnv
+from f1race_env.vehicle import PSI
+
+
+def _checker_warnings(caught):
+    return [str(w.message) for w in caught if "racelines" not in str(w.filename)]
+
+
+def test_both_ids_make_the_env_with_a_time_limit():
+    for env_id in ("F1Race-v0", "f1race_env:F1Race-v0"):
+        env = gym.make(env_id)
+        assert isinstance(env.unwrapped, F1RaceEnv)
+        assert env.spec.max_episode_steps == 6000
+        env.close()
+
+
+def test_gymnasium_check_env(monkeypatch):
+    monkeypatch.setenv("SDL_VIDEODRIVER", "dummy")  # the checker also makes a render_mode="human" env
+    env = gym.make("F1Race-v0", n_opponents=2, render_size=(96, 96))
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        gym_check_env(env.unwrapped)
+    assert not [m for m in _checker_warnings(caught) if "precision" not in m], _checker_warnings(caught)
+
+
+def test_gymnasium_check_env_with_lidar_dict_observation():
+    env = gym.make("F1Race-v0", n_opponents=1, observation="dict", lidar={"n_beams": 45})
+    gym_check_env(env.unwrapped, skip_render_check=True)
+
+
+def test_stable_baselines3_check_env():
+    from stable_baselines3.common.env_checker import check_env as sb3_check_env
+
+    for env in (gym.make("F1Race-v0", n_opponents=2), gym.make("F1Race-v0", observation="state+lidar")):
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            sb3_check_env(env, warn=True)  # the gym.make'd env, wrappers included, as SB3 trains on it
+        assert not _checker_warnings(caught), _checker_warnings(caught)
+
+
+def test_time_limit_truncates():
+    env = gym.make("F1Race-v0", max_episode_steps=5, n_opponents=1)
+    env.reset(seed=0)
+    for k in range(5):
+        _, reward, terminated, truncated, _ = env.step(np.array([0.0, 0.0], np.float32))
+        assert isinstance(reward, float) and terminated is False
+        assert truncated == (k == 4)
+
+
+def test_opponents_are_drawn_from_the_seed():
+    env = F1RaceEnv(n_opponents=3)
+
+    def draw(seed):
+        env.reset(seed=seed)
+        return [(s.kind, s.line.name, s.speed_factor) for s in env.opponent_specs], env.sim.state.copy()
+
+    specs_a, states_a = draw(11)
+    specs_b, states_b = draw(11)
+    assert specs_a == specs_b
+    np.testing.assert_array_equal(states_a, states_b)
+    draws = {tuple(draw(seed)[0]) for seed in range(8)}
+    assert len(draws) > 1
+    kinds = {k for d in draws for (k, _, _) in d}
+    assert kinds == {"pure_pursuit", "stanley"}
+
+
+def test_info_carries_fresh_opponent_states_for_a_predictor():
+    env = F1RaceEnv(n_opponents=2)
+    _, info0 = env.reset(seed=0)
+    keys = {"lap", "progress", "lap_times", "collided", "off_track", "crashed", "time", "ego_state",
+            "opponent_states", "opponent_poses", "opponent_active", "opponent_progress"}
+    assert keys <= set(info0)
+    _, _, _, _, info1 = env.step(np.array([0.0, 0.5], np.float32))
+    _, _, _, _, info2 = env.step(np.array([0.0, 0.5], np.float32))
+    assert info2["opponent_states"].shape == (2, 7) and info2["opponent_poses"].shape == (2, 4)
+    np.testing.assert_array_equal(info2["opponent_states"], env.sim.state[1:])
+    np.testing.assert_array_equal(info2["opponent_poses"][:, 3], env.sim.state[1:, 3])
+    for key in ("ego_state", "opponent_states", "opponent_poses", "opponent_active", "opponent_progress"):
+        assert not np.shares_memory(info1[key], info2[key])
+        assert not np.shares_memory(info2[key], env.sim.state)
+    assert info2["opponent_progress"].min() > 0.0  # the scripted opponents drive off
+    assert info2["time"] == pytest.approx(0.02)
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2, 3])
+def test_scripted_opponents_race_without_crashing_into_each_other_or_a_parked_ego(seed):
+    env = F1RaceEnv(n_opponents=4, start="random", max_steps=None)
+    env.reset(seed=seed)
+    for _ in range(1500):  # the ego car parks where it starts; the opponents pass it or queue behind it
+        _, _, terminated, _, info = env.step(np.array([0.0, -1.0], np.float32))
+        assert not terminated
+    assert not env.sim.crashed.any()
+    assert info["opponent_active"].all()
+    moving = [k for k, s in enumerate(env.opponent_specs) if s.line.name != "center"]
+    assert info["opponent_progress"][moving].min() > 30.0
+
+
+def test_without_following_scripted_opponents_do_crash():
+    crashes = 0
+    for seed in range(4):
+        env = F1RaceEnv(n_opponents=4, start="random", max_steps=None, opponent_follow=False)
+        env.reset(seed=seed)
+        for _ in range(1500):
+            env.step(np.array([0.0, -1.0], np.float32))
+        crashes += int(env.sim.crashed.any())
+    assert crashes > 0
+
+
+def test_ego_crash_terminates_with_penalty():
+    env = F1RaceEnv(n_opponents=1)
+    states = states_on_path(env.track.center, np.array([12.0, 2.0]), np.array([0.7, 0.0]))
+    states[0, PSI] += 0.5
+    env.reset(seed=0, options={"states": states})
+    for _ in range(300):
+        _, reward, terminated, truncated, info = env.step(np.array([0.0, 0.0], np.float32))
+        if terminated:
+            break
+    assert terminated and not truncated and info["crashed"] and info["off_track"]
+    assert reward < -5.0
+
+
+def test_observation_matches_the_parallel_env_core():
+    single = F1RaceEnv(n_opponents=1, start="grid")
+    par = RaceParallelEnv(n_cars=2, start="grid")
+    obs_single, _ = single.reset(seed=0)
+    obs_par, _ = par.reset(seed=0, options={"states": single.sim.state})
+    for _ in range(50):
+        action = np.array([0.1, 0.3], np.float32)
+        obs_single, reward_single, *_ = single.step(action)
+        opponent = (single.core.inputs[1] - single.core._offset) / single.core._scale
+        obs_par, reward_par, *_ = par.step({"car_0": action, "car_1": opponent})
+    assert reward_single == reward_par["car_0"]
+    np.testing.assert_array_equal(obs_single, obs_par["car_0"])
+    assert single.observation_space == par.observation_space("car_0")
+    assert single.action_space == par.action_space("car_0")
+
+
+def test_bad_input():
+    env = F1RaceEnv(n_opponents=1)
+    env.reset(seed=0)
+    with pytest.raises(ValueError, match="ego car.*nan"):
+        env.step(np.array([np.nan, 0.0], np.float32))
+    with pytest.raises(ValueError, match="shape"):
+        env.step(np.zeros(3, np.float32))
+    with pytest.raises(ValueError, match="opponent_lines"):
+        F1RaceEnv(opponent_lines=("fast",))
+    with pytest.raises(ValueError, match="sweeper"):
+        F1RaceEnv(track="nowhere")
+
+
+def test_out_of_range_action_is_clipped():
+    def run(action):
+        env = F1RaceEnv(n_opponents=0)
+        env.reset(seed=0)
+        for _ in range(30):
+            obs, *_ = env.step(np.asarray(action, np.float32))
+        return obs
+
+    np.testing.assert_array_equal(run([3.0, 2.0]), run([1.0, 1.0]))
+    assert not np.array_equal(run([0.0, 1.0]), run([1.0, 1.0]))
+
+
+def test_rgb_array_render_and_overlay():
+
+    class Probe:
+        calls = 0
+
+        def draw(self, canvas):
+            Probe.calls += 1
+
+    env = gym.make("F1Race-v0", n_opponents=1, render_mode="rgb_array", render_size=(100, 80))
+    env.reset(seed=0)
+    env.unwrapped.set_overlays([Probe()])
+    frame = env.render()
+    assert frame.shape == (80, 100, 3) and frame.dtype == np.uint8 and Probe.calls == 1
+    env.close()
+
+
+def test_package_exports():
+    assert callable(f1race_env.parallel_env) and callable(f1race_env.env)

@@ -2,7 +2,8 @@
 
 Every figure is the median of `--repeats` timed runs after a warm-up (numba compiles on the first call).
 Sections: physics (batched dynamics throughput), sim (one RaceSim.step), lidar (one scan of 1080 beams),
-dataset (generating the paper-size grid from nothing).
+env (ParallelEnv steps/s and the first observation of a fresh process), dataset (the paper-size grid
+generated from nothing).
 """
 
 from __future__ import annotations
@@ -16,12 +17,13 @@ import tempfile
 import time
 from collections.abc import Callable
 
-from benchmarks import perf_dataset, perf_lidar, perf_physics, perf_sim
+from benchmarks import perf_dataset, perf_env, perf_lidar, perf_physics, perf_sim
 
 SECTIONS: dict[str, Callable[[int], dict]] = {
     "physics": perf_physics.run,
     "sim": perf_sim.run,
     "lidar": perf_lidar.run,
+    "env": perf_env.run,
     "dataset": perf_dataset.run,
 }
 

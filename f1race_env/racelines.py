@@ -30,7 +30,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 from numba import njit
 from scipy import sparse
-from scipy.ndimage import maximum_filter1d, uniform_filter1d
+from scipy.ndimage import maximum_filter1d, minimum_filter1d, uniform_filter1d
 from scipy.sparse.linalg import splu
 
 from f1race_env.path import ClosedPath, polyline_self_intersection
@@ -152,8 +152,7 @@ class RaceLine:
         self.speed_grid = np.asarray(self.speed_grid, dtype=np.float64)
         if self.speed_grid.shape != self.path.s_grid.shape:
             raise ValueError(
-                f"speed_grid must have the path grid's shape {self.path.s_grid.shape}, "
-                f"got {self.speed_grid.shape}"
+                f"speed_grid must have the path grid's shape {self.path.s_grid.shape}, got {self.speed_grid.shape}"
             )
         if not np.all(np.isfinite(self.speed_grid) & (self.speed_grid > 0)):
             raise ValueError("speed_grid must be finite and > 0")
@@ -238,6 +237,23 @@ def lateral_bounds(
     upper = np.where(kappa > 0, np.minimum(upper, inside), upper)
     lower = np.where(kappa < 0, np.maximum(lower, -inside), lower)
     return lower, upper
+
+
+def _eroded_bounds(
+    track: Track, s: np.ndarray, vehicle: VehicleParams | None, margin: float, reach: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """`lateral_bounds` at s, each the tightest within +-`reach` metres (on the centerline's dense grid).
+
+    A line through samples spaced `reach` apart then also respects the corridor between them where the
+    track narrows abruptly.
+    """
+    lower, upper = lateral_bounds(track, track.center.s_grid, vehicle, margin)
+    size = 2 * int(np.ceil(reach / track.center.ds)) + 1
+    lower = maximum_filter1d(lower, size=size, mode="wrap")
+    upper = minimum_filter1d(upper, size=size, mode="wrap")
+    knots = np.append(track.center.s_grid, track.length)
+    s = track.center.wrap_s(s)
+    return np.interp(s, knots, np.append(lower, lower[0])), np.interp(s, knots, np.append(upper, upper[0]))
 
 
 def _line_from_points(
@@ -391,12 +407,13 @@ def min_curvature_offsets(
     r' frozen at the current line, the curvature kappa = (x' y'' - y' x'') / |r'|^3 is affine in alpha,
     kappa = kappa_0 + E (alpha - alpha_0), where r'' comes from a periodic second-difference operator.
     Each iteration solves the bounded least-squares problem min ||kappa||^2 over the corridor
-    (`lateral_bounds`) as a sparse QP (`_box_least_squares`), then re-linearises at the solution.
+    (`lateral_bounds`, tightest within one sample spacing) as a sparse QP (`_box_least_squares`), then
+    re-linearises at the solution.
     """
     if iterations < 1:
         raise ValueError(f"iterations must be >= 1, got {iterations!r}")
     s = _resample_step(track, step)
-    lower, upper = lateral_bounds(track, s, vehicle, margin)
+    lower, upper = _eroded_bounds(track, s, vehicle, margin, reach=step)
     p = track.center.position(s)
     nrm = track.center.normal(s)
     d1_op, d2_op = _periodic_difference_operators(len(s))

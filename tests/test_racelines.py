@@ -46,19 +46,20 @@ def rounded_rectangle(length: float = 40.0, height: float = 20.0, radius: float 
         arc = a0 + np.linspace(0.0, np.pi / 2, 20, endpoint=False)
         points.append(np.stack([cx + radius * np.cos(arc), cy + radius * np.sin(arc)], axis=1))
         end = np.array([cx + radius * np.cos(a0 + np.pi / 2), cy + radius * np.sin(a0 + np.pi / 2)])
-        nxt = np.array(corners[(k + 1) % 4]) + radius * np.array(
-            [np.cos(a0 + np.pi / 2), np.sin(a0 + np.pi / 2)]
-        )
+        nxt = np.array(corners[(k + 1) % 4]) + radius * np.array([np.cos(a0 + np.pi / 2), np.sin(a0 + np.pi / 2)])
         u = np.linspace(0.0, 1.0, int(np.linalg.norm(nxt - end) / 0.4), endpoint=False)
         points.append(end + u[:, None] * (nxt - end))
     return Track(np.concatenate(points), 1.1, 1.1, name="rounded-rectangle")
 
 
 def pinched_track() -> Track:
-    """The wobbly circle with a 25 m stretch where the left half-width narrows from 1.1 m to 0.6 m."""
+    """The wobbly circle with a 25 m stretch (s = 87.5 to 112.5) where the left half-width is 0.6 m, not 1.1 m.
+
+    The width changes abruptly (over 1 m): a line that merely followed its bound would jerk sideways.
+    """
     base = wobbly_circle()
     s = base.center.vertex_s
-    left = 1.1 - 0.5 * np.clip(1.0 - np.abs(s - 100.0) / 12.5, 0.0, 1.0) ** 0.5
+    left = 1.1 - 0.5 * np.clip(12.5 - np.abs(s - 100.0), 0.0, 1.0)
     return Track(base.points, 1.1, left, name="pinched")
 
 

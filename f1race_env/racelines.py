@@ -15,9 +15,9 @@ acceleration in use, run cyclically so that the loop closes.
 Defaults, chosen so that the scripted drivers (pure pursuit, Stanley) hold every standard line at speed
 factors up to 1.0 on the built-in and generated tracks: lateral 0.6 mu g (6.2 m/s^2), acceleration and
 braking 0.5 mu g (5.1 m/s^2; below a_max and below the a_max v_switch / v limit at 8 m/s), cap 8 m/s, and
-a 0.2 m clearance between the car body and the edge. The drivers' tracking errors reach about 0.15 m on
-the race line and 0.25 m on the offset lines at factor 1.0; with a 0.1 m clearance the body came within
-2 cm of the edge, with 0.2 m it keeps more than 0.1 m.
+a 0.2 m clearance between the car body and the edge. Measured on 4 built-in and 8 generated tracks, the
+drivers' tracking errors reach about 0.16 m on the race line and 0.27 m on the offset lines at factor 1.0;
+with a 0.1 m clearance the body came within 2 cm of the edge, with 0.2 m it keeps at least 0.11 m.
 """
 
 from __future__ import annotations

@@ -65,19 +65,19 @@ A sidecar that does not match the key, or an archive that cannot be read or whos
 every array, stored in the sidecar) differs, is reported with a `DatasetCacheWarning` (and on stderr) and
 rebuilt, never used. The cache dir is `$F1RACE_CACHE_DIR/datasets` if that variable is set, else
 `~/.cache/f1race/datasets`; `cache_dir=` (CLI `--out`) overrides both.
+
+Modules: this one holds the config, the `RacingDataset`, loading and the CLI; `benchmarks.windows` cuts
+traces into samples, `benchmarks.noise` draws the sensor noise, `benchmarks.splits` assigns samples to
+splits, `benchmarks.cache` keys, writes and checks cache entries, `benchmarks.card` renders the card and
+`benchmarks.scenarios` simulates the grid. Their public names are re-exported here.
 """
 
 from __future__ import annotations
 
 import argparse
-import contextlib
 import dataclasses
-import hashlib
-import json
 import os
-import platform
 import sys
-import tempfile
 import time
 import warnings
 from collections.abc import Sequence
@@ -86,7 +86,20 @@ from pathlib import Path
 
 import numpy as np
 
-from benchmarks.scenarios import (
+from benchmarks.cache import (  # noqa: F401 (re-exported)
+    CACHE_ENV,
+    FORMAT_VERSION,
+    DatasetCacheWarning,
+    cache_files,
+    config_key,
+    content_hash,
+    default_cache_dir,
+    read_cache,
+    write_cache,
+)
+from benchmarks.card import render_card, table_order
+from benchmarks.noise import NOISY_FEATURES, add_noise, sensor_noise  # noqa: F401 (re-exported)
+from benchmarks.scenarios import (  # noqa: F401 (re-exported)
     SPEED_FACTORS,
     D,
     S,
@@ -97,46 +110,24 @@ from benchmarks.scenarios import (
     simulate_grid,
     track_identity,
 )
+from benchmarks.splits import SPLIT_KINDS, SPLIT_MODES, split_dataset  # noqa: F401 (re-exported)
+from benchmarks.windows import (  # noqa: F401 (re-exported)
+    FUTURE_FEATURES,
+    HISTORY_FEATURES,
+    sample_arrays,
+    stored_arrays,
+    window_starts,
+)
 from f1race_env.controllers import DRIVER_KINDS
 from f1race_env.racelines import DEFAULT_OFFSET, RACELINE_KINDS
 from f1race_env.track import Track
 
-FORMAT_VERSION = 1
-HISTORY_FEATURES = ("x", "y", "theta", "v", "d")
-FUTURE_FEATURES = ("x", "y", "theta", "v")
-NOISY_FEATURES = 4  # noise goes on the first four history features: x, y, theta, v
 #: Default track and laps: chosen so the default grid has about the paper's 43,358 samples (see the card).
 DEFAULT_TRACK = "speedway"
 DEFAULT_LAPS = 2.8
 DEFAULT_CURVATURE_DISTANCES = (0.5, 1.0, 2.0, 3.0, 5.0)
-SPLIT_KINDS = ("id", "ood", "tracks")
-SPLIT_MODES = ("blocks", "interleaved")
-CACHE_ENV = "F1RACE_CACHE_DIR"
-_NAMES = {
-    "center": "Center",
-    "left": "Left",
-    "right": "Right",
-    "race": "Race",
-    "pure_pursuit": "Pure Pursuit",
-    "stanley": "Stanley",
-}
-_ARRAYS = (
-    "traces",
-    "trace_offsets",
-    "trace_line",
-    "trace_driver",
-    "trace_speed",
-    "lap_times",
-    "sample_trace",
-    "sample_start",
-    "context",
-)
 
 _generations = 0
-
-
-class DatasetCacheWarning(UserWarning):
-    """A cached dataset was unusable (corrupt, truncated, mismatched) and is being rebuilt."""
 
 
 def generation_count() -> int:
@@ -230,12 +221,6 @@ class DatasetConfig:
         }
 
 
-def config_key(generation: dict) -> str:
-    """16 hex digits of the sha256 of the canonical JSON of a `generation_dict`."""
-    text = json.dumps(generation, sort_keys=True, separators=(",", ":"))
-    return hashlib.sha256(text.encode()).hexdigest()[:16]
-
-
 # --- the dataset -------------------------------------------------------------------------------------
 
 
@@ -304,22 +289,12 @@ class RacingDataset:
     # --- noise -----------------------------------------------------------------------------------
     def noise(self, seed: int, sigma: float | None = None) -> np.ndarray:
         """(N, l, 4) float64 Gaussian noise on the inputs' x, y, theta, v, from (seed, sample_id)."""
-        sigma = self.config.noise_sigma if sigma is None else float(sigma)
-        if not (np.isfinite(sigma) and sigma >= 0):
-            raise ValueError(f"sigma must be >= 0, got {sigma!r}")
-        shape = (len(self), self.history.shape[1], NOISY_FEATURES)
-        if sigma == 0.0:
-            return np.zeros(shape)
-        rng = np.random.default_rng(seed)
-        draw = rng.standard_normal((self._base_size, *shape[1:]))
-        return sigma * draw[self.meta["sample_id"]]
+        sigma = self.config.noise_sigma if sigma is None else sigma
+        return sensor_noise(seed, sigma, self.meta["sample_id"], self._base_size, self.history.shape[1])
 
     def history_noisy(self, seed: int, sigma: float | None = None) -> np.ndarray:
         """The clean history plus `noise(seed, sigma)` on x, y, theta, v (d untouched), same dtype."""
-        clean = self._clean_history
-        out = clean.astype(np.float64, copy=True)
-        out[..., :NOISY_FEATURES] += self.noise(seed, sigma)
-        return np.ascontiguousarray(out, dtype=clean.dtype)
+        return add_noise(self._clean_history, self.noise(seed, sigma))
 
     def noisy(self, seed: int, sigma: float | None = None) -> RacingDataset:
         """A view whose `history` carries the noise of `seed` (future, context and meta are shared)."""
@@ -361,82 +336,13 @@ class RacingDataset:
     def strata(self) -> tuple[np.ndarray, list[tuple]]:
         """(N,) stratum number of every sample and the strata as (track, line, driver, speed), table order."""
         keys = list(zip(*(self.meta[k].tolist() for k in ("track", "line", "driver", "speed")), strict=True))
-        order = _table_order(self.trace_meta)
+        order = table_order(self.trace_meta)
         labels = sorted(set(keys), key=lambda k: order.get(k, (len(order), k)))
         number = {k: i for i, k in enumerate(labels)}
         return np.array([number[k] for k in keys], dtype=np.int64), labels
 
     # --- splits ----------------------------------------------------------------------------------
-    def split(
-        self,
-        kind: str = "id",
-        seed: int = 0,
-        *,
-        mode: str = "blocks",
-        fractions: Sequence[float] = (0.8, 0.1, 0.1),
-        blocks_per_trace: int = 20,
-        test_tracks: Sequence[str] | None = None,
-        test_line: str = "race",
-    ) -> dict[str, np.ndarray]:
-        """Index arrays (sorted int64 positions) of the splits; see the module docstring.
-
-        Args:
-            kind: "id" -> train / val / test; "ood" -> train / val / test_id on the lines other than
-                `test_line` and test = all `test_line` samples; "tracks" -> train / val / test_id on the
-                tracks not in `test_tracks` and test = all samples of `test_tracks`.
-            seed: seed of the assignment (the same seed gives the same split).
-            mode: "blocks" (contiguous blocks, gaps between splits) or "interleaved" (the paper's).
-            fractions: shares of train, val and test (or test_id) within every trace.
-            blocks_per_trace: blocks each trace is cut into in "blocks" mode (20: 16 / 2 / 2).
-        """
-        if kind not in SPLIT_KINDS:
-            raise ValueError(f"split kind must be one of {SPLIT_KINDS}, got {kind!r}")
-        if mode not in SPLIT_MODES:
-            raise ValueError(f"split mode must be one of {SPLIT_MODES}, got {mode!r}")
-        fractions = np.asarray(fractions, dtype=np.float64)
-        if fractions.shape != (3,) or np.any(fractions < 0) or not np.isclose(fractions.sum(), 1.0):
-            raise ValueError(f"fractions must be three shares >= 0 adding up to 1, got {fractions.tolist()}")
-        if int(blocks_per_trace) < 1:
-            raise ValueError(f"blocks_per_trace must be >= 1, got {blocks_per_trace!r}")
-        if kind == "id":
-            held_out = np.zeros(len(self), dtype=np.bool_)
-            names = ("train", "val", "test")
-        elif kind == "ood":
-            present = set(self.meta["line"].tolist())
-            if test_line not in present or not present - {test_line}:
-                raise ValueError(
-                    f"an 'ood' split needs samples of the test line {test_line!r} and of other lines; "
-                    f"this dataset has lines {sorted(present)}"
-                )
-            held_out = self.meta["line"] == test_line
-            names = ("train", "val", "test_id")
-        else:
-            if not test_tracks:
-                raise ValueError("a 'tracks' split needs test_tracks (names of the held-out tracks)")
-            test_tracks = [test_tracks] if isinstance(test_tracks, str) else list(test_tracks)
-            present = set(self.meta["track"].tolist())
-            missing = [t for t in test_tracks if t not in present]
-            if missing or not present - set(test_tracks):
-                raise ValueError(
-                    f"test_tracks {test_tracks} must name some, not all, of the dataset's tracks "
-                    f"{sorted(present)}"
-                )
-            held_out = np.isin(self.meta["track"], test_tracks)
-            names = ("train", "val", "test_id")
-        rest = np.flatnonzero(~held_out)
-        gap = self._gap(mode)
-        labels = _assign(self.meta["trace"][rest], self.meta["window"][rest], fractions, mode, seed,
-                         int(blocks_per_trace), gap)
-        out = {name: rest[labels == k] for k, name in enumerate(names)}
-        if kind != "id":
-            out["test"] = np.flatnonzero(held_out)
-        return out
-
-    def _gap(self, mode: str) -> int:
-        """Windows to leave between samples of different splits (see the module docstring)."""
-        c = self.config
-        span = c.history + c.horizon if mode == "blocks" else c.history
-        return max(0, -(-span // c.stride) - 1)
+    split = split_dataset  # ds.split(kind, seed, *, mode, ...): defined and documented in benchmarks.splits
 
     # --- the card --------------------------------------------------------------------------------
     def card(self, splits: dict[str, np.ndarray] | None = None, title: str | None = None) -> str:
@@ -447,266 +353,6 @@ class RacingDataset:
         if splits is None:
             splits = self.split("id", seed=0)
         return render_card(self, splits, title)
-
-
-# --- assigning windows to splits ---------------------------------------------------------------------
-
-
-def _shares(fractions: np.ndarray, total: int) -> np.ndarray:
-    """Integer counts adding up to `total` in the given proportions (largest remainder), each > 0 share
-    getting at least one when `total` allows."""
-    raw = fractions * total
-    counts = np.floor(raw).astype(np.int64)
-    for i in np.argsort(-(raw - counts), kind="stable")[: total - counts.sum()]:
-        counts[i] += 1
-    for i in np.flatnonzero((fractions > 0) & (counts == 0)):
-        donor = int(np.argmax(counts))
-        if counts[donor] > 1:
-            counts[donor] -= 1
-            counts[i] += 1
-    return counts
-
-
-def _assign(traces, windows, fractions, mode, seed, blocks_per_trace, gap) -> np.ndarray:
-    """Split label (0, 1, 2, or -1 for a dropped gap window) of each sample, trace by trace."""
-    labels = np.full(len(traces), -1, dtype=np.int64)
-    order = np.lexsort((windows, traces))
-    bounds = np.flatnonzero(np.diff(traces[order])) + 1
-    for group in np.split(order, bounds):
-        if len(group) == 0:
-            continue
-        rng = np.random.default_rng([int(seed), int(traces[group[0]])])
-        m = len(group)
-        if mode == "interleaved":
-            lab = rng.permutation(np.repeat(np.arange(3), _shares(fractions, m)))
-        else:
-            n_blocks = min(blocks_per_trace, m)
-            edges = np.round(np.linspace(0, m, n_blocks + 1)).astype(np.int64)
-            counts = _shares(fractions, n_blocks)
-            held = int(counts[1] + counts[2])
-            if counts[0] >= held - 1:  # room to put a train block between any two val / test blocks
-                slots = np.sort(rng.choice(n_blocks - held + 1, size=held, replace=False)) + np.arange(held)
-                block_labels = np.zeros(n_blocks, dtype=np.int64)
-                block_labels[slots] = rng.permutation(np.repeat([1, 2], counts[1:]))
-            else:
-                block_labels = rng.permutation(np.repeat(np.arange(3), counts))
-            lab = np.repeat(block_labels, np.diff(edges))
-        labels[group] = _enforce_gap(windows[group], lab, gap)
-    return labels
-
-
-def _enforce_gap(windows: np.ndarray, lab: np.ndarray, gap: int) -> np.ndarray:
-    """Drop windows (label -1) so that windows of different splits are more than `gap` windows apart.
-
-    Windows of split 0 (train) yield: val / test windows are kept unless they come within `gap` of an
-    earlier kept window of the other non-train split; then train windows within `gap` of any kept non-train
-    window are dropped. `windows` is sorted.
-    """
-    if gap <= 0 or len(lab) == 0:
-        return lab
-    lab = lab.copy()
-    other = np.flatnonzero(lab > 0)
-    last = {1: -(10**18), 2: -(10**18)}
-    for i in other:
-        mine = lab[i]
-        theirs = 3 - mine
-        if windows[i] - last[theirs] <= gap:
-            lab[i] = -1
-        else:
-            last[mine] = windows[i]
-    kept = windows[lab > 0]
-    train = np.flatnonzero(lab == 0)
-    if len(kept) and len(train):
-        w = windows[train]
-        lo = np.searchsorted(kept, w - gap, side="left")
-        hi = np.searchsorted(kept, w + gap, side="right")
-        lab[train[hi > lo]] = -1
-    return lab
-
-
-# --- building the arrays ------------------------------------------------------------------------------
-
-
-def window_starts(
-    lengths: np.ndarray, history: int, horizon: int, stride: int
-) -> tuple[np.ndarray, np.ndarray]:
-    """(trace, start) of every window: starts 0, stride, 2 stride, ... while start + history + horizon <= T.
-
-    `lengths` are the traces' numbers of recorded states T.
-    """
-    lengths = np.asarray(lengths, dtype=np.int64)
-    counts = np.maximum((lengths - history - horizon) // stride + 1, 0)
-    trace = np.repeat(np.arange(len(lengths), dtype=np.int64), counts)
-    first = np.concatenate([[0], np.cumsum(counts)[:-1]])
-    start = (np.arange(counts.sum(), dtype=np.int64) - np.repeat(first, counts)) * stride
-    return trace, start
-
-
-def _arrays_from_traces(traces: Traces, config: DatasetConfig) -> dict[str, np.ndarray]:
-    """The arrays stored in the cache (names `_ARRAYS`) for recorded traces."""
-    sample_trace, sample_start = window_starts(traces.lengths, config.history, config.horizon, config.stride)
-    last = traces.offsets[sample_trace] + sample_start + config.history - 1
-    s_last = traces.data[last, S]
-    context = np.empty((len(last), len(config.curvature_distances) + 1))
-    if len(config.curvature_distances):
-        context[:, :-1] = traces.track.curvature_ahead(s_last, np.asarray(config.curvature_distances))
-    context[:, -1] = s_last
-    return {
-        "traces": traces.data,
-        "trace_offsets": traces.offsets,
-        "trace_line": np.array([sc.line for sc in traces.scenarios], dtype=np.str_),
-        "trace_driver": np.array([sc.driver for sc in traces.scenarios], dtype=np.str_),
-        "trace_speed": np.array([sc.speed for sc in traces.scenarios], dtype=np.float64),
-        "lap_times": traces.lap_times,
-        "sample_trace": sample_trace,
-        "sample_start": sample_start,
-        "context": context,
-    }
-
-
-def _dataset_from_arrays(
-    arrays: dict, config: DatasetConfig, track_name: str, dtype, **extra
-) -> RacingDataset:
-    """Materialise history / future / context / meta from the stored arrays."""
-    data = arrays["traces"]
-    offsets = arrays["trace_offsets"].astype(np.int64)
-    sample_trace = arrays["sample_trace"].astype(np.int64)
-    start = arrays["sample_start"].astype(np.int64)
-    l, n = config.history, config.horizon
-    rows0 = offsets[sample_trace] + start
-    hist_rows = rows0[:, None] + np.arange(l)
-    fut_rows = rows0[:, None] + np.arange(l, l + n)
-    hist_src = np.ascontiguousarray(data[:, : D + 1], dtype=dtype)
-    fut_src = np.ascontiguousarray(data[:, : len(FUTURE_FEATURES)], dtype=dtype)
-    history = np.take(hist_src, hist_rows, axis=0)
-    future = np.take(fut_src, fut_rows, axis=0)
-    n_traces = len(offsets) - 1
-    trace_meta = {
-        "track": np.array([track_name] * n_traces, dtype=np.str_),
-        "line": arrays["trace_line"],
-        "driver": arrays["trace_driver"],
-        "speed": arrays["trace_speed"].astype(np.float64),
-        "length": np.diff(offsets),
-    }
-    meta = {
-        "track": trace_meta["track"][sample_trace],
-        "line": trace_meta["line"][sample_trace],
-        "driver": trace_meta["driver"][sample_trace],
-        "speed": trace_meta["speed"][sample_trace],
-        "trace": sample_trace,
-        "start": start,
-        "window": start // config.stride,
-        "sample_id": np.arange(len(start), dtype=np.int64),
-    }
-    return RacingDataset(
-        history=history,
-        future=future,
-        context=np.ascontiguousarray(arrays["context"], dtype=dtype),
-        meta=meta,
-        traces=data,
-        trace_offsets=offsets,
-        trace_meta=trace_meta,
-        config=config,
-        lap_times=arrays["lap_times"],
-        **extra,
-    )
-
-
-# --- cache ---------------------------------------------------------------------------------------
-
-
-def default_cache_dir() -> Path:
-    """`$F1RACE_CACHE_DIR/datasets` if the variable is set, else `~/.cache/f1race/datasets`."""
-    root = os.environ.get(CACHE_ENV)
-    base = Path(root).expanduser() if root else Path.home() / ".cache" / "f1race"
-    return base / "datasets"
-
-
-def content_hash(arrays: dict[str, np.ndarray]) -> str:
-    """sha256 over the names, dtypes, shapes and bytes of the arrays, in name order."""
-    digest = hashlib.sha256()
-    for name in sorted(arrays):
-        arr = np.ascontiguousarray(arrays[name])
-        digest.update(f"{name}|{arr.dtype.str}|{arr.shape}|".encode())
-        digest.update(memoryview(arr).cast("B"))
-    return digest.hexdigest()
-
-
-def cache_files(key: str, track_name: str, cache_dir: str | os.PathLike | None = None) -> tuple[Path, Path]:
-    """(archive, sidecar) paths of a cache entry."""
-    folder = Path(cache_dir) if cache_dir is not None else default_cache_dir()
-    stem = "".join(ch if ch.isalnum() or ch in "-_." else "_" for ch in track_name) + f"-{key}"
-    return folder / f"{stem}.npz", folder / f"{stem}.json"
-
-
-def _write_atomic(path: Path, write) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            write(fh)
-        os.replace(tmp, path)
-    except BaseException:
-        with contextlib.suppress(OSError):
-            os.unlink(tmp)
-        raise
-
-
-def _versions() -> dict:
-    import numba
-
-    try:
-        from importlib.metadata import version
-
-        f1race = version("f1race")
-    except Exception:  # noqa: BLE001 - not installed as a distribution
-        f1race = "unknown"
-    return {"python": platform.python_version(), "numpy": np.__version__, "numba": numba.__version__,
-            "f1race": f1race}
-
-
-def write_cache(arrays: dict, generation: dict, key: str, npz: Path, sidecar: Path, seconds: float) -> None:
-    """Write the archive and then its sidecar, each atomically."""
-    _write_atomic(npz, lambda fh: np.savez(fh, **arrays))
-    lengths = np.diff(arrays["trace_offsets"])
-    info = {
-        "format_version": FORMAT_VERSION,
-        "key": key,
-        "config": generation,
-        "content_sha256": content_hash(arrays),
-        "counts": {
-            "samples": int(len(arrays["sample_start"])),
-            "traces": int(len(lengths)),
-            "steps": int(lengths.sum()),
-            "trace_steps": lengths.tolist(),
-        },
-        "versions": _versions(),
-        "created": time.strftime("%Y-%m-%dT%H:%M:%S"),
-        "generation_seconds": round(seconds, 3),
-    }
-    _write_atomic(sidecar, lambda fh: fh.write(json.dumps(info, indent=2).encode()))
-
-
-def read_cache(npz: Path, sidecar: Path, generation: dict, key: str) -> tuple[dict | None, str | None]:
-    """(arrays, None) for a valid entry, else (None, reason); the reason is None when there is no entry."""
-    if not npz.exists() and not sidecar.exists():
-        return None, None
-    try:
-        info = json.loads(sidecar.read_text())
-    except (OSError, ValueError) as err:
-        return None, f"sidecar {sidecar} unreadable ({err.__class__.__name__}: {err})"
-    if info.get("key") != key or info.get("config") != generation:
-        return None, f"sidecar {sidecar} does not match the requested config (key {info.get('key')} != {key})"
-    try:
-        with np.load(npz, allow_pickle=False) as z:
-            arrays = {name: z[name] for name in z.files}
-    except Exception as err:  # noqa: BLE001 - any failure to read means a corrupt archive
-        return None, f"archive {npz} unreadable ({err.__class__.__name__}: {err})"
-    if sorted(arrays) != sorted(_ARRAYS):
-        return None, f"archive {npz} holds arrays {sorted(arrays)}, expected {sorted(_ARRAYS)}"
-    if content_hash(arrays) != info.get("content_sha256"):
-        return None, f"archive {npz} content hash does not match its sidecar (altered or truncated)"
-    return arrays, None
 
 
 # --- loading -------------------------------------------------------------------------------------
@@ -750,8 +396,8 @@ def load_dataset(
         if arrays is not None:
             if timings is not None:
                 timings["read"] = time.perf_counter() - t0
-            return _dataset_from_arrays(arrays, config, track.name, dtype, source="cache", key=key,
-                                        cache_path=npz)
+            return RacingDataset(**sample_arrays(arrays, config, track.name, dtype), config=config,
+                                 source="cache", key=key, cache_path=npz)
         if problem is not None:
             message = f"dataset cache entry unusable, rebuilding: {problem}"
             warnings.warn(message, DatasetCacheWarning, stacklevel=2)
@@ -773,15 +419,15 @@ def load_dataset(
     )
     _generations += 1
     t1 = time.perf_counter()
-    arrays = _arrays_from_traces(traces, config)
+    arrays = stored_arrays(traces, config)
     stage["windows"] = time.perf_counter() - t1
     if use_cache:
         t2 = time.perf_counter()
         write_cache(arrays, generation, key, npz, sidecar, time.perf_counter() - t0)
         stage["write"] = time.perf_counter() - t2
     t3 = time.perf_counter()
-    ds = _dataset_from_arrays(arrays, config, track.name, dtype, source="generated", key=key,
-                              cache_path=npz if use_cache else None)
+    ds = RacingDataset(**sample_arrays(arrays, config, track.name, dtype), config=config, source="generated",
+                       key=key, cache_path=npz if use_cache else None)
     stage["materialise"] = time.perf_counter() - t3
     if timings is not None:
         timings.update(stage)
@@ -857,83 +503,6 @@ def load_tracks(
     """
     config = config or DatasetConfig()
     return concat_datasets([load_dataset(config.replace(track=t), **kwargs) for t in tracks])
-
-
-# --- the card ------------------------------------------------------------------------------------
-
-
-def _table_order(trace_meta: dict) -> dict[tuple, tuple]:
-    """Sort keys putting strata in the order of the paper's table (tracks as they appear)."""
-    tracks = list(dict.fromkeys(trace_meta["track"].tolist()))
-    order = {}
-    for t, line, driver, speed in zip(*(trace_meta[k].tolist() for k in ("track", "line", "driver", "speed")),
-                                      strict=True):
-        li = RACELINE_KINDS.index(line) if line in RACELINE_KINDS else len(RACELINE_KINDS)
-        di = DRIVER_KINDS.index(driver) if driver in DRIVER_KINDS else len(DRIVER_KINDS)
-        order[(t, line, driver, speed)] = (tracks.index(t), li, line, di, driver, speed)
-    return order
-
-
-def render_card(ds: RacingDataset, splits: dict[str, np.ndarray], title: str | None = None) -> str:
-    """Markdown card: one row per (track,) line, driver, speed with the sample count of every split."""
-    stratum, labels = ds.strata()
-    names = list(splits)
-    counts = np.zeros((len(labels), len(names)), dtype=np.int64)
-    for j, name in enumerate(names):
-        counts[:, j] = np.bincount(stratum[splits[name]], minlength=len(labels))
-    used = np.zeros(len(ds), dtype=np.bool_)
-    for idx in splits.values():
-        used[idx] = True
-    multi = len(ds.tracks) > 1
-    heads = ["Track"] if multi else []
-    heads += ["Race Line", "Controller", "Speed"] + [_split_title(n) for n in names]
-    rows = []
-    previous = (None, None, None)
-    for (track, line, driver, speed), row in zip(labels, counts, strict=True):
-        cells = [track] if multi else []
-        cells += [
-            _NAMES.get(line, line) if (track, line) != previous[:2] else "",
-            _NAMES.get(driver, driver) if (track, line, driver) != previous else "",
-            f"{speed:.2f}",
-        ]
-        if multi and track == previous[0]:
-            cells[0] = ""
-        previous = (track, line, driver)
-        rows.append(cells + [str(v) for v in row])
-    total = ["Total"] + [""] * (len(heads) - 1 - len(names)) + [str(v) for v in counts.sum(axis=0)]
-    c = ds.config
-    track_lengths = ", ".join(ds.tracks)
-    lines_out = [
-        title or f"Dataset card: {track_lengths}",
-        "",
-        f"- {len(ds)} samples from {ds.n_traces} traces of {c.laps:g} laps "
-        f"({int(ds.trace_meta['length'].sum())} recorded steps at {1 / c.dt:g} Hz); key {ds.key}",
-        f"- windows: {c.history} input steps, {c.horizon} target steps, stride {c.stride}; context: "
-        f"curvature at {', '.join(f'{d:g}' for d in c.curvature_distances)} m ahead + s; "
-        f"noise sigma {c.noise_sigma:g} at read time",
-        f"- split: {', '.join(f'{n} {len(splits[n])}' for n in names)}; {int((~used).sum())} samples unused "
-        "(gaps between splits)",
-        "",
-        _markdown_table(heads, rows + [total], numeric=len(names)),
-    ]
-    return "\n".join(lines_out)
-
-
-def _split_title(name: str) -> str:
-    return {"train": "Training", "val": "Validation", "test": "Test", "test_id": "Test (ID)"}.get(name, name)
-
-
-def _markdown_table(heads: list[str], rows: list[list[str]], numeric: int) -> str:
-    """A markdown table whose last `numeric` columns are right-aligned."""
-    widths = [max(len(h), *(len(r[i]) for r in rows)) for i, h in enumerate(heads)]
-    right = [i >= len(heads) - numeric for i in range(len(heads))]
-
-    def fmt(cells):
-        out = [c.rjust(w) if r else c.ljust(w) for c, w, r in zip(cells, widths, right, strict=True)]
-        return "| " + " | ".join(out) + " |"
-
-    rule = "|".join("-" * (w + 1) + ":" if r else "-" * (w + 2) for w, r in zip(widths, right, strict=True))
-    return "\n".join([fmt(heads), f"|{rule}|"] + [fmt(r) for r in rows])
 
 
 # --- CLI -----------------------------------------------------------------------------------------

@@ -42,8 +42,9 @@ _CHECK_EVERY = 50  # steps between checks whether every trace has finished
 _GENERATED = re.compile(r"^generated[-:](\d+)$")
 #: Simulator modules whose source is fingerprinted into dataset cache keys (a change rebuilds the data).
 SIMULATOR_MODULES = ("vehicle", "path", "track", "racelines", "controllers", "sim", "io")
-#: The modules that turn traces into the cached arrays (also fingerprinted).
-DATASET_MODULES = ("benchmarks.scenarios", "benchmarks.dataset")
+#: The dataset's modules (also fingerprinted, as when they were one file; keep in step with its imports).
+DATASET_MODULES = ("benchmarks.scenarios", "benchmarks.dataset", "benchmarks.windows", "benchmarks.noise",
+                   "benchmarks.splits", "benchmarks.cache", "benchmarks.card")
 
 
 class OffTrackError(RuntimeError):

@@ -20,6 +20,7 @@ ValueError.
 
 from __future__ import annotations
 
+import inspect
 from collections.abc import Sequence
 
 import numpy as np
@@ -47,23 +48,27 @@ def resolve_track(track) -> Track:
 class RaceCore:
     """N cars on one track with everything an env needs. See the module docstring for the actions.
 
+    The keyword arguments are the race options both envs pass through (`RACE_OPTIONS`: all of them but
+    `integrator`); this is where they are documented.
+
     Args:
         track: built-in name, `Track`, or path of an F1TENTH centerline CSV.
         n_cars: number of cars.
-        vehicle: `VehicleParams` of every car.
-        action_type: ``"highlevel"`` or ``"raw"``.
-        normalize_actions: [-1, 1] actions (True) or physical units (False).
-        max_speed: top of the speed action range (m/s), in (0, vehicle.v_max].
-        allow_reverse: let the speed action go down to vehicle.v_min instead of 0.
-        observation, lidar, curvature_distances, observed_opponents, opponent_range: see `Observer`.
-        reward: `RewardConfig` or dict of its fields.
-        laps: laps to finish (0: no finish line).
-        crash_mode: ``"stop"``, ``"remove"`` or ``"ignore"`` (see `RaceSim`); the first two end the race of
-            a crashing car.
-        start: one of `START_KINDS`; `grid` sets its geometry; `start_line` is the line a ``"random"``
-            start places the cars on: a race-line kind ("center", "left", "right", "race"), a `RaceLine`
-            or a `ClosedPath` (default: the centerline).
-        dt, steer_delay, integrator: simulator settings (see `RaceSim`).
+        vehicle: `VehicleParams` of every car (default: F1TENTH).
+        action_type: ``"highlevel"`` (default) or ``"raw"``.
+        normalize_actions: [-1, 1] actions (True, default) or physical units (False).
+        max_speed: top of the speed action range (m/s), in (0, vehicle.v_max] (default 8).
+        allow_reverse: let the speed action go down to vehicle.v_min instead of 0 (default False).
+        observation, lidar, curvature_distances, observed_opponents, opponent_range: see `Observer`
+            (defaults "state", no LiDAR, (0, 1, 2, 4, 8) m, 3 opponents, 20 m).
+        reward: `RewardConfig` or dict of its fields (default: `RewardConfig()`).
+        laps: laps to finish (default 1; 0: no finish line).
+        crash_mode: ``"stop"`` (default), ``"remove"`` or ``"ignore"`` (see `RaceSim`); the first two end the
+            race of a crashing car.
+        start: one of `START_KINDS` (default ``"grid"``); `grid` sets its geometry (`GridLayout`);
+            `start_line` is the line a ``"random"`` start places the cars on: a race-line kind ("center",
+            "left", "right", "race"), a `RaceLine` or a `ClosedPath` (default: the centerline).
+        dt, steer_delay, integrator: simulator settings (see `RaceSim`; defaults 0.01 s, 2 steps, "rk4").
     """
 
     def __init__(
@@ -223,6 +228,28 @@ class RaceCore:
         return self._renderer.render(self.sim.state, self.sim.active, overlays=overlays, labels=labels)
 
 
+#: The `RaceCore` keywords the env constructors accept and pass through ("race options").
+RACE_OPTIONS = tuple(name for name in inspect.signature(RaceCore).parameters
+                    if name not in ("track", "n_cars", "integrator"))
+
+
+def check_race_options(env: str, options: dict) -> None:
+    """Raise a TypeError, worded as Python's own, naming the first of the keyword `options` given to the env
+    class named `env` that is not one of `RACE_OPTIONS`."""
+    for name in options:
+        if name not in RACE_OPTIONS:
+            raise TypeError(f"{env}.__init__() got an unexpected keyword argument {name!r}")
+
+
+def check_max_steps(max_steps) -> int | None:
+    """An env's step limit as an int, or None (never truncate)."""
+    if max_steps is None:
+        return None
+    if isinstance(max_steps, bool) or int(max_steps) != max_steps or max_steps < 1:
+        raise ValueError(f"max_steps must be an integer >= 1 or None, got {max_steps!r}")
+    return int(max_steps)
+
+
 class Display:
     """Rendering for an env: ``"rgb_array"`` frames, a ``"human"`` window, and overlays.
 
@@ -277,6 +304,50 @@ class Display:
         if self._window is not None:
             self._window.close()
             self._window = None
+
+
+class CoreEnvMixin:
+    """What both envs expose of their `core` (a `RaceCore`) and `_display` (its `Display`): the simulator,
+    the track, the feature names, rendering and overlays."""
+
+    core: RaceCore
+    _display: Display
+
+    @property
+    def feature_names(self) -> tuple[str, ...]:
+        """Names of the state features, in observation order."""
+        return self.core.observer.feature_names
+
+    @property
+    def sim(self) -> RaceSim:
+        """The underlying `RaceSim` (read its arrays; do not step it directly)."""
+        return self.core.sim
+
+    @property
+    def track(self) -> Track:
+        return self.core.track
+
+    def render(self):
+        return self._display.render()
+
+    def close(self):
+        self._display.close()
+
+    # --- overlays -------------------------------------------------------------------------------
+    def set_overlays(self, overlays) -> None:
+        """Replace the overlays drawn on every frame (objects with a ``draw(canvas)`` method)."""
+        self._display.overlays = list(overlays)
+
+    def add_overlay(self, overlay) -> None:
+        """Draw `overlay` (an object with ``draw(canvas)``) on every frame from now on."""
+        self._display.overlays.append(overlay)
+
+    def clear_overlays(self) -> None:
+        self._display.overlays = []
+
+    @property
+    def overlays(self) -> list:
+        return self._display.overlays
 
 
 @njit(cache=True)

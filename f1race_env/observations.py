@@ -44,6 +44,7 @@ import numpy as np
 from gymnasium import spaces
 from numba import njit
 
+from f1race_env.path import interp_periodic
 from f1race_env.track import Track
 from f1race_env.vehicle import VehicleParams
 
@@ -220,15 +221,6 @@ def _wrap(a):
 
 
 @njit(cache=True)
-def _interp(values, ds, s):
-    n = values.shape[0]
-    u = (s / ds) % n
-    i = int(math.floor(u))
-    f = u - i
-    return (1.0 - f) * values[i % n] + f * values[(i + 1) % n]
-
-
-@njit(cache=True)
 def _put(out, i, k, value, bounds):
     lo = bounds[0, k]
     hi = bounds[1, k]
@@ -269,10 +261,10 @@ def _features(state, s, d, visible, grids, params, dists, k_opp, bounds, out):
         _put(out, i, 3, delta, bounds)
         _put(out, i, 4, di, bounds)
         _put(out, i, 5, _wrap(psi - track_heading), bounds)
-        _put(out, i, 6, _interp(grids[2], ds, si) - di, bounds)
-        _put(out, i, 7, _interp(grids[3], ds, si) + di, bounds)
+        _put(out, i, 6, interp_periodic(grids[2], ds, si) - di, bounds)
+        _put(out, i, 7, interp_periodic(grids[3], ds, si) + di, bounds)
         for m in range(n_curv):
-            _put(out, i, 8 + m, _interp(curvature, ds, si + dists[m]), bounds)
+            _put(out, i, 8 + m, interp_periodic(curvature, ds, si + dists[m]), bounds)
         if k_opp == 0:
             continue
         # the k nearest visible cars within reach, by insertion into a short sorted list

@@ -2,23 +2,17 @@
 
 from __future__ import annotations
 
-from collections.abc import Sequence
-
 import numpy as np
 from gymnasium.utils import seeding
 from pettingzoo import ParallelEnv
 
-from f1race_env.core import DEFAULT_MAX_SPEED, Display, RaceCore
-from f1race_env.observations import DEFAULT_CURVATURE_DISTANCES
-from f1race_env.rewards import RewardConfig
-from f1race_env.starts import GridLayout
-from f1race_env.vehicle import VehicleParams
+from f1race_env.core import CoreEnvMixin, Display, RaceCore, check_max_steps, check_race_options
 
 DEFAULT_TRACK = "sweeper"
 DEFAULT_MAX_STEPS = 6000
 
 
-class RaceParallelEnv(ParallelEnv):
+class RaceParallelEnv(CoreEnvMixin, ParallelEnv):
     """N F1TENTH cars on one track, all controlled by the caller (PettingZoo Parallel API).
 
     Agents are ``car_0`` ... ``car_{N-1}``; agent ``car_k`` drives car k of the simulator (`RaceSim`,
@@ -77,11 +71,10 @@ class RaceParallelEnv(ParallelEnv):
     ## Arguments
 
     ``track`` (built-in name, `Track` or F1TENTH centerline CSV path; default "sweeper"), ``n_cars`` (2),
-    ``start``, ``grid`` (`GridLayout`), ``start_line``, ``action_type``, ``normalize_actions``,
-    ``max_speed``, ``allow_reverse``, ``observation``, ``lidar``, ``observed_opponents``,
-    ``curvature_distances``, ``opponent_range``, ``reward`` (`RewardConfig` or dict), ``laps`` (1; 0 for
-    no finish), ``crash_mode``, ``max_steps`` (None: never truncate), ``vehicle`` (`VehicleParams`),
-    ``dt``, ``steer_delay``, ``render_mode`` ("human" or "rgb_array"), ``render_size`` ((800, 800)).
+    ``max_steps`` (6000; None: never truncate), ``render_mode`` ("human" or "rgb_array"), ``render_size``
+    ((800, 800)), and as keywords the race options (`f1race_env.core.RACE_OPTIONS`: ``start``, actions,
+    observations, ``reward``, ``laps``, ``crash_mode``, ``vehicle``, ``dt``, ...), documented with their
+    defaults in `f1race_env.core.RaceCore`. An unknown keyword raises TypeError.
 
     ## Rendering
 
@@ -101,39 +94,14 @@ class RaceParallelEnv(ParallelEnv):
         track=DEFAULT_TRACK,
         n_cars: int = 2,
         *,
-        start: str = "grid",
-        grid: GridLayout | None = None,
-        start_line=None,
-        action_type: str = "highlevel",
-        normalize_actions: bool = True,
-        max_speed: float = DEFAULT_MAX_SPEED,
-        allow_reverse: bool = False,
-        observation: str = "state",
-        lidar=None,
-        observed_opponents: int = 3,
-        curvature_distances: Sequence[float] = DEFAULT_CURVATURE_DISTANCES,
-        opponent_range: float = 20.0,
-        reward: RewardConfig | dict | None = None,
-        laps: int = 1,
-        crash_mode: str = "stop",
         max_steps: int | None = DEFAULT_MAX_STEPS,
-        vehicle: VehicleParams | None = None,
-        dt: float = 0.01,
-        steer_delay: int = 2,
         render_mode: str | None = None,
         render_size: tuple[int, int] = (800, 800),
+        **race_options,
     ):
-        if max_steps is not None and (isinstance(max_steps, bool) or int(max_steps) != max_steps
-                                      or max_steps < 1):
-            raise ValueError(f"max_steps must be an integer >= 1 or None, got {max_steps!r}")
-        self.core = RaceCore(
-            track, n_cars, vehicle=vehicle, action_type=action_type, normalize_actions=normalize_actions,
-            max_speed=max_speed, allow_reverse=allow_reverse, observation=observation, lidar=lidar,
-            curvature_distances=curvature_distances, observed_opponents=observed_opponents,
-            opponent_range=opponent_range, reward=reward, laps=laps, crash_mode=crash_mode, start=start,
-            grid=grid, start_line=start_line, dt=dt, steer_delay=steer_delay,
-        )
-        self.max_steps = None if max_steps is None else int(max_steps)
+        check_race_options(type(self).__name__, race_options)
+        self.max_steps = check_max_steps(max_steps)
+        self.core = RaceCore(track, n_cars, **race_options)
         self.possible_agents = [f"car_{k}" for k in range(self.core.n_cars)]
         self.agents: list[str] = []
         self._index = {a: k for k, a in enumerate(self.possible_agents)}
@@ -153,20 +121,6 @@ class RaceParallelEnv(ParallelEnv):
 
     def action_space(self, agent: str):
         return self.action_spaces[agent]
-
-    @property
-    def feature_names(self) -> tuple[str, ...]:
-        """Names of the state features, in observation order."""
-        return self.core.observer.feature_names
-
-    @property
-    def sim(self):
-        """The underlying `RaceSim` (read its arrays; do not step it directly)."""
-        return self.core.sim
-
-    @property
-    def track(self):
-        return self.core.track
 
     @property
     def np_random(self) -> np.random.Generator:
@@ -232,28 +186,6 @@ class RaceParallelEnv(ParallelEnv):
             self._set_live([a for a, d in zip(agents, done_list, strict=True) if not d])
         self._display.after_step()
         return observations, rewards, terminations, truncations, infos
-
-    def render(self):
-        return self._display.render()
-
-    def close(self):
-        self._display.close()
-
-    # --- overlays -------------------------------------------------------------------------------
-    def set_overlays(self, overlays) -> None:
-        """Replace the overlays drawn on every frame (objects with a ``draw(canvas)`` method)."""
-        self._display.overlays = list(overlays)
-
-    def add_overlay(self, overlay) -> None:
-        """Draw `overlay` (an object with ``draw(canvas)``) on every frame from now on."""
-        self._display.overlays.append(overlay)
-
-    def clear_overlays(self) -> None:
-        self._display.overlays = []
-
-    @property
-    def overlays(self) -> list:
-        return self._display.overlays
 
     # --- helpers --------------------------------------------------------------------------------
     def _set_live(self, agents: list[str]) -> None:

@@ -9,11 +9,8 @@ import gymnasium as gym
 import numpy as np
 
 from f1race_env.controllers import DRIVER_KINDS, DriverBatch, DriverSpec
-from f1race_env.core import DEFAULT_MAX_SPEED, Display, RaceCore
-from f1race_env.observations import DEFAULT_CURVATURE_DISTANCES
-from f1race_env.rewards import RewardConfig
+from f1race_env.core import CoreEnvMixin, Display, RaceCore, check_max_steps, check_race_options
 from f1race_env.sim import states_on_path
-from f1race_env.starts import GridLayout
 from f1race_env.vehicle import VehicleParams, highlevel_to_raw
 
 DEFAULT_TRACK = "sweeper"
@@ -67,7 +64,7 @@ def race_line(track, kind: str, vehicle: VehicleParams):
     return per_track[key]
 
 
-class F1RaceEnv(gym.Env):
+class F1RaceEnv(CoreEnvMixin, gym.Env):
     """One learning ("ego") F1TENTH car racing scripted opponents (Gymnasium API, id ``F1Race-v0``).
 
     The ego car is car 0 of a `RaceSim`; the opponents (cars 1..M) follow race lines with pure pursuit or
@@ -122,11 +119,10 @@ class F1RaceEnv(gym.Env):
 
     ``track`` ("sweeper"), ``n_opponents`` (3), ``opponent_drivers`` (pure_pursuit, stanley),
     ``opponent_lines`` (center, left, right), ``opponent_speed_factors`` (0.75, 0.85, 1.0),
-    ``opponent_follow`` (True), and the
-    ParallelEnv's ``start``, ``grid``, ``start_line``, ``action_type``, ``normalize_actions``,
-    ``max_speed``, ``allow_reverse``, ``observation``, ``lidar``, ``observed_opponents``,
-    ``curvature_distances``, ``opponent_range``, ``reward``, ``laps``, ``crash_mode``, ``max_steps``
-    (None), ``vehicle``, ``dt``, ``steer_delay``, ``render_mode``, ``render_size``.
+    ``opponent_follow`` (True), ``start`` ("shuffled_grid"), ``max_steps`` (None), ``render_mode``,
+    ``render_size`` ((800, 800)), and as keywords the race options the ParallelEnv takes too
+    (`f1race_env.core.RACE_OPTIONS`), documented with their defaults in `f1race_env.core.RaceCore`.
+    An unknown keyword raises TypeError.
 
     ## Rendering
 
@@ -146,29 +142,14 @@ class F1RaceEnv(gym.Env):
         opponent_speed_factors: Sequence[float] = DEFAULT_SPEED_FACTORS,
         opponent_follow: bool = True,
         start: str = "shuffled_grid",
-        grid: GridLayout | None = None,
-        start_line=None,
-        action_type: str = "highlevel",
-        normalize_actions: bool = True,
-        max_speed: float = DEFAULT_MAX_SPEED,
-        allow_reverse: bool = False,
-        observation: str = "state",
-        lidar=None,
-        observed_opponents: int = 3,
-        curvature_distances: Sequence[float] = DEFAULT_CURVATURE_DISTANCES,
-        opponent_range: float = 20.0,
-        reward: RewardConfig | dict | None = None,
-        laps: int = 1,
-        crash_mode: str = "stop",
         max_steps: int | None = None,
-        vehicle: VehicleParams | None = None,
-        dt: float = 0.01,
-        steer_delay: int = 2,
         render_mode: str | None = None,
         render_size: tuple[int, int] = (800, 800),
+        **race_options,
     ):
         from f1race_env.racelines import RACELINE_KINDS
 
+        check_race_options(type(self).__name__, race_options)
         if isinstance(n_opponents, bool) or int(n_opponents) != n_opponents or n_opponents < 0:
             raise ValueError(f"n_opponents must be an integer >= 0, got {n_opponents!r}")
         for label, values, allowed in (("opponent_drivers", opponent_drivers, DRIVER_KINDS),
@@ -179,24 +160,15 @@ class F1RaceEnv(gym.Env):
         factors = [float(f) for f in opponent_speed_factors]
         if not factors or not all(0.0 < f <= 2.0 for f in factors):
             raise ValueError(f"opponent_speed_factors must be non-empty and in (0, 2], got {factors}")
-        if max_steps is not None and (isinstance(max_steps, bool) or int(max_steps) != max_steps
-                                      or max_steps < 1):
-            raise ValueError(f"max_steps must be an integer >= 1 or None, got {max_steps!r}")
-        self.core = RaceCore(
-            track, int(n_opponents) + 1, vehicle=vehicle, action_type=action_type,
-            normalize_actions=normalize_actions, max_speed=max_speed, allow_reverse=allow_reverse,
-            observation=observation, lidar=lidar, curvature_distances=curvature_distances,
-            observed_opponents=observed_opponents, opponent_range=opponent_range, reward=reward, laps=laps,
-            crash_mode=crash_mode, start=start, grid=grid, start_line=start_line, dt=dt,
-            steer_delay=steer_delay,
-        )
+        max_steps = check_max_steps(max_steps)
+        self.core = RaceCore(track, int(n_opponents) + 1, start=start, **race_options)
         self.n_opponents = int(n_opponents)
         self.opponent_drivers = tuple(opponent_drivers)
         self.opponent_lines = tuple(opponent_lines)
         self.opponent_speed_factors = tuple(factors)
         self.opponent_follow = bool(opponent_follow)
         self._opponent_rows = np.arange(1, self.n_opponents + 1)
-        self.max_steps = None if max_steps is None else int(max_steps)
+        self.max_steps = max_steps
         self.observation_space = self.core.observer.make_space()
         self.action_space = self.core.make_action_space()
         self.render_mode = render_mode
@@ -205,19 +177,6 @@ class F1RaceEnv(gym.Env):
                                 self.metadata["render_fps"], labels=labels, size=render_size)
         self.drivers: DriverBatch | None = None
         self.opponent_specs: list[DriverSpec] = []
-
-    @property
-    def feature_names(self) -> tuple[str, ...]:
-        return self.core.observer.feature_names
-
-    @property
-    def sim(self):
-        """The underlying `RaceSim` (read its arrays; do not step it directly)."""
-        return self.core.sim
-
-    @property
-    def track(self):
-        return self.core.track
 
     # --- API ------------------------------------------------------------------------------------
     def reset(self, *, seed: int | None = None, options: dict | None = None):
@@ -267,9 +226,6 @@ class F1RaceEnv(gym.Env):
         self._display.after_step()
         return observation, reward, terminated, truncated, info
 
-    def render(self):
-        return self._display.render()
-
     def _opponent_inputs(self) -> np.ndarray:
         """The scripted opponents' inputs (M, 2) in the env's action type."""
         sim = self.core.sim
@@ -281,25 +237,6 @@ class F1RaceEnv(gym.Env):
         if self.core.action_type == "raw":
             return highlevel_to_raw(others, cmd[:, 0], cmd[:, 1], self.core.vehicle)
         return cmd
-
-    def close(self):
-        self._display.close()
-
-    # --- overlays -------------------------------------------------------------------------------
-    def set_overlays(self, overlays) -> None:
-        """Replace the overlays drawn on every frame (objects with a ``draw(canvas)`` method)."""
-        self._display.overlays = list(overlays)
-
-    def add_overlay(self, overlay) -> None:
-        """Draw `overlay` (an object with ``draw(canvas)``) on every frame from now on."""
-        self._display.overlays.append(overlay)
-
-    def clear_overlays(self) -> None:
-        self._display.overlays = []
-
-    @property
-    def overlays(self) -> list:
-        return self._display.overlays
 
     def _info(self) -> dict:
         sim = self.core.sim

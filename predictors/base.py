@@ -204,9 +204,10 @@ def atomic_write_text(path: Path, text: str) -> None:
 class BasePredictor:
     """Shared plumbing: input checks, single-sample handling and the JSON config of `save` / `load`.
 
-    Subclasses set `kind` (the class identity written to checkpoints), hold a config dataclass in
-    `self.cfg`, implement `_predict(history (B, l, F) float32, context (B, C) float32) -> (B, n, 4)`, and,
-    when they learn, override `fit`, `_save_weights` and `_load_weights`. `name` is the registry name the
+    Subclasses set `kind` (the class identity written to checkpoints) and `config_cls` (a dataclass),
+    hold an instance of it in `self.cfg`, implement
+    `_predict(history (B, l, F) float32, context (B, C) float32) -> (B, n, 4)` and, when they learn,
+    override `fit`, `_save_weights` and `_load_weights`. `name` is the registry name the
     predictor was made under (set by `predictors.make`).
     """
 
@@ -304,8 +305,9 @@ class BasePredictor:
         if diffs:
             raise CheckpointMismatchError(f"checkpoint {folder} does not match this {self.kind!r} predictor's "
                                           f"config; mismatching keys: " + "; ".join(diffs))
-        merged = {**mine, **{k: saved[k] for k in adopt}}
-        self.cfg = config_from_kwargs(self.config_cls, self.kind, merged)
+        if adopt and hasattr(self, "config_cls"):
+            merged = {**mine, **{k: saved[k] for k in adopt}}
+            self.cfg = config_from_kwargs(self.config_cls, self.kind, merged)
         self._load_weights(folder / WEIGHTS_FILE)
         return self
 

@@ -181,8 +181,8 @@ class LSTMNet(nn.Module):
             xyt = last[:, None, :3] + rel[..., :3]
         if self.n_out == 4:
             v = last[:, None, 3] + rel[..., 3]
-        else:  # speed from the predicted positions
-            xy = torch.cat([last[:, None, :2], xyt[..., :2]], dim=1)
+        else:  # speed from the predicted offsets (rotation-invariant; no float32 world-coordinate roundoff)
+            xy = torch.cat([torch.zeros_like(rel[:, :1, :2]), rel[..., :2]], dim=1)
             v = torch.linalg.vector_norm(xy[:, 1:] - xy[:, :-1], dim=-1) / self.dt
         return torch.cat([xyt, v.unsqueeze(-1)], dim=-1)
 

@@ -17,8 +17,9 @@ the same at every epoch).
 
 Reproducibility: `seed` seeds the weight initialisation (the predictors draw it from the global RNG under
 `torch.random.fork_rng`, leaving the caller's RNG untouched) and the run's `torch.Generator`, which draws
-the batch order and the noise; `num_threads` (default 1: the fastest for these small models, and
-immune to oversubscription on a busy machine) is set for the run and restored after it. The same seed, data and config give bit-identical weights on the same machine.
+the batch order and the noise. `num_threads` (default 1: the fastest for these small models, and immune to
+oversubscription on a busy machine) is set for the run and restored after it. The same seed, data and
+config give bit-identical weights on the same machine.
 
 Checkpoints (with `checkpoint_dir`): `last.pt` after every epoch (weights, optimiser state, generator state,
 epoch, log, best loss and a fingerprint of the model config, training config and data) and `best.pt`

@@ -1,0 +1,164 @@
+"""Predictor performance: training throughput, one paper-size epoch, inference latency, rollout variants.
+
+`run(repeats)` returns medians over `repeats` timed runs (after a warm-up):
+- `train_samples_per_s`: forward + backward + optimiser step at batch 512 (one thread, the training default),
+  for each learned predictor; `train_samples_per_s_2_threads` for PCMP with two threads.
+- `paper_epoch_s`: one full epoch of `fit` (34,686 training samples, shuffling, noise, validation on 4,336).
+- `predict_batch1_us` and `predict_batch4096_ms`: `predict` on numpy input, per predictor.
+- `rollout_fwd_bwd_ms`: the 60-step RK4 rollout at batch 512, fused (analytic backward) vs the step-by-step
+  loop through autograd.
+Goals: PCMP training >= 50,000 samples/s (a paper epoch under a second) and one PCMP prediction < 1 ms.
+Run alone with `python -m benchmarks.perf_predictors`.
+"""
+
+from __future__ import annotations
+
+import statistics
+import time
+from collections.abc import Callable
+
+import numpy as np
+import torch
+
+import predictors
+from f1race_env.integrate import rk4_step
+from f1race_env.integrate import rollout as np_rollout
+from f1race_env.vehicle import DEFAULT_PARAMS, kinematic_bicycle_derivative
+from predictors import Samples
+from predictors.bicycle import rollout, rollout_loop
+from predictors.train import TrainConfig, fit_module, weighted_l1
+
+LEARNED = ("lstm", "pcmp", "pcmp_paper")
+ALL = ("cv", "ctrv", "lstm", "pcmp")
+BATCH = 512
+PAPER_TRAIN, PAPER_VAL = 34_686, 4_336
+GOALS = {"pcmp_train_samples_per_s": 50_000.0, "pcmp_predict_batch1_ms": 1.0}
+
+
+def synthetic_samples(n: int, seed: int = 0) -> Samples:
+    """Plausible windows: kinematic-bicycle drives with smooth random controls, [x, y, theta, v, d] + 6 context."""
+    rng = np.random.default_rng(seed)
+    p0 = np.column_stack([rng.uniform(-50, 50, (n, 2)), rng.uniform(-np.pi, np.pi, n), rng.uniform(2, 8, n)])
+    steer = rng.uniform(-0.3, 0.3, (n, 1)) + 0.05 * np.cumsum(rng.normal(0, 0.1, (n, 70)), axis=1)
+    accel = rng.uniform(-3, 3, (n, 1)) + np.zeros((n, 70))
+    deriv = lambda p, u: kinematic_bicycle_derivative(p, u, DEFAULT_PARAMS)  # noqa: E731
+    poses = np_rollout(rk4_step, deriv, p0, np.stack([steer, accel], -1), 0.01)[:, 1:]
+    history = np.concatenate([poses[:, :10], rng.normal(0, 0.3, (n, 10, 1))], axis=-1)
+    context = np.column_stack([rng.normal(0, 0.1, (n, 5)), rng.uniform(0, 300, n)])
+    return Samples(history, context, poses[:, 10:])
+
+
+def _median_time(fn: Callable[[], object], repeats: int, inner: int) -> float:
+    """Median over `repeats` of the mean time of `inner` calls, after a warm-up of `inner` calls."""
+    for _ in range(inner):
+        fn()
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        for _ in range(inner):
+            fn()
+        times.append((time.perf_counter() - t0) / inner)
+    return statistics.median(times)
+
+
+def _trained_shape(name: str, data: Samples):
+    p = predictors.make(name, n_features=data.n_features, context_dim=data.context_dim)
+    p.module.fit_normalizer(torch.from_numpy(data.history), torch.from_numpy(data.context),
+                            torch.from_numpy(data.future))
+    return p
+
+
+def _train_step_fn(name: str, data: Samples) -> Callable[[], None]:
+    p = _trained_shape(name, data)
+    module = p.module.train()
+    cfg = p.train_config()
+    opt = (torch.optim.SGD(module.parameters(), lr=cfg.lr, momentum=cfg.momentum, foreach=True)
+           if cfg.optimizer == "sgd" else torch.optim.Adam(module.parameters(), lr=cfg.lr, foreach=True))
+    weights = torch.tensor(cfg.loss_weights)
+    h, c, f = (torch.from_numpy(a[:BATCH]) for a in (data.history, data.context, data.future))
+    gen = torch.Generator().manual_seed(0)
+
+    def step() -> None:
+        hist = h.clone()
+        hist[..., :4] += 0.01 * torch.randn(hist.shape[:2] + (4,), generator=gen)
+        loss = weighted_l1(module(hist, c), f, weights)
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        opt.step()
+
+    return step
+
+
+def _with_threads(n: int, fn: Callable[[], float]) -> float:
+    previous = torch.get_num_threads()
+    torch.set_num_threads(n)
+    try:
+        return fn()
+    finally:
+        torch.set_num_threads(previous)
+
+
+def run(repeats: int = 5) -> dict:
+    data = synthetic_samples(4096)
+    figures: dict = {"torch": torch.__version__, "default_threads": torch.get_num_threads()}
+
+    train_rate = {}
+    for name in LEARNED:
+        step = _train_step_fn(name, data)
+        train_rate[name] = BATCH / _with_threads(1, lambda step=step: _median_time(step, repeats, 20))
+    figures["train_samples_per_s"] = train_rate
+    step = _train_step_fn("pcmp", data)
+    figures["train_samples_per_s_2_threads"] = {
+        "pcmp": BATCH / _with_threads(2, lambda: _median_time(step, repeats, 20))}
+
+    big = synthetic_samples(PAPER_TRAIN + PAPER_VAL, seed=1)
+    train, val = big.subset(slice(0, PAPER_TRAIN)), big.subset(slice(PAPER_TRAIN, None))
+    epoch = {}
+    for name in ("lstm", "pcmp"):
+        times = []
+        for r in range(max(1, min(repeats, 3))):
+            p = _trained_shape(name, train)
+            cfg = TrainConfig(**{**p.train_config().__dict__, "epochs": 1, "seed": r})
+            t0 = time.perf_counter()
+            fit_module(p.module, train, val, cfg, progress=False)
+            times.append(time.perf_counter() - t0)
+        epoch[name] = statistics.median(times)
+    figures["paper_epoch_s"] = epoch
+
+    batch1, batch4096 = {}, {}
+    for name in ALL:
+        p = _trained_shape(name, data) if name in LEARNED else predictors.make(name)
+        h1, c1 = data.history[0], data.context[0]
+        batch1[name] = 1e6 * _median_time(lambda p=p, h1=h1, c1=c1: p.predict(h1, c1), repeats, 200)
+        batch4096[name] = 1e3 * _median_time(lambda p=p: p.predict(data.history, data.context), repeats, 3)
+    figures["predict_batch1_us"] = batch1
+    figures["predict_batch4096_ms"] = batch4096
+
+    p0 = torch.from_numpy(data.history[:BATCH, -1, :4].copy())
+    u = (torch.rand(BATCH, 60, 2) - 0.5) * torch.tensor([0.8, 10.0])
+    rollout_ms = {}
+    for label, fn in (("fused", rollout), ("loop_autograd", rollout_loop)):
+        def fwd_bwd(fn=fn) -> None:
+            uu = u.clone().requires_grad_(True)
+            fn(p0, uu).abs().sum().backward()
+
+        rollout_ms[label] = 1e3 * _with_threads(1, lambda fwd_bwd=fwd_bwd: _median_time(fwd_bwd, repeats, 10))
+    figures["rollout_fwd_bwd_ms"] = rollout_ms
+
+    figures["goals"] = {
+        "pcmp_train_samples_per_s": {"goal": GOALS["pcmp_train_samples_per_s"], "value": train_rate["pcmp"],
+                                     "met": train_rate["pcmp"] >= GOALS["pcmp_train_samples_per_s"]},
+        "pcmp_predict_batch1_ms": {"goal": GOALS["pcmp_predict_batch1_ms"], "value": batch1["pcmp"] / 1e3,
+                                   "met": batch1["pcmp"] / 1e3 < GOALS["pcmp_predict_batch1_ms"]},
+    }
+    return figures
+
+
+if __name__ == "__main__":
+    import argparse
+    import json
+
+    parser = argparse.ArgumentParser(description="predictor performance figures")
+    parser.add_argument("--repeats", type=int, default=5)
+    args = parser.parse_args()
+    print(json.dumps(run(args.repeats), indent=2))

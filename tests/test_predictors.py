@@ -1,0 +1,460 @@
+"""Predictors: the interface and registry, CV / CTRV on their own motions, PCMP's feasibility by
+construction, training on simulated traces (loss falls, PCMP beats CTRV), curriculum, reproducibility,
+save / load, checkpoint mismatch and resume-equals-uninterrupted."""
+
+import json
+from dataclasses import dataclass
+
+import numpy as np
+import pytest
+import torch
+
+import predictors
+from f1race_env.controllers import DriverBatch, DriverSpec
+from f1race_env.integrate import euler_step, rk4_step
+from f1race_env.integrate import rollout as np_rollout
+from f1race_env.racelines import make_raceline
+from f1race_env.sim import RaceSim, states_on_path
+from f1race_env.track import Track
+from f1race_env.vehicle import DEFAULT_PARAMS, VehicleParams, kinematic_bicycle_derivative
+from predictors import CheckpointMismatchError, Predictor, Samples, TrainLog
+from predictors.bicycle import rollout_loop
+from predictors.ctrv import CTRV, line_fit_at_end
+from predictors.pcmp import PAPER_BOUNDS
+from predictors.train import TrainConfig, evaluate
+
+CURVATURE_AHEAD = (0.5, 1.0, 2.0, 3.0, 5.0)
+FAST = {"progress": False}  # no progress bars in tests
+
+
+# ---------------------------------------------------------------------------------------------------------
+# Synthetic data: pure pursuit and Stanley drivers on a small wobbly track, windows 10 -> 60
+# ---------------------------------------------------------------------------------------------------------
+
+def wobbly_track() -> Track:
+    a = np.linspace(0.0, 2.0 * np.pi, 240, endpoint=False)
+    r = 9.0 * (1.0 + 0.18 * np.sin(3.0 * a))
+    return Track(np.column_stack([r * np.cos(a), r * np.sin(a)]), 1.1, 1.1, name="wobbly")
+
+
+def simulated_samples(steps: int = 2400, stride: int = 10, warmup: int = 200) -> Samples:
+    """12 cars (3 lines x 2 drivers x 2 speeds), history [x, y, theta, v, d], context [kappa ahead x5, s]."""
+    track = wobbly_track()
+    lines = {k: make_raceline(track, k) for k in ("center", "left", "right")}
+    specs = [DriverSpec(line, kind, speed) for line in lines.values() for kind in ("pure_pursuit", "stanley")
+             for speed in (0.75, 1.0)]
+    sim = RaceSim(track, len(specs), collisions=False, crash_mode="ignore")
+    s0 = track.length * np.arange(len(specs)) / len(specs)
+    sim.reset(np.concatenate([states_on_path(sp.line.path, s0[i : i + 1], 0.0, 2.0) for i, sp in enumerate(specs)]))
+    drivers = DriverBatch(specs)
+    drivers.reset(sim.state)
+    poses, s, d = np.empty((steps, len(specs), 4)), np.empty((steps, len(specs))), np.empty((steps, len(specs)))
+    for k in range(steps):
+        sim.step(drivers.act(sim.state))
+        poses[k], s[k], d[k] = sim.poses, sim.s, sim.d
+    assert not sim.off_track.any()
+    history, context, future = [], [], []
+    for car in range(len(specs)):
+        for start in range(warmup, steps - 70 + 1, stride):
+            history.append(np.column_stack([poses[start : start + 10, car], d[start : start + 10, car]]))
+            future.append(poses[start + 10 : start + 70, car])
+            s_last = s[start + 9, car]
+            context.append(np.append(track.curvature_ahead(s_last, np.array(CURVATURE_AHEAD)), s_last))
+    return Samples(np.array(history), np.array(context), np.array(future))
+
+
+@pytest.fixture(scope="module")
+def data() -> dict[str, Samples]:
+    samples = simulated_samples()
+    val = np.arange(len(samples)) % 5 == 0
+    test_noise = np.random.default_rng(0).normal(0.0, 0.01, samples.history[val][..., :4].shape)
+    noisy = samples.history[val].copy()
+    noisy[..., :4] += test_noise
+    return {"train": samples.subset(~val), "val": samples.subset(val),
+            "test": Samples(noisy, samples.context[val], samples.future[val])}
+
+
+def ade(predictor: Predictor, samples: Samples) -> float:
+    pred = predictor.predict(samples.history, samples.context)
+    return float(np.linalg.norm(pred[..., :2] - samples.future[..., :2], axis=-1).mean())
+
+
+def state_equal(a: torch.nn.Module, b: torch.nn.Module) -> bool:
+    sa, sb = a.state_dict(), b.state_dict()
+    return sa.keys() == sb.keys() and all(torch.equal(sa[k], sb[k]) for k in sa)
+
+
+# ---------------------------------------------------------------------------------------------------------
+# Interface and registry
+# ---------------------------------------------------------------------------------------------------------
+
+def test_samples_are_float32_and_checked():
+    s = Samples(np.zeros((3, 10, 5)), None, np.zeros((3, 60, 4)))
+    assert s.history.dtype == s.context.dtype == s.future.dtype == np.float32
+    assert (len(s), s.history_len, s.n_features, s.context_dim, s.horizon) == (3, 10, 5, 0, 60)
+    assert len(s.subset(np.array([True, False, True]))) == 2
+    with pytest.raises(ValueError, match="history"):
+        Samples(np.zeros((3, 10, 3)))
+    with pytest.raises(ValueError, match="context"):
+        Samples(np.zeros((3, 10, 4)), np.zeros((2, 6)))
+    with pytest.raises(ValueError, match="future"):
+        Samples(np.zeros((3, 10, 4)), None, np.zeros((3, 60, 2)))
+    bad = np.zeros((3, 10, 4))
+    bad[1, 2, 3] = np.nan
+    with pytest.raises(ValueError, match=r"finite.*\(1, 2, 3\)"):
+        Samples(bad)
+
+
+BUILTIN = ("cv", "ctrv", "ctrv_paper", "lstm", "lstm_paper", "pcmp", "pcmp_curriculum", "pcmp_paper",
+           "pcmp_curriculum_paper")
+
+
+@pytest.mark.parametrize("name", BUILTIN)
+def test_registry_makes_every_builtin_predictor(name):
+    p = predictors.make(name)
+    assert isinstance(p, Predictor)
+    assert p.name == name
+    json.dumps(p.config)  # JSON-able
+    assert predictors.make(name, **p.config).config == p.config  # the config rebuilds it
+
+
+def test_registry_presets_and_errors():
+    assert set(BUILTIN) <= set(predictors.available())
+    assert predictors.make("pcmp_curriculum").train_config().curriculum
+    assert not predictors.make("pcmp").train_config().curriculum
+    paper = predictors.make("pcmp_paper")
+    assert (paper.cfg.frame, paper.cfg.dynamics, paper.cfg.integrator, paper.cfg.standardize) == \
+        ("world", "paper", "euler", False)
+    tc = paper.train_config()
+    assert (tc.optimizer, tc.lr, tc.momentum, tc.weight_decay, tc.epochs) == ("sgd", 1e-3, 0.8, 1e-5, 350)
+    assert predictors.make("ctrv_paper").cfg.mode == "paper"
+    with pytest.raises(KeyError, match=r"unknown predictor 'kalman'.*ctrv.*pcmp"):
+        predictors.make("kalman")
+    with pytest.raises(ValueError, match=r"unknown pcmp option\(s\) \['hiden'\].*hidden"):
+        predictors.make("pcmp", hiden=32)
+    with pytest.raises(ValueError, match="unknown training option"):
+        predictors.make("pcmp", train={"epoch": 3})
+    with pytest.raises(ValueError, match="bounds"):
+        predictors.make("pcmp", bounds=(1.6, 20.0))  # tan's pole
+    with pytest.raises(ValueError, match="already registered"):
+        predictors.register("cv", CTRV)
+
+
+def test_a_user_registered_predictor_works_through_make_and_load(tmp_path):
+    @dataclass
+    class StayConfig:
+        horizon: int = 60
+
+    class Stay(predictors.BasePredictor):
+        """Predicts that the car stays where it is."""
+
+        kind = "stay"
+        config_cls = StayConfig
+
+        def __init__(self, **config):
+            super().__init__(StayConfig(**config))
+
+        def _predict(self, history, context):
+            return np.repeat(history[:, -1:, :4], self.cfg.horizon, axis=1)
+
+    predictors.register("stay", Stay)
+    try:
+        assert "stay" in predictors.available()
+        p = predictors.make("stay", horizon=5)
+        out = p.predict(np.ones((2, 10, 5)), np.zeros((2, 6)))
+        assert out.shape == (2, 5, 4)
+        assert p.fit(Samples(np.ones((2, 10, 5)))) == TrainLog()
+        p.save(tmp_path / "stay")
+        assert predictors.load(tmp_path / "stay").config == {"horizon": 5}
+    finally:
+        predictors.unregister("stay")
+    with pytest.raises(KeyError, match="stay"):
+        predictors.make("stay")
+
+
+# ---------------------------------------------------------------------------------------------------------
+# CV and CTRV
+# ---------------------------------------------------------------------------------------------------------
+
+def _arc_history(omega, v=5.0, theta0=0.3, n=70, dt=0.01):
+    """Exact CTRV motion (B samples of n steps): circles of yaw rate omega at speed v."""
+    omega = np.atleast_1d(omega)[:, None]
+    t = dt * np.arange(n)[None, :]
+    theta = theta0 + omega * t
+    safe = np.where(omega == 0, 1.0, omega)
+    x = np.where(omega == 0, v * t * np.cos(theta0), v / safe * (np.sin(theta) - np.sin(theta0)))
+    y = np.where(omega == 0, v * t * np.sin(theta0), -v / safe * (np.cos(theta) - np.cos(theta0)))
+    poses = np.stack([x + 10.0, y - 4.0, theta, np.full_like(x, v)], -1)
+    return poses[:, :10], poses[:, 10:]
+
+
+def test_ctrv_and_cv_are_exact_on_their_own_motion():
+    history, future = _arc_history(np.array([0.0, 0.8, -2.5, 1e-9]))
+    for mode in ("lsq", "paper"):
+        np.testing.assert_allclose(predictors.make("ctrv", mode=mode).predict(history), future, atol=2e-4)
+    cv = predictors.make("cv").predict(history)
+    np.testing.assert_allclose(cv[0], future[0], atol=2e-4)  # straight line
+    assert np.abs(cv[1:3] - future[1:3]).max() > 0.1  # CV cannot turn
+    single = predictors.make("ctrv").predict(history[1])
+    np.testing.assert_allclose(single, predictors.make("ctrv").predict(history)[1])
+
+
+def test_least_squares_ctrv_is_robust_to_sensor_noise_the_paper_mode_is_not():
+    rng = np.random.default_rng(1)
+    history, future = _arc_history(np.full(400, 1.0))
+    noisy = history + rng.normal(0.0, 0.01, history.shape)
+    omega_lsq = CTRV().estimate(noisy)["omega"]
+    omega_paper = CTRV(mode="paper").estimate(noisy)["omega"]
+    assert np.std(omega_paper - 1.0) == pytest.approx(0.01 * np.sqrt(2) / 0.01, rel=0.15)  # about 1.4 rad/s
+    assert np.std(omega_lsq - 1.0) < 0.15 * np.std(omega_paper - 1.0)
+    level, slope = line_fit_at_end(np.array([[1.0, 2.0, 3.0]]), 0.5)
+    np.testing.assert_allclose([level[0], slope[0]], [3.0, 2.0])
+
+
+# ---------------------------------------------------------------------------------------------------------
+# PCMP: feasibility, bounds, equivariance
+# ---------------------------------------------------------------------------------------------------------
+
+def _random_pcmp(seed=0, **config):
+    """An untrained PCMP with large random output weights, so that its controls span their bounds."""
+    p = predictors.make("pcmp", n_features=5, context_dim=6, **config)
+    torch.manual_seed(seed)
+    with torch.no_grad():
+        p.module.head[-1].weight.normal_(0.0, 3.0)
+        p.module.head[-1].bias.normal_(0.0, 3.0)
+    return p
+
+
+@pytest.mark.parametrize(("integrator", "step"), [("rk4", rk4_step), ("euler", euler_step)])
+@pytest.mark.parametrize("bounds", ["paper", "vehicle"])
+def test_pcmp_trajectory_is_the_resimulation_of_its_own_bounded_controls(data, integrator, step, bounds):
+    p = _random_pcmp(integrator=integrator, bounds=bounds)
+    test = data["test"]
+    poses, controls = p.predict_with_controls(test.history, test.context)
+    steer_max, accel_max = PAPER_BOUNDS if bounds == "paper" else (DEFAULT_PARAMS.s_max, DEFAULT_PARAMS.a_max)
+    assert np.abs(controls[..., 0]).max() <= steer_max and np.abs(controls[..., 1]).max() <= accel_max
+    assert np.abs(controls[..., 0]).max() > 0.8 * steer_max  # the check covers large controls
+    deriv = lambda q, u: kinematic_bicycle_derivative(q, u, DEFAULT_PARAMS)  # noqa: E731
+    resim = np_rollout(step, deriv, test.history[:, -1, :4].astype(np.float64), controls.astype(np.float64),
+                       0.01)[:, 1:]
+    np.testing.assert_allclose(poses, resim, rtol=0, atol=2e-4)  # float32 network vs float64 simulation
+    np.testing.assert_allclose(p.predict(test.history, test.context), poses)
+
+
+def test_pcmp_dynamics_variants_and_wheelbase_are_used(data):
+    test = data["test"]
+    base = _random_pcmp()
+    poses, controls = base.predict_with_controls(test.history[:50], test.context[:50])
+    for dynamics in ("rear", "paper"):
+        other = _random_pcmp(dynamics=dynamics, wheelbase=0.5)
+        other.module.load_state_dict(base.module.state_dict())
+        p2, c2 = other.predict_with_controls(test.history[:50], test.context[:50])
+        np.testing.assert_array_equal(c2, controls)  # same intent network
+        ref = rollout_loop(torch.tensor(test.history[:50, -1, :4], dtype=torch.float64),
+                           torch.tensor(c2, dtype=torch.float64), 0.01, 0.5, None, dynamics).numpy()
+        np.testing.assert_allclose(p2, ref, atol=2e-4)
+        assert np.abs(p2 - poses).max() > 0.05
+
+
+@pytest.mark.parametrize("name", ["pcmp", "lstm"])
+def test_last_pose_frame_makes_predictions_equivariant_to_rigid_motions(name):
+    rng = np.random.default_rng(2)
+    history = np.zeros((6, 10, 5), dtype=np.float32)
+    history[..., 0] = np.cumsum(rng.uniform(0.02, 0.06, (6, 10)), axis=1)
+    history[..., 1] = rng.normal(0, 0.01, (6, 10))
+    history[..., 2] = rng.normal(0, 0.05, (6, 10))
+    history[..., 3] = 5.0
+    context = rng.normal(size=(6, 6)).astype(np.float32)
+    p = predictors.make(name, n_features=5, context_dim=6)
+    angle, shift = 2.0, np.array([300.0, -120.0])
+    rot = np.array([[np.cos(angle), -np.sin(angle)], [np.sin(angle), np.cos(angle)]])
+    moved = history.copy()
+    moved[..., :2] = history[..., :2] @ rot.T + shift
+    moved[..., 2] += angle
+    a, b = p.predict(history, context), p.predict(moved, context)
+    np.testing.assert_allclose(b[..., :2], a[..., :2] @ rot.T + shift, atol=2e-4)
+    np.testing.assert_allclose(b[..., 2:], a[..., 2:] + [angle, 0.0], atol=2e-5)
+    world = predictors.make(name, n_features=5, context_dim=6, frame="world")
+    assert np.abs(world.predict(moved, context)[..., :2] - (world.predict(history, context)[..., :2] @ rot.T
+                                                             + shift)).max() > 1e-2
+
+
+# ---------------------------------------------------------------------------------------------------------
+# Training
+# ---------------------------------------------------------------------------------------------------------
+
+def test_training_lowers_the_loss_and_pcmp_beats_ctrv(data):
+    """Across two seeds, a few epochs: PCMP's ADE is well below CTRV's (measured about 0.09 vs 0.20 m)."""
+    ctrv = ade(predictors.make("ctrv"), data["test"])
+    assert ade(predictors.make("cv"), data["test"]) > ctrv > 0.1  # the track keeps turning
+    for seed in (0, 1):
+        p = predictors.make("pcmp")
+        log = p.fit(data["train"], data["val"], epochs=10, seed=seed, **FAST)
+        assert len(log) == 10 and log.horizon == [60] * 10
+        assert log.train_loss[-1] < 0.6 * log.train_loss[0]
+        assert log.val_loss[log.best_epoch] < 0.6 * log.val_loss[0]
+        assert ade(p, data["test"]) < 0.75 * ctrv, (seed, ade(p, data["test"]), ctrv)
+        assert 5000 < p.n_parameters < 6000  # the paper's size (about 5.5k)
+
+
+def test_lstm_baseline_trains(data):
+    p = predictors.make("lstm")
+    log = p.fit(data["train"], data["val"], epochs=8, lr=1e-2, **FAST)
+    assert log.train_loss[-1] < 0.6 * log.train_loss[0]
+    assert ade(p, data["test"]) < ade(predictors.make("cv"), data["test"])
+    out = p.predict(data["test"].history[:3], data["test"].context[:3])
+    np.testing.assert_allclose(out[:, 0, 3], data["test"].future[:3, 0, 3], atol=1.5)  # speed from positions
+
+
+def test_curriculum_grows_the_loss_horizon():
+    cfg = TrainConfig(curriculum=True)
+    assert [cfg.horizon_at(e, 60) for e in range(7)] == [1, 1, 1, 1, 2, 2, 3]
+    assert (cfg.horizon_at(118, 60), cfg.horizon_at(119, 60), cfg.horizon_at(120, 60)) == (59, 59, 60)
+    assert TrainConfig(curriculum=True, curriculum_every=3).horizon_at(9, 60) == 3
+    assert TrainConfig().horizon_at(0, 60) == 60
+
+
+def test_curriculum_training_uses_the_schedule(data):
+    p = predictors.make("pcmp_curriculum")
+    small = data["train"].subset(slice(0, 600))
+    log = p.fit(small, data["val"], epochs=6, curriculum_every=1, **FAST)
+    assert log.horizon == [1, 1, 2, 3, 4, 5]
+    assert all(np.isfinite(log.val_loss))
+
+
+def test_training_is_bit_reproducible_and_the_seed_matters(data):
+    small = data["train"].subset(slice(0, 700))
+    runs = []
+    for seed in (3, 3, 4):
+        p = predictors.make("pcmp")
+        p.fit(small, data["val"], epochs=2, seed=seed, **FAST)
+        runs.append(p)
+    assert state_equal(runs[0].module, runs[1].module)
+    assert not state_equal(runs[0].module, runs[2].module)
+    np.testing.assert_array_equal(runs[0].log.train_loss, runs[1].log.train_loss)
+
+
+def test_fit_rejects_samples_that_do_not_fit(data):
+    p = predictors.make("pcmp", n_features=4, context_dim=6)
+    with pytest.raises(ValueError, match="n_features 4"):
+        p.fit(data["train"], data["val"], epochs=1, **FAST)
+    with pytest.raises(ValueError, match="future"):
+        predictors.make("lstm").fit(Samples(data["train"].history), None, **FAST)
+    with pytest.raises(RuntimeError, match="fit"):
+        predictors.make("pcmp").predict(data["test"].history, data["test"].context)
+    with pytest.raises(ValueError, match="context"):
+        _random_pcmp().predict(data["test"].history, data["test"].context[:, :3])
+
+
+# ---------------------------------------------------------------------------------------------------------
+# Persistence and resume
+# ---------------------------------------------------------------------------------------------------------
+
+@pytest.fixture(scope="module")
+def trained(data, tmp_path_factory):
+    folder = tmp_path_factory.mktemp("trained")
+    out = {}
+    for name in ("pcmp", "lstm"):
+        p = predictors.make(name)
+        p.fit(data["train"].subset(slice(0, 800)), data["val"], epochs=3, **FAST)
+        p.save(folder / name)
+        out[name] = (p, folder / name)
+    return out
+
+
+@pytest.mark.parametrize("name", ["pcmp", "lstm"])
+def test_save_and_load_give_identical_predictions(data, trained, name):
+    p, path = trained[name]
+    test = data["test"]
+    expected = p.predict(test.history, test.context)
+    for q in (predictors.load(path), predictors.make(name).load(path)):
+        np.testing.assert_array_equal(q.predict(test.history, test.context), expected)
+        assert q.log.train_loss == p.log.train_loss
+    single = predictors.load(path).predict(test.history[7], test.context[7])
+    assert single.shape == (60, 4)
+    np.testing.assert_allclose(single, expected[7], atol=1e-5)
+    files = sorted(f.name for f in path.iterdir())
+    assert files == ["config.json", "weights.pt"]
+
+
+def test_non_learned_predictors_save_and_load(tmp_path, data):
+    p = predictors.make("ctrv_paper", horizon=30)
+    p.save(tmp_path / "c")
+    q = predictors.load(tmp_path / "c")
+    assert q.config == p.config and q.name == "ctrv_paper"
+    np.testing.assert_array_equal(q.predict(data["test"].history), p.predict(data["test"].history))
+
+
+def test_a_mismatched_checkpoint_fails_clearly(trained):
+    _, path = trained["pcmp"]
+    with pytest.raises(CheckpointMismatchError, match=r"mismatching keys: hidden: saved 16 != predictor 32"):
+        predictors.make("pcmp", hidden=32).load(path)
+    with pytest.raises(CheckpointMismatchError, match=r"dynamics: saved 'cog' != predictor 'paper'.*"
+                                                      r"integrator: saved 'rk4' != predictor 'euler'"):
+        predictors.make("pcmp", dynamics="paper", integrator="euler").load(path)
+    with pytest.raises(CheckpointMismatchError, match="holds a 'pcmp' predictor, not a 'lstm'"):
+        predictors.make("lstm").load(path)
+    with pytest.raises(FileNotFoundError, match="no saved predictor"):
+        predictors.make("pcmp").load(path / "nothing")
+    # training settings are not part of the match: a curriculum run loads into a plain PCMP
+    loaded = predictors.make("pcmp_curriculum").load(path)
+    assert not loaded.train_config().curriculum
+
+
+def test_resume_after_an_interruption_equals_an_uninterrupted_run(data, tmp_path):
+    train, val = data["train"].subset(slice(0, 900)), data["val"]
+    kw = {"epochs": 5, "seed": 7, **FAST}
+
+    def stop_after_epoch_2(epoch, log):
+        if epoch == 2:
+            raise KeyboardInterrupt
+
+    interrupted = predictors.make("pcmp_curriculum")
+    with pytest.raises(KeyboardInterrupt):
+        interrupted.fit(train, val, checkpoint_dir=tmp_path / "run", callback=stop_after_epoch_2,
+                        curriculum_every=1, **kw)
+    resumed = predictors.make("pcmp_curriculum")
+    seen = []
+    log = resumed.fit(train, val, checkpoint_dir=tmp_path / "run", callback=lambda e, _: seen.append(e),
+                      curriculum_every=1, **kw)
+    assert seen == [3, 4]  # epochs 0-2 came from the checkpoint
+    straight = predictors.make("pcmp_curriculum")
+    ref = straight.fit(train, val, checkpoint_dir=tmp_path / "straight", curriculum_every=1, **kw)
+    assert state_equal(resumed.module, straight.module)
+    assert (log.train_loss, log.val_loss, log.horizon) == (ref.train_loss, ref.val_loss, ref.horizon)
+    last = torch.load(tmp_path / "run" / "last.pt", weights_only=True)
+    best = torch.load(tmp_path / "run" / "best.pt", weights_only=True)
+    assert last["epoch"] == 4 and best["epoch"] == ref.best_epoch
+    # a finished run resumes to the same result without training
+    again = predictors.make("pcmp_curriculum")
+    again.fit(train, val, checkpoint_dir=tmp_path / "run", callback=lambda e, _: seen.append(e),
+              curriculum_every=1, **kw)
+    assert seen == [3, 4] and state_equal(again.module, straight.module)
+    # another configuration must not silently continue this run
+    with pytest.raises(ValueError, match="another model config, training config or data"):
+        predictors.make("pcmp_curriculum").fit(train, val, checkpoint_dir=tmp_path / "run", lr=0.1, **kw)
+    predictors.make("pcmp_curriculum").fit(train, val, checkpoint_dir=tmp_path / "run", resume=False, lr=0.1,
+                                           epochs=1, **FAST)
+
+
+@pytest.mark.parametrize("keep", ["best", "last"])
+def test_the_predictor_ends_with_the_best_or_the_last_weights(data, keep):
+    p = predictors.make("pcmp")
+
+    def spoil_after_epoch_3(epoch, log):  # saturate every control: the last epoch cannot be the best
+        if epoch == 3:
+            with torch.no_grad():
+                p.module.head[-1].bias += 8.0
+
+    log = p.fit(data["train"].subset(slice(0, 600)), data["val"], epochs=5, keep=keep,
+                callback=spoil_after_epoch_3, **FAST)
+    assert log.best_epoch < 4 and log.val_loss[-1] > 2 * log.best_val_loss
+    weights = torch.tensor(p.train_config().loss_weights)
+    final = evaluate(p.module, data["val"], weights, 60)
+    assert final == pytest.approx(log.best_val_loss if keep == "best" else log.val_loss[-1], rel=1e-5)
+
+
+def test_vehicle_params_are_the_source_of_the_vehicle_bounds():
+    p = predictors.make("pcmp", bounds="vehicle")
+    assert p.bounds == (VehicleParams().s_max, VehicleParams().a_max)
+    assert predictors.make("pcmp").bounds == PAPER_BOUNDS

@@ -9,18 +9,17 @@ says why, and the caller rebuilds (see "Cache" in `benchmarks.dataset`).
 
 from __future__ import annotations
 
-import contextlib
 import hashlib
 import json
 import os
 import platform
-import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
 
 from benchmarks.windows import STORED_ARRAYS
+from f1race_env.atomic import atomic_write
 
 FORMAT_VERSION = 1
 CACHE_ENV = "F1RACE_CACHE_DIR"
@@ -60,17 +59,6 @@ def cache_files(key: str, track_name: str, cache_dir: str | os.PathLike | None =
     return folder / f"{stem}.npz", folder / f"{stem}.json"
 
 
-def _write_atomic(path: Path, write) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            write(fh)
-        os.replace(tmp, path)
-    except BaseException:
-        with contextlib.suppress(OSError):
-            os.unlink(tmp)
-        raise
 
 
 def _versions() -> dict:
@@ -88,7 +76,7 @@ def _versions() -> dict:
 
 def write_cache(arrays: dict, generation: dict, key: str, npz: Path, sidecar: Path, seconds: float) -> None:
     """Write the archive and then its sidecar, each atomically."""
-    _write_atomic(npz, lambda fh: np.savez(fh, **arrays))
+    atomic_write(npz, lambda fh: np.savez(fh, **arrays))
     lengths = np.diff(arrays["trace_offsets"])
     info = {
         "format_version": FORMAT_VERSION,
@@ -105,7 +93,7 @@ def write_cache(arrays: dict, generation: dict, key: str, npz: Path, sidecar: Pa
         "created": time.strftime("%Y-%m-%dT%H:%M:%S"),
         "generation_seconds": round(seconds, 3),
     }
-    _write_atomic(sidecar, lambda fh: fh.write(json.dumps(info, indent=2).encode()))
+    atomic_write(sidecar, lambda fh: fh.write(json.dumps(info, indent=2).encode()))
 
 
 def read_cache(npz: Path, sidecar: Path, generation: dict, key: str) -> tuple[dict | None, str | None]:

@@ -13,11 +13,11 @@ import json
 import os
 import platform
 import sys
-import tempfile
 import time
 from collections.abc import Callable
 
 from benchmarks import perf_dataset, perf_env, perf_lidar, perf_physics, perf_sim
+from f1race_env.atomic import atomic_write_text
 
 SECTIONS: dict[str, Callable[[int], dict]] = {
     "physics": perf_physics.run,
@@ -44,14 +44,6 @@ def _fmt(value) -> str:
     return str(value)
 
 
-def write_json_atomic(path: str, payload: dict) -> None:
-    """Write JSON to `path` through a temp file and a rename, so a crash never leaves half a file."""
-    folder = os.path.dirname(os.path.abspath(path))
-    os.makedirs(folder, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=folder, suffix=".tmp")
-    with os.fdopen(fd, "w") as fh:
-        json.dump(payload, fh, indent=2)
-    os.replace(tmp, path)
 
 
 def main(argv: list[str] | None = None) -> dict:
@@ -73,7 +65,7 @@ def main(argv: list[str] | None = None) -> dict:
         _print_section(name, figures)
         sys.stdout.flush()
     if args.json:
-        write_json_atomic(args.json, results)
+        atomic_write_text(args.json, json.dumps(results, indent=2))
         print(f"wrote {args.json}")
     return results
 

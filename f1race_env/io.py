@@ -11,16 +11,15 @@ problem. Writes are atomic (a temporary file in the same folder, then `os.replac
 
 from __future__ import annotations
 
-import contextlib
 import math
 import os
-import tempfile
 from collections.abc import Iterable
 from pathlib import Path
 from typing import Literal
 
 import numpy as np
 
+from f1race_env.atomic import atomic_write_text
 from f1race_env.path import polyline_self_intersection
 from f1race_env.track import Track, TrackError
 
@@ -281,16 +280,6 @@ def _wrap_2pi(angle: np.ndarray) -> np.ndarray:
 
 
 def _write_atomic(path: str | os.PathLike, header: Iterable[str], rows: np.ndarray, sep: str) -> None:
-    """Write comment lines and rows (shortest exact float repr) to a temp file, then rename onto `path`."""
-    target = Path(path)
+    """Write comment lines and rows (shortest exact float repr) atomically onto `path`."""
     text = "\n".join([*header, *(sep.join(repr(float(v)) for v in row) for row in rows)]) + "\n"
-    fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp", dir=target.parent)
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8", newline="\n") as fh:
-            fh.write(text)
-        os.chmod(tmp, 0o644)
-        os.replace(tmp, target)
-    except BaseException:
-        with contextlib.suppress(FileNotFoundError):
-            os.unlink(tmp)
-        raise
+    atomic_write_text(path, text)

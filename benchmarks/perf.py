@@ -3,7 +3,7 @@
 Every figure is the median of `--repeats` timed runs after a warm-up (numba compiles on the first call).
 Sections: physics (batched dynamics throughput), sim (one RaceSim.step), lidar (one scan of 1080 beams),
 env (ParallelEnv steps/s and the first observation of a fresh process), dataset (the paper-size grid
-generated from nothing).
+generated from nothing), predictors (training samples/s and inference latency).
 """
 
 from __future__ import annotations
@@ -16,7 +16,7 @@ import sys
 import time
 from collections.abc import Callable
 
-from benchmarks import perf_dataset, perf_env, perf_lidar, perf_physics, perf_sim
+from benchmarks import perf_dataset, perf_env, perf_lidar, perf_physics, perf_predictors, perf_sim
 from f1race_env.atomic import atomic_write_text
 
 SECTIONS: dict[str, Callable[[int], dict]] = {
@@ -25,6 +25,7 @@ SECTIONS: dict[str, Callable[[int], dict]] = {
     "lidar": perf_lidar.run,
     "env": perf_env.run,
     "dataset": perf_dataset.run,
+    "predictors": perf_predictors.run,
 }
 
 

@@ -4,7 +4,8 @@
 - `train_samples_per_s`: forward + backward + optimiser step at batch 512 (one thread, the training default),
   for each learned predictor; `train_samples_per_s_2_threads` for PCMP with two threads.
 - `paper_epoch_s`: one full epoch of `fit` (34,686 training samples, shuffling, noise, validation on 4,336).
-- `predict_batch1_us` and `predict_batch4096_ms`: `predict` on numpy input, per predictor.
+- `predict_batch1_us` and `predict_batch4096_ms`: `predict` on numpy input, per predictor, with torch's
+  default thread count (`predict_batch1_us_1_thread`: PCMP with one thread).
 - `rollout_fwd_bwd_ms`: the 60-step RK4 rollout at batch 512, fused (analytic backward) vs the step-by-step
   loop through autograd.
 Goals: PCMP training >= 50,000 samples/s (a paper epoch under a second) and one PCMP prediction < 1 ms.
@@ -26,7 +27,7 @@ from f1race_env.integrate import rollout as np_rollout
 from f1race_env.vehicle import DEFAULT_PARAMS, kinematic_bicycle_derivative
 from predictors import Samples
 from predictors.bicycle import rollout, rollout_loop
-from predictors.train import TrainConfig, fit_module, weighted_l1
+from predictors.train import TrainConfig, fit_module, make_optimizer, weighted_l1
 
 LEARNED = ("lstm", "pcmp", "pcmp_paper")
 ALL = ("cv", "ctrv", "lstm", "pcmp")
@@ -72,8 +73,7 @@ def _train_step_fn(name: str, data: Samples) -> Callable[[], None]:
     p = _trained_shape(name, data)
     module = p.module.train()
     cfg = p.train_config()
-    opt = (torch.optim.SGD(module.parameters(), lr=cfg.lr, momentum=cfg.momentum, foreach=True)
-           if cfg.optimizer == "sgd" else torch.optim.Adam(module.parameters(), lr=cfg.lr, foreach=True))
+    opt = make_optimizer(module.parameters(), cfg)
     weights = torch.tensor(cfg.loss_weights)
     h, c, f = (torch.from_numpy(a[:BATCH]) for a in (data.history, data.context, data.future))
     gen = torch.Generator().manual_seed(0)
@@ -132,6 +132,9 @@ def run(repeats: int = 5) -> dict:
         batch1[name] = 1e6 * _median_time(lambda p=p, h1=h1, c1=c1: p.predict(h1, c1), repeats, 200)
         batch4096[name] = 1e3 * _median_time(lambda p=p: p.predict(data.history, data.context), repeats, 3)
     figures["predict_batch1_us"] = batch1
+    pcmp = _trained_shape("pcmp", data)
+    figures["predict_batch1_us_1_thread"] = {"pcmp": 1e6 * _with_threads(1, lambda: _median_time(
+        lambda: pcmp.predict(data.history[0], data.context[0]), repeats, 200))}
     figures["predict_batch4096_ms"] = batch4096
 
     p0 = torch.from_numpy(data.history[:BATCH, -1, :4].copy())

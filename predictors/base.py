@@ -61,6 +61,17 @@ class Samples:
             if self.future.ndim != 3 or self.future.shape[0] != n or self.future.shape[2] != POSE_DIM:
                 raise ValueError(f"future must have shape ({n}, n, {POSE_DIM}), got {self.future.shape}")
 
+    @classmethod
+    def coerce(cls, data) -> Samples:
+        """`data` itself if it is a `Samples`, else a `Samples` from its `history`, `context` and `future`
+        attributes (e.g. a subset of the benchmark's dataset)."""
+        if isinstance(data, cls):
+            return data
+        if not hasattr(data, "history"):
+            raise TypeError(f"expected Samples or an object with history / context / future arrays, got "
+                            f"{type(data).__name__}")
+        return cls(data.history, getattr(data, "context", None), getattr(data, "future", None))
+
     def __len__(self) -> int:
         return self.history.shape[0]
 

@@ -27,7 +27,9 @@ Two rollouts integrate a control sequence from an initial pose with the control 
   follow from a cumulative sum. The positions are then one more cumulative sum of the stage-weighted
   velocity components. This is classical RK4 (or Euler), not an approximation: tests check it against the
   loop and against the numpy model to 1e-10 in float64. It replaces 60 x 4 sequential derivative
-  evaluations by about 30 vectorised operations, which is what makes PCMP training fast on a CPU.
+  evaluations by about 30 vectorised operations, and its backward pass is written by hand (checked by
+  gradcheck) instead of recording ~100 autograd nodes: 2.5-4 ms forward + backward at batch 512 against
+  65-77 ms for the loop through autograd, which is what makes PCMP training fast on a CPU.
 
 Everything is batched: poses (B, 4), controls (B, T, 2) -> future poses (B, T, 4) (the initial pose is not
 repeated in the output). Any float dtype; no input limits are applied (bound the controls upstream).
@@ -143,57 +145,63 @@ def _reverse_cumsum(g: Tensor) -> Tensor:
     return g.flip(1).cumsum(1).flip(1)
 
 
-class _Rollout(torch.autograd.Function):
-    """The whole-horizon kinematic bicycle rollout with a hand-written backward pass (see `rollout`).
+def _rollout_forward(p0, controls, h, wheelbase, rear_axle, variant, rk4):
+    """Forward pass of `rollout`: (poses (B, T, 4), tensors kept for the backward pass).
 
     Stage quantities are laid out as (K, B, T) (K = 4 RK4 stages, 1 for Euler) so that the stage sums are
     plain additions of contiguous blocks.
     """
+    x0, y0, theta0, v0 = (p0[:, k : k + 1] for k in range(4))
+    delta, accel = controls[..., 0], controls[..., 1]
+    # Speeds at the start, midpoint (stages 2 and 3) and end (stage 4) of every step.
+    v_end = torch.cumsum(accel, 1).mul_(h).add_(v0)
+    v_start = v_end - h * accel
+    tan_d = torch.tan(delta)
+    if variant == "cog":
+        u = tan_d * (rear_axle / wheelbase)
+        cos_b = torch.rsqrt(u * u + 1.0)  # cos(atan u): no slow atan / cos needed
+        sin_b = u * cos_b
+        hk = (cos_b * tan_d).mul_(h / wheelbase)  # h kappa, theta' = kappa v
+    else:
+        cos_b = sin_b = None
+        hk = tan_d * (h / wheelbase)
+    offset = 0.5 * wheelbase if variant == "paper" else 0.0
+    if rk4:
+        v_mid = torch.add(v_start, accel, alpha=0.5 * h)
+        d_theta = hk * v_mid  # exact: theta' is linear in time within a step
+    else:
+        v_mid = v_start  # unused placeholder
+        d_theta = hk * v_start
+    theta_end = torch.cumsum(d_theta, 1).add_(theta0)
+    theta_start = theta_end - d_theta
+    if rk4:
+        half = 0.5 * hk
+        # Stage headings theta, theta + h/2 k1, theta + h/2 k2, theta + h k3 (the last is theta_end).
+        angles = torch.stack([theta_start, torch.addcmul(theta_start, half, v_start),
+                              torch.addcmul(theta_start, half, v_mid), theta_end])
+        weights = torch.stack([v_start + offset, 2.0 * (v_mid + offset), 2.0 * (v_mid + offset),
+                               v_end + offset]).mul_(h / 6.0)
+    else:
+        angles = theta_start.unsqueeze(0)
+        weights = ((v_start + offset) * h).unsqueeze(0)
+    cos_a, sin_a = torch.cos(angles), torch.sin(angles)
+    if cos_b is not None:  # directions theta + beta, beta held over the step
+        cos_a, sin_a = cos_a * cos_b - sin_a * sin_b, sin_a * cos_b + cos_a * sin_b
+    x = torch.cumsum((weights * cos_a).sum(0), 1).add_(x0)
+    y = torch.cumsum((weights * sin_a).sum(0), 1).add_(y0)
+    saved = (tan_d, tan_d if cos_b is None else cos_b, hk, v_start, v_mid, cos_a, sin_a, weights)
+    return torch.stack([x, y, theta_end, v_end], dim=-1), saved
+
+
+class _Rollout(torch.autograd.Function):
+    """`rollout` with a hand-written backward pass."""
 
     @staticmethod
     def forward(ctx, p0, controls, h, wheelbase, rear_axle, variant, rk4):
-        x0, y0, theta0, v0 = (p0[:, k : k + 1] for k in range(4))
-        delta, accel = controls[..., 0], controls[..., 1]
-        # Speeds at the start, midpoint (stages 2 and 3) and end (stage 4) of every step.
-        v_end = torch.cumsum(accel, 1).mul_(h).add_(v0)
-        v_start = v_end - h * accel
-        tan_d = torch.tan(delta)
-        if variant == "cog":
-            u = tan_d * (rear_axle / wheelbase)
-            cos_b = torch.rsqrt(u * u + 1.0)  # cos(atan u): no slow atan / cos needed
-            sin_b = u * cos_b
-            hk = (cos_b * tan_d).mul_(h / wheelbase)  # h kappa, theta' = kappa v
-        else:
-            cos_b = sin_b = None
-            hk = tan_d * (h / wheelbase)
-        offset = 0.5 * wheelbase if variant == "paper" else 0.0
-        if rk4:
-            v_mid = torch.add(v_start, accel, alpha=0.5 * h)
-            d_theta = hk * v_mid  # exact: theta' is linear in time within a step
-        else:
-            v_mid = v_start  # unused placeholder
-            d_theta = hk * v_start
-        theta_end = torch.cumsum(d_theta, 1).add_(theta0)
-        theta_start = theta_end - d_theta
-        if rk4:
-            half = 0.5 * hk
-            # Stage headings theta, theta + h/2 k1, theta + h/2 k2, theta + h k3 (the last is theta_end).
-            angles = torch.stack([theta_start, torch.addcmul(theta_start, half, v_start),
-                                  torch.addcmul(theta_start, half, v_mid), theta_end])
-            weights = torch.stack([v_start + offset, 2.0 * (v_mid + offset), 2.0 * (v_mid + offset),
-                                   v_end + offset]).mul_(h / 6.0)
-        else:
-            angles = theta_start.unsqueeze(0)
-            weights = ((v_start + offset) * h).unsqueeze(0)
-        cos_a, sin_a = torch.cos(angles), torch.sin(angles)
-        if cos_b is not None:  # directions theta + beta, beta held over the step
-            cos_a, sin_a = cos_a * cos_b - sin_a * sin_b, sin_a * cos_b + cos_a * sin_b
-        x = torch.cumsum((weights * cos_a).sum(0), 1).add_(x0)
-        y = torch.cumsum((weights * sin_a).sum(0), 1).add_(y0)
-        ctx.save_for_backward(tan_d, tan_d if cos_b is None else cos_b, hk, v_start, v_mid, cos_a, sin_a,
-                              weights)
+        poses, saved = _rollout_forward(p0, controls, h, wheelbase, rear_axle, variant, rk4)
+        ctx.save_for_backward(*saved)
         ctx.setup = (h, wheelbase, rear_axle, variant, rk4)
-        return torch.stack([x, y, theta_end, v_end], dim=-1)
+        return poses
 
     @staticmethod
     @torch.autograd.function.once_differentiable
@@ -249,8 +257,10 @@ def rollout(p0: Tensor, controls: Tensor, dt: float = 0.01, wheelbase: float = D
             or controls.shape[0] != p0.shape[0]:
         raise ValueError(f"rollout needs p0 (B, 4) and controls (B, T, 2), got {tuple(p0.shape)} and "
                          f"{tuple(controls.shape)}")
-    return _Rollout.apply(p0, controls, float(dt), float(wheelbase), float(rear_axle), variant,
-                          integrator == "rk4")
+    args = (float(dt), float(wheelbase), float(rear_axle), variant, integrator == "rk4")
+    if torch.is_grad_enabled() and (p0.requires_grad or controls.requires_grad):
+        return _Rollout.apply(p0, controls, *args)
+    return _rollout_forward(p0, controls, *args)[0]  # no graph needed: skip the autograd.Function
 
 
 class KinematicBicycle(torch.nn.Module):

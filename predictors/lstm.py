@@ -51,6 +51,7 @@ FRAMES = ("last_pose", "world")
 CONTEXT_MODES = ("input", "head", "none")
 VELOCITY_MODES = ("diff", "output")
 _STD_FLOOR = 1e-3  # smallest scale used when standardising (a constant feature must not divide by zero)
+PREDICT_CHUNK = 8192  # samples per forward pass in `predict`
 
 
 # ---------------------------------------------------------------------------------------------------------
@@ -294,15 +295,19 @@ class NeuralPredictor(BasePredictor):
             progress: bool = True, callback=None, **train_overrides) -> TrainLog:
         """Train from scratch (or resume from `checkpoint_dir`) with `predictors.train.fit_module`.
 
-        Keyword arguments override `TrainConfig` fields (epochs, lr, seed, curriculum, ...). With a
+        `train` and `val` are `Samples` (or objects with history / context / future arrays) with clean
+        histories: the training loop adds the sensor noise itself, afresh for every batch. Keyword
+        arguments override `TrainConfig` fields (epochs, lr, seed, curriculum, ...). With a
         `checkpoint_dir`, the last and best checkpoints are written there every epoch and an interrupted
         run with the same configuration and data resumes where it stopped. The predictor ends with the
         best (by validation loss) or last weights, as `keep` says.
         """
         from predictors.train import fit_module
 
+        train = Samples.coerce(train)
         self._check_samples(train, "train", need_future=True)
         if val is not None:
+            val = Samples.coerce(val)
             self._check_samples(val, "val", need_future=True)
         if self.cfg.n_features is None:
             self.cfg.n_features = train.n_features
@@ -320,8 +325,6 @@ class NeuralPredictor(BasePredictor):
         return self.log
 
     def _check_samples(self, samples: Samples, label: str, need_future: bool) -> None:
-        if not isinstance(samples, Samples):
-            raise TypeError(f"{label} must be a predictors.Samples, got {type(samples).__name__}")
         cfg = self.cfg
         problems = []
         if samples.history_len != cfg.history_len:
@@ -345,6 +348,12 @@ class NeuralPredictor(BasePredictor):
             raise RuntimeError(f"this {self.kind} predictor has no weights yet: call fit() or load() first")
         return self.module
 
+    def _eval_module(self) -> nn.Module:
+        module = self._require_module()
+        if module.training:
+            module.eval()
+        return module
+
     def _tensors(self, history: np.ndarray, context: np.ndarray) -> tuple[Tensor, Tensor]:
         self._require_module()
         cfg = self.cfg
@@ -356,10 +365,21 @@ class NeuralPredictor(BasePredictor):
         return torch.from_numpy(history), torch.from_numpy(context)
 
     def _predict(self, history: np.ndarray, context: np.ndarray) -> np.ndarray:
+        return self._run_batched(history, context)[0]
+
+    def _run_batched(self, history: np.ndarray, context: np.ndarray, with_controls: bool = False):
+        """Network outputs in chunks of `PREDICT_CHUNK` samples (bounded memory for large sets)."""
         h, c = self._tensors(history, context)
-        module = self.module.eval()
+        module = self._eval_module()
+        outs = []
         with torch.inference_mode():
-            return module(h, c).numpy()
+            for start in range(0, h.shape[0], PREDICT_CHUNK):
+                sl = slice(start, start + PREDICT_CHUNK)
+                out = module.forward_with_controls(h[sl], c[sl]) if with_controls else (module(h[sl], c[sl]),)
+                outs.append([o.numpy() for o in out])
+        if len(outs) == 1:
+            return outs[0]
+        return [np.concatenate(parts) for parts in zip(*outs, strict=True)]
 
     # --- persistence ------------------------------------------------------------------------------
     def _save_weights(self, path: Path) -> None:

@@ -140,9 +140,5 @@ class PCMP(NeuralPredictor):
                               ) -> tuple[np.ndarray, np.ndarray]:
         """(poses (B, n, 4), controls (B, n, 2) = [steering angle, acceleration]); one sample gives (n, .)."""
         h, c, single = self.check_inputs(history, context)
-        ht, ct = self._tensors(h, c)
-        module = self.module.eval()
-        with torch.inference_mode():
-            poses, controls = module.forward_with_controls(ht, ct)
-        poses, controls = poses.numpy(), controls.numpy()
+        poses, controls = self._run_batched(h, c, with_controls=True)
         return (poses[0], controls[0]) if single else (poses, controls)

@@ -151,11 +151,12 @@ def data_fingerprint(*samples: Samples | None) -> str:
     return digest.hexdigest()
 
 
-def _make_optimizer(params, cfg: TrainConfig) -> torch.optim.Optimizer:
+def make_optimizer(params, cfg: TrainConfig) -> torch.optim.Optimizer:
+    """The configured optimiser; the fused CPU kernels (one call for all parameters) where torch has them."""
     if cfg.optimizer == "sgd":
         return torch.optim.SGD(params, lr=cfg.lr, momentum=cfg.momentum, weight_decay=cfg.weight_decay,
-                               foreach=True)
-    return torch.optim.Adam(params, lr=cfg.lr, weight_decay=cfg.weight_decay, foreach=True)
+                               fused=True)
+    return torch.optim.Adam(params, lr=cfg.lr, weight_decay=cfg.weight_decay, fused=True)
 
 
 @torch.no_grad()
@@ -212,7 +213,7 @@ def _run(module, train, val, cfg, horizon, model_config, name, checkpoint_dir, r
                                              "data": data_fingerprint(train, val)}, sort_keys=True,
                                             default=str).encode()).hexdigest()
     generator = torch.Generator().manual_seed(cfg.seed)
-    optimizer = _make_optimizer(module.parameters(), cfg)
+    optimizer = make_optimizer(module.parameters(), cfg)
     log = TrainLog()
     best_loss, best_state, start = math.inf, None, 0
     folder = Path(checkpoint_dir) if checkpoint_dir is not None else None

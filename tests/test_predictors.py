@@ -256,6 +256,31 @@ def test_pcmp_dynamics_variants_and_wheelbase_are_used(data):
         assert np.abs(p2 - poses).max() > 0.05
 
 
+def test_large_inputs_are_predicted_in_chunks_with_the_same_result(data, monkeypatch):
+    import predictors.lstm
+
+    p = _random_pcmp()
+    test = data["test"]
+    poses, controls = p.predict_with_controls(test.history, test.context)
+    monkeypatch.setattr(predictors.lstm, "PREDICT_CHUNK", 37)
+    poses2, controls2 = p.predict_with_controls(test.history, test.context)
+    np.testing.assert_allclose(poses2, poses, atol=1e-5)
+    np.testing.assert_allclose(controls2, controls, rtol=1e-5, atol=1e-6)
+    assert poses2.shape == (len(test), 60, 4) and controls2.shape == (len(test), 60, 2)
+
+
+def test_fit_accepts_any_object_with_sample_arrays(data):
+    class View:  # e.g. a subset of the benchmark's dataset
+        def __init__(self, s):
+            self.history, self.context, self.future = s.history, s.context, s.future
+
+    p = predictors.make("pcmp")
+    log = p.fit(View(data["train"].subset(slice(0, 300))), View(data["val"]), epochs=1, **FAST)
+    assert len(log) == 1 and p.cfg.n_features == 5 and p.cfg.context_dim == 6
+    with pytest.raises(TypeError, match="history"):
+        Samples.coerce(object())
+
+
 @pytest.mark.parametrize("name", ["pcmp", "lstm"])
 def test_last_pose_frame_makes_predictions_equivariant_to_rigid_motions(name):
     rng = np.random.default_rng(2)
@@ -372,7 +397,8 @@ def test_save_and_load_give_identical_predictions(data, trained, name):
         assert q.log.train_loss == p.log.train_loss
     single = predictors.load(path).predict(test.history[7], test.context[7])
     assert single.shape == (60, 4)
-    np.testing.assert_allclose(single, expected[7], atol=1e-5)
+    np.testing.assert_allclose(single[:, :3], expected[7, :, :3], atol=1e-5)  # float32 batch vs single
+    np.testing.assert_allclose(single[:, 3], expected[7, :, 3], atol=2e-4)  # LSTM speed: a difference / dt
     files = sorted(f.name for f in path.iterdir())
     assert files == ["config.json", "weights.pt"]
 

@@ -28,7 +28,7 @@ from predictors.conformal.calibration import (
 )
 from predictors.conformal.cqr import CQRFit, cqr_residuals, fit_cqr, fit_quantiles
 from predictors.conformal.data import Trajectories
-from predictors.conformal.joint import joint_scales, joint_scores
+from predictors.conformal.joint import joint_fit, joint_scores
 from predictors.conformal.metrics import CoverageReport, coverage_report, coverage_table
 from predictors.conformal.quantile import (
     conformal_quantile,
@@ -63,7 +63,7 @@ __all__ = [
     "fit_cqr",
     "fit_quantiles",
     "guarded_ceil",
-    "joint_scales",
+    "joint_fit",
     "joint_scores",
     "level_divisor",
     "min_calibration_size",

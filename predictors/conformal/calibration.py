@@ -43,9 +43,9 @@ from pathlib import Path
 
 import numpy as np
 
-from predictors.conformal.cqr import cqr_residuals, fit_quantiles
+from predictors.conformal.cqr import cqr_residuals, fit_cqr, fit_quantiles
 from predictors.conformal.data import Trajectories, as_trajectories
-from predictors.conformal.joint import joint_scales, joint_scores
+from predictors.conformal.joint import joint_fit, joint_scores
 from predictors.conformal.metrics import CoverageReport, coverage_report
 from predictors.conformal.quantile import conformal_quantile, conformal_rank, min_calibration_size
 from predictors.conformal.regions import Region
@@ -84,8 +84,9 @@ class ConformalRegions:
 
     Attributes:
         kind, level, delta: the region kind, the level and the overall miscoverage.
-        q_low, q_high: (T, D) fitting quantiles (at delta_bar / 2, 1 - delta_bar / 2; joint: at delta / 2).
-        scale: (T, D) joint scales h (level "joint"), else None.
+        q_low, q_high: (T, D) fitting quantiles at delta_bar / 2, 1 - delta_bar / 2 (level "joint": both hold
+            the fitting medians c).
+        scale: (2, T, D) joint scales [h_low, h_high] (level "joint"), else None.
         residuals: sorted calibration residuals: (n_cal, T, D) CQR scores R, or (n_cal,) joint scores S.
         n_fit: fitting samples.
         track: the track (kind "frenet").
@@ -122,6 +123,9 @@ class ConformalRegions:
             if self.scale is None:
                 raise ValueError("a joint calibration needs its scales")
             self.scale = np.asarray(self.scale, dtype=np.float64)
+            if self.scale.shape != (2, *self.q_low.shape):
+                raise ValueError(f"joint scales must have shape (2, T, D) = (2, {self.q_low.shape}), got "
+                                 f"{self.scale.shape}")
             expect = 1
         else:
             self.scale = None
@@ -245,17 +249,20 @@ class ConformalRegions:
             raise ValueError(f"delta must lie in (0, 1), got {delta!r}")
         one_sided = ONE_SIDED[kind]
         divisor = level_divisor(level, d, fit_errors.shape[1])
-        q_level = delta if level == "joint" else delta / divisor
-        q_low, q_high = fit_quantiles(fit_errors, q_level, one_sided)
-        if not np.isfinite(cal_errors).all():
-            raise ValueError("calibration errors contain non-finite values: a prediction or a target is NaN or inf")
-        r = cqr_residuals(cal_errors, q_low, q_high, one_sided)
         scale = None
         if level == "joint":
-            scale = joint_scales(q_low, q_high, one_sided)
-            r = joint_scores(r, scale)
+            fit_quantiles(fit_errors, delta, one_sided)  # validates the fitting errors
+            if not np.isfinite(cal_errors).all():
+                raise ValueError("calibration errors contain non-finite values: a prediction or a target is NaN or "
+                                 "infinite")
+            q_low, scale = joint_fit(fit_errors, delta, one_sided)
+            q_high = q_low.copy()
+            residuals = np.sort(joint_scores(cal_errors, q_low, scale, one_sided))
+        else:
+            cqr = fit_cqr(fit_errors, cal_errors, delta / divisor, one_sided)
+            q_low, q_high, residuals = cqr.q_low, cqr.q_high, cqr.residuals
         out = cls(kind=kind, level=level, delta=delta, q_low=q_low, q_high=q_high, scale=scale,
-                  residuals=np.sort(r, axis=0), n_fit=len(fit_errors), track=track, info=dict(info or {}))
+                  residuals=residuals, n_fit=len(fit_errors), track=track, info=dict(info or {}))
         if warn and out.unbounded:
             warnings.warn(f"{kind}/{level} regions at delta = {delta:g} need at least {out.min_calibration_size} "
                           f"calibration trajectories (delta_bar = {out.delta_bar:.3g}), got {out.n_cal}: every "
@@ -274,20 +281,23 @@ class ConformalRegions:
         alpha = float(alpha)
         res, presorted = (self.residuals, True) if residuals is None else (np.asarray(residuals, np.float64), False)
         if alpha >= 1.0:
-            thr = np.full(self.q_low.shape, -np.inf)
+            thr_low = thr_high = np.full(self.q_low.shape, -np.inf)
         elif self.level == "joint":
-            thr = conformal_quantile(res, alpha, presorted=presorted) * self.scale
+            q = conformal_quantile(res, alpha, presorted=presorted)
+            thr_low, thr_high = q * self.scale[0], q * self.scale[1]
         else:
-            thr = conformal_quantile(res, alpha / self.divisor, axis=0, presorted=presorted)
+            thr_low = thr_high = conformal_quantile(res, alpha / self.divisor, axis=0, presorted=presorted)
         with np.errstate(invalid="ignore"):
-            lower = np.where(self.one_sided, 0.0, self.q_low - thr)
-            upper = self.q_high + thr
+            lower = np.where(self.one_sided, 0.0, self.q_low - thr_low)
+            upper = self.q_high + thr_high
         return lower, upper
 
     def residuals_of(self, errors: np.ndarray) -> np.ndarray:
         """Nonconformity scores of signed errors (N, T, D): (N, T, D) R, or (N,) joint S."""
-        r = cqr_residuals(np.asarray(errors, dtype=np.float64), self.q_low, self.q_high, self.one_sided)
-        return joint_scores(r, self.scale) if self.level == "joint" else r
+        e = np.asarray(errors, dtype=np.float64)
+        if self.level == "joint":
+            return joint_scores(e, self.q_low, self.scale, self.one_sided)
+        return cqr_residuals(e, self.q_low, self.q_high, self.one_sided)
 
     # --- live use -----------------------------------------------------------------------------------
     def region(self, prediction: np.ndarray, last_pose: np.ndarray | None = None, *, alpha: float | None = None,

@@ -11,12 +11,13 @@ from __future__ import annotations
 
 import json
 import os
-import tempfile
 from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 from typing import Any, ClassVar, Protocol, runtime_checkable
 
 import numpy as np
+
+from f1race_env.atomic import atomic_write_text
 
 HISTORY_LEN = 10
 HORIZON = 60
@@ -196,20 +197,6 @@ def config_from_kwargs(cls: type, kind: str, kwargs: dict[str, Any]):
     if unknown:
         raise ValueError(f"unknown {kind} option(s) {unknown}; valid options: {sorted(names)}")
     return cls(**kwargs)
-
-
-def atomic_write_text(path: Path, text: str) -> None:
-    """Write text through a temp file in the same directory and os.replace (never half a file)."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w") as fh:
-            fh.write(text)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
 
 
 class BasePredictor:

@@ -35,8 +35,6 @@ import copy
 import hashlib
 import json
 import math
-import os
-import tempfile
 import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass
@@ -48,7 +46,8 @@ import torch
 from torch import Tensor, nn
 from tqdm.auto import tqdm
 
-from predictors.base import POSE_DIM, Samples, TrainLog, atomic_write_text
+from f1race_env.atomic import atomic_write, atomic_write_text
+from predictors.base import POSE_DIM, Samples, TrainLog
 
 OPTIMIZERS = ("adam", "sgd")
 SCHEDULES = ("constant", "cosine")
@@ -119,18 +118,8 @@ class TrainConfig:
 
 
 def atomic_torch_save(obj, path: str | Path) -> None:
-    """torch.save through a temp file in the same directory and os.replace (never half a file)."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
-    os.close(fd)
-    try:
-        torch.save(obj, tmp)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    """torch.save written atomically (temp file + rename: never half a checkpoint)."""
+    atomic_write(path, lambda fh: torch.save(obj, fh))
 
 
 def weighted_l1(pred: Tensor, target: Tensor, weights: Tensor) -> Tensor:

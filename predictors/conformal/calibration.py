@@ -65,6 +65,7 @@ class CalibrationFileError(ValueError):
 
 
 def check_level(level: str) -> str:
+    """`level` if it is a calibration level, else a ValueError naming the valid ones."""
     if level not in LEVELS:
         raise ValueError(f"level must be one of {LEVELS}, got {level!r}")
     return level

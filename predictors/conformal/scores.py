@@ -25,6 +25,7 @@ ONE_SIDED = {"rectangle": (False, False), "frenet": (False, False), "circle": (T
 
 
 def check_kind(kind: str) -> str:
+    """`kind` if it is a region kind, else a ValueError naming the valid ones."""
     if kind not in KINDS:
         raise ValueError(f"region kind must be one of {KINDS}, got {kind!r}")
     return kind

@@ -119,13 +119,14 @@ from benchmarks.windows import (  # noqa: F401 (re-exported)
     window_starts,
 )
 from f1race_env.controllers import DRIVER_KINDS
+from f1race_env.history import PREDICTION_CURVATURE_DISTANCES
 from f1race_env.racelines import DEFAULT_OFFSET, RACELINE_KINDS
 from f1race_env.track import Track
 
 #: Default track and laps: chosen so the default grid has about the paper's 43,358 samples (see the card).
 DEFAULT_TRACK = "speedway"
 DEFAULT_LAPS = 2.8
-DEFAULT_CURVATURE_DISTANCES = (0.5, 1.0, 2.0, 3.0, 5.0)
+DEFAULT_CURVATURE_DISTANCES = PREDICTION_CURVATURE_DISTANCES
 
 _generations = 0
 

@@ -13,11 +13,11 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from benchmarks.scenarios import D, S, Traces
+from f1race_env.history import HISTORY_FEATURES, prediction_context  # noqa: F401 (re-exported)
 
 if TYPE_CHECKING:
     from benchmarks.dataset import DatasetConfig
 
-HISTORY_FEATURES = ("x", "y", "theta", "v", "d")
 FUTURE_FEATURES = ("x", "y", "theta", "v")
 #: Names of the arrays `stored_arrays` returns (and the cache holds).
 STORED_ARRAYS = (
@@ -52,11 +52,7 @@ def stored_arrays(traces: Traces, config: DatasetConfig) -> dict[str, np.ndarray
     """The arrays stored in the cache (names `STORED_ARRAYS`) for recorded traces."""
     sample_trace, sample_start = window_starts(traces.lengths, config.history, config.horizon, config.stride)
     last = traces.offsets[sample_trace] + sample_start + config.history - 1
-    s_last = traces.data[last, S]
-    context = np.empty((len(last), len(config.curvature_distances) + 1))
-    if len(config.curvature_distances):
-        context[:, :-1] = traces.track.curvature_ahead(s_last, np.asarray(config.curvature_distances))
-    context[:, -1] = s_last
+    context = prediction_context(traces.track, traces.data[last, S], config.curvature_distances)
     return {
         "traces": traces.data,
         "trace_offsets": traces.offsets,

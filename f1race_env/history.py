@@ -1,0 +1,85 @@
+"""Live prediction inputs: the last l observed poses of every car, laid out exactly as the dataset's samples.
+
+A predictor trained on `benchmarks.dataset` samples takes `history (B, l, 5)` = [x, y, theta, v, d]
+(theta continuous, d the lateral offset from the centerline) and `context (B, K + 1)` = centerline
+curvature at `curvature_distances` ahead of the last input point, then that point's Frenet s.
+`PoseHistory` builds the same arrays from a running simulation, so the same predictor runs on dataset
+samples and on live cars.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+
+from f1race_env.track import Track
+
+#: Distances (m) ahead of the last input point at which the context samples the centerline curvature.
+#: 5 m covers the 0.6 s horizon at the 8 m/s speed cap.
+PREDICTION_CURVATURE_DISTANCES = (0.5, 1.0, 2.0, 3.0, 5.0)
+HISTORY_FEATURES = ("x", "y", "theta", "v", "d")
+
+
+def prediction_context(
+    track: Track, s_last: np.ndarray, curvature_distances: Sequence[float] = PREDICTION_CURVATURE_DISTANCES
+) -> np.ndarray:
+    """Context (B, K + 1): curvature at each distance ahead of `s_last`, then `s_last` itself."""
+    s_last = np.asarray(s_last, dtype=np.float64)
+    context = np.empty(s_last.shape + (len(curvature_distances) + 1,))
+    if len(curvature_distances):
+        context[..., :-1] = track.curvature_ahead(s_last, np.asarray(curvature_distances, dtype=np.float64))
+    context[..., -1] = s_last
+    return context
+
+
+class PoseHistory:
+    """Ring buffer of the last `length` observed [x, y, theta, v, d] of N cars, plus their Frenet s.
+
+    Call `push(poses, d, s)` (or `push_sim(sim)`) once per control step; once `ready`, `inputs()` returns
+    the predictor's `(history, context)`.
+    """
+
+    def __init__(
+        self,
+        track: Track,
+        n_cars: int,
+        length: int = 10,
+        curvature_distances: Sequence[float] = PREDICTION_CURVATURE_DISTANCES,
+    ):
+        if int(length) < 2:
+            raise ValueError(f"length must be >= 2 steps, got {length!r}")
+        self.track = track
+        self.length = int(length)
+        self.curvature_distances = tuple(float(c) for c in curvature_distances)
+        self._rows = np.zeros((self.length, int(n_cars), len(HISTORY_FEATURES)))
+        self._s = np.zeros(int(n_cars))
+        self.count = 0
+
+    @property
+    def ready(self) -> bool:
+        """True once `length` steps have been pushed since the last `clear`."""
+        return self.count >= self.length
+
+    def clear(self) -> None:
+        self.count = 0
+
+    def push(self, poses: np.ndarray, d: np.ndarray, s: np.ndarray) -> None:
+        """Record one step: poses (N, 4) [x, y, theta (continuous), v], offsets d (N,), arc lengths s (N,)."""
+        self._rows[self.count % self.length, :, :4] = poses
+        self._rows[self.count % self.length, :, 4] = d
+        self._s[:] = s
+        self.count += 1
+
+    def push_sim(self, sim) -> None:
+        """Record the current step of a `RaceSim`."""
+        self.push(sim.poses, sim.d, sim.s)
+
+    def inputs(self) -> tuple[np.ndarray, np.ndarray]:
+        """(history (N, length, 5), context (N, K + 1)) as float32, oldest step first."""
+        if not self.ready:
+            raise RuntimeError(f"PoseHistory needs {self.length} steps before inputs(), has {self.count}")
+        order = (np.arange(self.length) + self.count) % self.length
+        history = np.ascontiguousarray(self._rows[order].transpose(1, 0, 2), dtype=np.float32)
+        context = prediction_context(self.track, self._s, self.curvature_distances).astype(np.float32)
+        return history, context

@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from benchmarks.windows import STORED_ARRAYS
-from f1race_env.atomic import atomic_write
+from f1race_env.storage import atomic_write, content_hash
 
 FORMAT_VERSION = 1
 CACHE_ENV = "F1RACE_CACHE_DIR"
@@ -40,16 +40,6 @@ def default_cache_dir() -> Path:
     root = os.environ.get(CACHE_ENV)
     base = Path(root).expanduser() if root else Path.home() / ".cache" / "f1race"
     return base / "datasets"
-
-
-def content_hash(arrays: dict[str, np.ndarray]) -> str:
-    """sha256 over the names, dtypes, shapes and bytes of the arrays, in name order."""
-    digest = hashlib.sha256()
-    for name in sorted(arrays):
-        arr = np.ascontiguousarray(arrays[name])
-        digest.update(f"{name}|{arr.dtype.str}|{arr.shape}|".encode())
-        digest.update(memoryview(arr).cast("B"))
-    return digest.hexdigest()
 
 
 def cache_files(key: str, track_name: str, cache_dir: str | os.PathLike | None = None) -> tuple[Path, Path]:

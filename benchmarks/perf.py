@@ -17,7 +17,7 @@ import time
 from collections.abc import Callable
 
 from benchmarks import perf_dataset, perf_env, perf_lidar, perf_physics, perf_predictors, perf_sim
-from f1race_env.atomic import atomic_write_text
+from f1race_env.storage import atomic_write_text
 
 SECTIONS: dict[str, Callable[[int], dict]] = {
     "physics": perf_physics.run,

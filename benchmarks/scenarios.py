@@ -41,7 +41,7 @@ X, Y, THETA, V, D, S = range(len(TRACE_COLUMNS))
 _CHECK_EVERY = 50  # steps between checks whether every trace has finished
 _GENERATED = re.compile(r"^generated[-:](\d+)$")
 #: Simulator modules whose source is fingerprinted into dataset cache keys (a change rebuilds the data).
-SIMULATOR_MODULES = ("vehicle", "path", "track", "racelines", "controllers", "sim", "io", "history")
+SIMULATOR_MODULES = ("vehicle", "validation", "path", "track", "racelines", "controllers", "sim", "io", "history")
 #: The dataset's modules (also fingerprinted, as when they were one file; keep in step with its imports).
 DATASET_MODULES = ("benchmarks.scenarios", "benchmarks.dataset", "benchmarks.windows", "benchmarks.noise",
                    "benchmarks.splits", "benchmarks.cache", "benchmarks.card")

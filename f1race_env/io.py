@@ -19,8 +19,8 @@ from typing import Literal
 
 import numpy as np
 
-from f1race_env.atomic import atomic_write_text
 from f1race_env.path import polyline_self_intersection
+from f1race_env.storage import atomic_write_text
 from f1race_env.track import Track, TrackError
 
 CENTERLINE_COLUMNS = ("x_m", "y_m", "w_tr_right_m", "w_tr_left_m")

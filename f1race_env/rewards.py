@@ -15,11 +15,12 @@ for it (``"stop"`` and ``"remove"``; ``"ignore"`` never does).
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, fields
 
 import numpy as np
 from numba import njit
+
+from f1race_env.validation import coerce_finite_fields
 
 
 @dataclass(frozen=True)
@@ -33,13 +34,7 @@ class RewardConfig:
     finish: float = 0.0
 
     def __post_init__(self) -> None:
-        for f in fields(self):
-            value = getattr(self, f.name)
-            if isinstance(value, bool) or not isinstance(value, int | float | np.integer | np.floating):
-                raise TypeError(f"RewardConfig.{f.name} must be a real number, got {value!r}")
-            if not math.isfinite(value):
-                raise ValueError(f"RewardConfig.{f.name} must be finite, got {value!r}")
-            object.__setattr__(self, f.name, float(value))
+        coerce_finite_fields(self)
 
     def as_array(self) -> np.ndarray:
         """[progress, collision, off_track, step, finish] as float64 (the kernel's form)."""

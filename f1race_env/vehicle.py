@@ -19,6 +19,8 @@ from typing import NamedTuple
 import numpy as np
 from numba import njit
 
+from f1race_env.validation import coerce_finite_fields
+
 __all__ = [
     "BETA", "DEFAULT_PARAMS", "DELTA", "GRAVITY", "INPUT_DIM", "INPUT_NAMES", "PSI", "PSI_DOT", "STATE_DIM",
     "STATE_NAMES", "STEER_DEADBAND", "V", "X", "Y", "ParamTuple", "VehicleParams", "constrain_inputs",
@@ -96,13 +98,7 @@ class VehicleParams:
     kinematic_speed: float = 0.5
 
     def __post_init__(self) -> None:
-        for f in fields(self):
-            value = getattr(self, f.name)
-            if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
-                raise TypeError(f"VehicleParams.{f.name} must be a real number, got {value!r}")
-            if not math.isfinite(value):
-                raise ValueError(f"VehicleParams.{f.name} must be finite, got {value!r}")
-            object.__setattr__(self, f.name, float(value))
+        coerce_finite_fields(self)
         for name in _POSITIVE:
             if not getattr(self, name) > 0.0:
                 raise ValueError(f"VehicleParams.{name} must be > 0, got {getattr(self, name)!r}")

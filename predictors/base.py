@@ -17,7 +17,7 @@ from typing import Any, ClassVar, Protocol, runtime_checkable
 
 import numpy as np
 
-from f1race_env.atomic import atomic_write_text
+from f1race_env.storage import atomic_write_text
 
 HISTORY_LEN = 10
 HORIZON = 60

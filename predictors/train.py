@@ -46,7 +46,7 @@ import torch
 from torch import Tensor, nn
 from tqdm.auto import tqdm
 
-from f1race_env.atomic import atomic_write, atomic_write_text
+from f1race_env.storage import atomic_write, atomic_write_text
 from predictors.base import POSE_DIM, Samples, TrainLog
 
 OPTIMIZERS = ("adam", "sgd")

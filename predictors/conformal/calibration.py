@@ -31,11 +31,8 @@ training data are optimistic, so the regions lose efficiency, not validity).
 
 from __future__ import annotations
 
-import contextlib
-import hashlib
 import json
 import os
-import tempfile
 import time
 import warnings
 from dataclasses import dataclass, field
@@ -43,6 +40,7 @@ from pathlib import Path
 
 import numpy as np
 
+from f1race_env.storage import atomic_write, content_hash
 from predictors.conformal.cqr import cqr_residuals, fit_cqr, fit_quantiles
 from predictors.conformal.data import Trajectories, as_trajectories
 from predictors.conformal.joint import joint_fit, joint_scores
@@ -368,10 +366,10 @@ class ConformalRegions:
         """Write `<path>.npz` (arrays, no pickle) and `<path>.json` (description + content hash), atomically."""
         npz, sidecar = _files(path)
         arrays = self._arrays()
-        meta = self.to_dict() | {"content_sha256": _content_hash(arrays),
+        meta = self.to_dict() | {"content_sha256": content_hash(arrays),
                                  "created": time.strftime("%Y-%m-%dT%H:%M:%S")}
-        _write_atomic(npz, lambda fh: np.savez(fh, **arrays))
-        _write_atomic(sidecar, lambda fh: fh.write((json.dumps(meta, indent=2) + "\n").encode()))
+        atomic_write(npz, lambda fh: np.savez(fh, **arrays))
+        atomic_write(sidecar, lambda fh: fh.write((json.dumps(meta, indent=2) + "\n").encode()))
         return npz, sidecar
 
     @classmethod
@@ -390,7 +388,7 @@ class ConformalRegions:
                 arrays = {name: z[name] for name in z.files}
         except Exception as err:  # noqa: BLE001 - any failure to read is a corrupt archive
             raise CalibrationFileError(f"cannot read calibration arrays {npz}: {err}") from err
-        if sorted(arrays) != sorted(_ARRAYS) or _content_hash(arrays) != meta.get("content_sha256"):
+        if sorted(arrays) != sorted(_ARRAYS) or content_hash(arrays) != meta.get("content_sha256"):
             raise CalibrationFileError(f"{npz} does not match its description {sidecar} (altered or truncated)")
         saved_track = meta.get("track")
         if meta["kind"] == "frenet" or (track is not None and saved_track is not None):
@@ -415,29 +413,6 @@ def _files(path: str | os.PathLike) -> tuple[Path, Path]:
     return p.with_name(p.name + ".npz"), p.with_name(p.name + ".json")
 
 
-def _content_hash(arrays: dict[str, np.ndarray]) -> str:
-    h = hashlib.sha256()
-    for name in sorted(arrays):
-        a = np.ascontiguousarray(arrays[name])
-        h.update(name.encode())
-        h.update(str(a.dtype).encode())
-        h.update(str(a.shape).encode())
-        h.update(a.tobytes())
-    return h.hexdigest()
-
-
-def _write_atomic(path: Path, write) -> None:
-    """Write through a temp file in the same directory, then os.replace (never half a file)."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            write(fh)
-        os.replace(tmp, path)
-    except BaseException:
-        with contextlib.suppress(OSError):
-            os.unlink(tmp)
-        raise
 
 
 def _resolve_track(track, saved: dict | None, sidecar: Path):

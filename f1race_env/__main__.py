@@ -11,7 +11,7 @@ import time
 
 import numpy as np
 
-from f1race_env.controllers import DRIVER_KINDS, DriverBatch, DriverSpec
+from f1race_env.controllers import DRIVER_KINDS, DriverBatch, DriverSpec, follow_speed_limits
 from f1race_env.racelines import RACELINE_KINDS, standard_lines
 from f1race_env.sim import RaceSim, states_on_path
 from f1race_env.tracks import get_track, list_tracks
@@ -19,7 +19,9 @@ from f1race_env.tracks import get_track, list_tracks
 SPEED_FACTORS = (1.0, 0.85, 0.75)
 
 
-def race(track_spec: str, n_cars: int, laps: int, seed: int) -> tuple[RaceSim, list[DriverSpec], float]:
+def race(
+    track_spec: str, n_cars: int, laps: int, seed: int, follow: bool = True
+) -> tuple[RaceSim, list[DriverSpec], float]:
     """Run one race of `n_cars` scripted drivers (line, controller, speed drawn from `seed`)."""
     track = get_track(track_spec)
     lines = standard_lines(track)
@@ -27,17 +29,25 @@ def race(track_spec: str, n_cars: int, laps: int, seed: int) -> tuple[RaceSim, l
     combos = list(itertools.product(RACELINE_KINDS, DRIVER_KINDS, SPEED_FACTORS))
     picks = rng.choice(len(combos), size=n_cars, replace=n_cars > len(combos))
     specs = [DriverSpec(lines[combos[k][0]], combos[k][1], combos[k][2]) for k in picks]
-    sim = RaceSim(track, n_cars)
-    # staggered grid: one car every 1.5 m behind the line, alternating sides
-    grid_s = -1.5 * np.arange(n_cars)
-    grid_d = np.where(np.arange(n_cars) % 2 == 0, 0.4, -0.4)
-    sim.reset(states_on_path(track.center, grid_s, grid_d))
+    sim = RaceSim(track, n_cars, crash_mode="remove")  # a crashed car leaves the race
+    # staggered grid, one car every 1.5 m behind the line, each car on its own line level with its slot
+    slots = track.position(-1.5 * np.arange(n_cars))
+    starts = [
+        states_on_path(spec.line.path, spec.line.path.to_frenet(slot)[0])
+        for spec, slot in zip(specs, slots, strict=True)
+    ]
+    sim.reset(np.concatenate(starts))
     drivers = DriverBatch(specs)
     drivers.reset(sim.state)
     start = time.perf_counter()
     max_steps = int(laps * track.length / 0.5 / sim.dt)
+    everyone = np.arange(n_cars)
     for _ in range(max_steps):
-        sim.step(drivers.act(sim.state))
+        command = drivers.act(sim.state)
+        if follow:  # slow down behind a car straight ahead instead of running into it
+            cap = follow_speed_limits(sim.state, sim.active, everyone, sim.vehicle.length)
+            np.minimum(command[:, 1], cap, out=command[:, 1])
+        sim.step(command)
         if np.all((sim.laps >= laps) | sim.crashed):
             break
     return sim, specs, time.perf_counter() - start
@@ -49,10 +59,11 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--cars", type=int, default=6, help="number of cars (default 6)")
     parser.add_argument("--laps", type=int, default=2, help="laps to race (default 2)")
     parser.add_argument("--seed", type=int, default=0, help="seed of the driver draw (default 0)")
+    parser.add_argument("--no-follow", action="store_true", help="drivers do not slow down behind other cars")
     args = parser.parse_args(argv)
     if args.cars < 1 or args.laps < 1:
         parser.error(f"--cars and --laps must be >= 1, got {args.cars} and {args.laps}")
-    sim, specs, wall = race(args.track, args.cars, args.laps, args.seed)
+    sim, specs, wall = race(args.track, args.cars, args.laps, args.seed, follow=not args.no_follow)
     print(
         f"{sim.track!r}: {args.cars} cars, {args.laps} laps, {sim.step_count} steps "
         f"({sim.time:.1f} s simulated in {wall:.2f} s wall, {sim.step_count / wall:,.0f} steps/s)"

@@ -11,6 +11,8 @@ them to raw inputs (steering rate, acceleration) with the F1TENTH conversion.
   cross-track error e positive when the axle is left of the line.
 
 The speed command is `speed_factor` times the line's profile speed at the nearest point.
+`follow_speed_limits` adds a simple adaptive cruise: scripted cars slow down behind a car straight ahead
+instead of running into it.
 """
 
 from __future__ import annotations
@@ -166,6 +168,36 @@ class DriverBatch:
         """Raw inputs (N, 2): [steering rate, acceleration] through the F1TENTH conversion."""
         cmd = self.act(states)
         return highlevel_to_raw(states, cmd[:, 0], cmd[:, 1], self.vehicle)
+
+
+#: Following ("adaptive cruise"): a car counts as ahead when it lies within this many metres
+#: straight ahead and within FOLLOW_BAND metres to either side (car frame).
+FOLLOW_RANGE = 12.0
+FOLLOW_BAND = 0.45
+#: Bumper-to-bumper gap (m) the follower settles at, and the gain (1/s) of the gap term.
+FOLLOW_GAP = 0.6
+FOLLOW_GAIN = 2.0
+
+
+def follow_speed_limits(states: np.ndarray, active: np.ndarray, rows: np.ndarray,
+                        car_length: float) -> np.ndarray:
+    """Speed caps (len(rows),) for the cars `rows` so that they do not run into a car ahead.
+
+    For each follower the cap is min over cars ahead of v_lead + FOLLOW_GAIN * (gap - FOLLOW_GAP), where
+    v_lead is the leader's speed along the follower's heading and gap the bumper-to-bumper distance;
+    inf when nothing is ahead; never below 0.
+    """
+    x, y, v, psi = states[:, 0], states[:, 1], states[:, 3], states[:, 4]
+    fx, fy, fpsi = x[rows, None], y[rows, None], psi[rows, None]
+    c, s = np.cos(fpsi), np.sin(fpsi)
+    dx, dy = x[None, :] - fx, y[None, :] - fy
+    along = c * dx + s * dy
+    lateral = -s * dx + c * dy
+    ahead = (along > 0.0) & (along < FOLLOW_RANGE) & (np.abs(lateral) < FOLLOW_BAND) & active[None, :]
+    ahead[np.arange(len(rows)), rows] = False
+    lead_speed = v[None, :] * np.cos(psi[None, :] - fpsi)
+    cap = np.where(ahead, lead_speed + FOLLOW_GAIN * (along - car_length - FOLLOW_GAP), np.inf)
+    return np.maximum(cap.min(axis=1), 0.0)
 
 
 _WINDOW_M = 2.0  # longest walk of the warm-started projection; a car moves < 0.3 m per step

@@ -8,7 +8,7 @@ from collections.abc import Sequence
 import gymnasium as gym
 import numpy as np
 
-from f1race_env.controllers import DRIVER_KINDS, DriverBatch, DriverSpec
+from f1race_env.controllers import DRIVER_KINDS, DriverBatch, DriverSpec, follow_speed_limits
 from f1race_env.core import CoreEnvMixin, Display, RaceCore, check_max_steps, check_race_options
 from f1race_env.sim import states_on_path
 from f1race_env.vehicle import VehicleParams, highlevel_to_raw
@@ -22,36 +22,6 @@ DEFAULT_SPEED_FACTORS = (0.75, 0.85, 1.0)
 # Race lines built so far, per track (weakly: a track that goes away takes its lines with it).
 _LINES: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
 _EGO = np.zeros(1, dtype=np.int64)
-
-#: Opponent following ("adaptive cruise"): a car counts as ahead when it lies within this many metres
-#: straight ahead and within FOLLOW_BAND metres to either side (car frame).
-FOLLOW_RANGE = 12.0
-FOLLOW_BAND = 0.45
-#: Bumper-to-bumper gap (m) the follower settles at, and the gain (1/s) of the gap term.
-FOLLOW_GAP = 0.6
-FOLLOW_GAIN = 2.0
-
-
-def follow_speed_limits(states: np.ndarray, active: np.ndarray, rows: np.ndarray,
-                        car_length: float) -> np.ndarray:
-    """Speed caps (len(rows),) for the cars `rows` so that they do not run into a car ahead.
-
-    For each follower the cap is min over cars ahead of v_lead + FOLLOW_GAIN * (gap - FOLLOW_GAP), where
-    v_lead is the leader's speed along the follower's heading and gap the bumper-to-bumper distance;
-    inf when nothing is ahead; never below 0.
-    """
-    x, y, v, psi = states[:, 0], states[:, 1], states[:, 3], states[:, 4]
-    fx, fy, fpsi = x[rows, None], y[rows, None], psi[rows, None]
-    c, s = np.cos(fpsi), np.sin(fpsi)
-    dx, dy = x[None, :] - fx, y[None, :] - fy
-    along = c * dx + s * dy
-    lateral = -s * dx + c * dy
-    ahead = (along > 0.0) & (along < FOLLOW_RANGE) & (np.abs(lateral) < FOLLOW_BAND) & active[None, :]
-    ahead[np.arange(len(rows)), rows] = False
-    lead_speed = v[None, :] * np.cos(psi[None, :] - fpsi)
-    cap = np.where(ahead, lead_speed + FOLLOW_GAIN * (along - car_length - FOLLOW_GAP), np.inf)
-    return np.maximum(cap.min(axis=1), 0.0)
-
 
 def race_line(track, kind: str, vehicle: VehicleParams):
     """The standard race line `kind` of `track` for `vehicle`, built once and cached."""

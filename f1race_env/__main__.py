@@ -48,7 +48,10 @@ def race(
             cap = follow_speed_limits(sim.state, sim.active, everyone, sim.vehicle.length)
             np.minimum(command[:, 1], cap, out=command[:, 1])
         sim.step(command)
-        if np.all((sim.laps >= laps) | sim.crashed):
+        finished_now = sim.active & (sim.laps >= laps)
+        if finished_now.any():
+            sim.remove(np.flatnonzero(finished_now))  # off to the pits: finishers leave the track
+        if not sim.active.any():
             break
     return sim, specs, time.perf_counter() - start
 
@@ -75,7 +78,7 @@ def main(argv: list[str] | None = None) -> None:
     )
     for pos, i in enumerate(order, 1):
         spec, times = specs[i], sim.lap_times[i]
-        status = "crashed" if sim.crashed[i] else "finished" if sim.laps[i] >= args.laps else "running"
+        status = "finished" if sim.laps[i] >= args.laps else "crashed" if sim.crashed[i] else "running"
         total = f"{sum(times[: args.laps]):8.2f}" if len(times) >= args.laps else f"{'-':>8}"
         best = f"{min(times):10.2f}" if times else f"{'-':>10}"
         print(

@@ -23,7 +23,7 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
-from f1race_env.path import interp_periodic, project_point_local
+from f1race_env.path import WARM_START_WALK_M, interp_periodic, project_point_local
 from f1race_env.vehicle import VehicleParams, highlevel_to_raw
 
 DRIVER_KINDS = ("pure_pursuit", "stanley")
@@ -200,7 +200,6 @@ def follow_speed_limits(states: np.ndarray, active: np.ndarray, rows: np.ndarray
     return np.maximum(cap.min(axis=1), 0.0)
 
 
-_WINDOW_M = 2.0  # longest walk of the warm-started projection; a car moves < 0.3 m per step
 
 
 @njit(cache=True)
@@ -213,7 +212,7 @@ def _drive(states, line_id, kind, factor, s_warm, starts, counts, ds, xy, speed,
         grid = xy[starts[line] : starts[line] + counts[line]]
         line_speed = speed[starts[line] : starts[line] + counts[line]]
         step = ds[line]
-        max_walk = int(np.ceil(_WINDOW_M / step))
+        max_walk = int(np.ceil(WARM_START_WALK_M / step))
         x, y, v, psi = states[i, 0], states[i, 1], states[i, 3], states[i, 4]
         c, s = np.cos(psi), np.sin(psi)
         if kind[i] == 0:  # pure pursuit from the rear axle

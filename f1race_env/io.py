@@ -19,7 +19,7 @@ from typing import Literal
 
 import numpy as np
 
-from f1race_env.path import polyline_self_intersection
+from f1race_env.path import polyline_self_intersection, repeats_first_point
 from f1race_env.storage import atomic_write_text
 from f1race_env.track import Track, TrackError
 
@@ -96,7 +96,7 @@ def _parse_field(path: str | os.PathLike, line: int, column: str, field: str) ->
 
 def _drop_closing_row(xy: np.ndarray, *arrays: np.ndarray) -> tuple[np.ndarray, ...]:
     """Drop the last row of `xy` and of each array when it repeats the first point."""
-    if len(xy) > 1 and np.allclose(xy[0], xy[-1], atol=1e-9, rtol=0.0):
+    if repeats_first_point(xy):
         return tuple(a[:-1] for a in (xy, *arrays))
     return (xy, *arrays)
 
@@ -255,7 +255,7 @@ def write_raceline_csv(
         raise ValueError("s must be strictly increasing")
     rows = np.column_stack(cols)
     rows[:, 3] = _wrap_2pi(rows[:, 3])
-    if not np.allclose(rows[0, 1:3], rows[-1, 1:3], atol=1e-9, rtol=0.0):
+    if not repeats_first_point(rows[:, 1:3]):
         closing = rows[0].copy()
         chord = float(np.hypot(*(rows[0, 1:3] - rows[-1, 1:3])))
         closing[0] = rows[-1, 0] + chord if lap_length is None else float(lap_length)

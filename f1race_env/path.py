@@ -16,12 +16,20 @@ from scipy.interpolate import CubicSpline
 from scipy.spatial import cKDTree
 
 _GAUSS_NODES, _GAUSS_WEIGHTS = np.polynomial.legendre.leggauss(8)
+#: Longest walk (m) of a warm-started `project_point_local`: a car moves at most v_max * dt = 0.2 m a step.
+WARM_START_WALK_M = 2.0
+
+
+CLOSING_TOLERANCE = 1e-9  # metres: a last point this close to the first repeats it
+
+
+def repeats_first_point(points: np.ndarray) -> bool:
+    """Whether a polyline (M, 2) ends with a copy of its first point (the closed-file convention)."""
+    return len(points) > 1 and bool(np.allclose(points[0], points[-1], atol=CLOSING_TOLERANCE, rtol=0.0))
 
 
 def _drop_closing_point(points: np.ndarray) -> np.ndarray:
-    if len(points) > 1 and np.allclose(points[0], points[-1], atol=1e-9, rtol=0.0):
-        return points[:-1]
-    return points
+    return points[:-1] if repeats_first_point(points) else points
 
 
 def _periodic_spline(t: np.ndarray, points: np.ndarray) -> CubicSpline:

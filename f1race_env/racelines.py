@@ -33,7 +33,7 @@ from scipy import sparse
 from scipy.ndimage import maximum_filter1d, minimum_filter1d, uniform_filter1d
 from scipy.sparse.linalg import splu
 
-from f1race_env.path import ClosedPath, polyline_self_intersection
+from f1race_env.path import ClosedPath, polyline_self_intersection, repeats_first_point
 from f1race_env.vehicle import GRAVITY, VehicleParams
 
 if TYPE_CHECKING:
@@ -492,7 +492,7 @@ def load_raceline(path: str | Path, track: Track, name: str | None = None) -> Ra
     data = read_raceline_csv(path)
     xy = np.stack([np.asarray(data["x"], dtype=np.float64), np.asarray(data["y"], dtype=np.float64)], axis=1)
     vx = np.asarray(data["vx"], dtype=np.float64)
-    if len(xy) > 1 and np.allclose(xy[0], xy[-1], atol=1e-9, rtol=0.0):
+    if repeats_first_point(xy):
         xy, vx = xy[:-1], vx[:-1]
     try:
         line_path = ClosedPath(xy, resolution=track.center.ds)

@@ -19,7 +19,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from f1race_env.path import ClosedPath, interp_periodic, project_point_local
+from f1race_env.path import WARM_START_WALK_M, ClosedPath, interp_periodic, project_point_local
 from f1race_env.track import Track
 from f1race_env.vehicle import (
     BETA,
@@ -36,7 +36,6 @@ from f1race_env.vehicle import (
 
 CRASH_MODES = ("stop", "remove", "ignore")
 ACTION_TYPES = ("highlevel", "raw")
-_WINDOW_M = 1.5  # longest walk of the warm-started projection: a car moves at most v_max * dt = 0.2 m a step
 
 
 def states_on_path(path: ClosedPath, s: np.ndarray, d: np.ndarray | float = 0.0, v: np.ndarray | float = 0.0):
@@ -60,7 +59,9 @@ class RaceSim:
         dt: control period in seconds.
         substeps: integration steps per control period.
         integrator: ``"rk4"`` or ``"euler"``.
-        steer_delay: the steering command acts this many control periods late (F1TENTH gym: 2).
+        steer_delay: the steering channel of the actions (the steering angle command, or the steering rate
+            for raw actions) acts this many control periods late (F1TENTH gym: 2); until then the car
+            holds its steering.
         collisions: check car-to-car collisions (switch off to run independent scenarios in one batch).
         crash_mode: ``"stop"``, ``"remove"`` or ``"ignore"`` (see module docstring).
 
@@ -105,7 +106,7 @@ class RaceSim:
         self._grid = np.ascontiguousarray(track.center.xy_grid)
         self._wl = np.ascontiguousarray(track.width_left_grid)
         self._wr = np.ascontiguousarray(track.width_right_grid)
-        self._max_walk = int(np.ceil(_WINDOW_M / track.center.ds))
+        self._max_walk = int(np.ceil(WARM_START_WALK_M / track.center.ds))
         self.reset(states_on_path(track.center, -np.arange(self.n_cars) * 2.0 * self.vehicle.length))
 
     # --- state ----------------------------------------------------------------------------------
@@ -132,8 +133,9 @@ class RaceSim:
         self.moving = np.ones(n, dtype=np.bool_)  # integrated by the physics
         self.time = 0.0
         self.step_count = 0
-        self._steer_queue = np.tile(states[:, DELTA], (self.steer_delay + 1, 1))
+        self._steer_queue = np.zeros((self.steer_delay + 1, n))
         self._queue_head = 0
+        self._queue_kind = None  # what the queue holds: filled on the first step (see `_delayed_steer`)
         self._lap_events = np.zeros(n, dtype=np.bool_)
         self._lap_fraction = np.zeros(n)
         self._prev = np.empty_like(self.state)
@@ -167,26 +169,35 @@ class RaceSim:
             raise ValueError(f"actions must have shape ({self.n_cars}, 2), got {actions.shape}")
         if not np.isfinite(actions).all():
             raise ValueError(f"actions must be finite, got {actions[~np.isfinite(actions).all(axis=1)]}")
-        steer = self._delayed_steer(actions[:, 0])
+        if action_type not in ACTION_TYPES:
+            raise ValueError(f"action_type must be one of {ACTION_TYPES}, got {action_type!r}")
+        steer = self._delayed_steer(actions[:, 0], action_type)
         self._prev[:] = self.state
         if action_type == "highlevel":
             new = step_single_track_highlevel(
                 self.state, steer, actions[:, 1].copy(), self.dt, self.vehicle, self.substeps, self.integrator
             )
-        elif action_type == "raw":
+        else:
             raw = np.stack([steer, actions[:, 1]], axis=1)
             new = step_single_track(self.state, raw, self.dt, self.vehicle, self.substeps, self.integrator)
-        else:
-            raise ValueError(f"action_type must be one of {ACTION_TYPES}, got {action_type!r}")
         self.state = new
         self.time += self.dt
         self.step_count += 1
         self._update_status(first=False)
 
-    def _delayed_steer(self, steer: np.ndarray) -> np.ndarray:
+    def _delayed_steer(self, steer: np.ndarray, action_type: str) -> np.ndarray:
+        """The steering channel of the actions `steer_delay` steps ago.
+
+        Before any command arrived the car holds its steering: the queue starts as the current steering
+        angles for high-level actions and as zero steering rates for raw ones (refilled if the action type
+        changes).
+        """
         if self.steer_delay == 0:
             return steer
         q = self._steer_queue
+        if action_type != self._queue_kind:
+            q[:] = self.state[:, DELTA] if action_type == "highlevel" else 0.0
+            self._queue_kind = action_type
         q[self._queue_head] = steer
         self._queue_head = (self._queue_head + 1) % len(q)
         return q[self._queue_head].copy()  # the oldest entry: written steer_delay steps ago

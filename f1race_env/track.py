@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from f1race_env.path import ClosedPath, polyline_self_intersection
+from f1race_env.path import ClosedPath, polyline_self_intersection, repeats_first_point
 
 
 class TrackError(ValueError):
@@ -39,7 +39,7 @@ class Track:
         m = len(pts)
         wr = np.broadcast_to(np.asarray(width_right, dtype=np.float64), (m,)).copy()
         wl = np.broadcast_to(np.asarray(width_left, dtype=np.float64), (m,)).copy()
-        if m > 1 and np.allclose(pts[0], pts[-1], atol=1e-9, rtol=0.0):
+        if repeats_first_point(pts):
             pts, wr, wl = pts[:-1], wr[:-1], wl[:-1]
         for label, w in (("width_right", wr), ("width_left", wl)):
             bad = np.flatnonzero(~(np.isfinite(w) & (w > 0)))

@@ -8,7 +8,7 @@ from f1race_env.controllers import DRIVER_KINDS, DriverBatch, DriverSpec
 from f1race_env.racelines import RACELINE_KINDS, make_raceline, standard_lines
 from f1race_env.sim import RaceSim, states_on_path
 from f1race_env.track import Track
-from f1race_env.tracks import list_tracks, load_track
+from f1race_env.tracks import generate_track, list_tracks, load_track
 from f1race_env.vehicle import PSI
 
 SPEED_FACTORS = (0.75, 0.85, 1.0)
@@ -53,10 +53,7 @@ def test_bad_driver_spec_is_rejected():
         DriverSpec(line, "stanley", 0.0)
 
 
-@pytest.mark.parametrize("track_name", list_tracks())
-def test_every_driver_line_and_speed_completes_two_clean_laps(track_name):
-    """2 drivers x 4 lines x 3 speed factors = 24 cars, one batched simulation, collisions off."""
-    track = load_track(track_name)
+def _two_clean_laps_for_every_driver_line_and_speed(track):
     lines = standard_lines(track)
     specs = [
         DriverSpec(lines[line], kind, factor)
@@ -82,3 +79,16 @@ def test_every_driver_line_and_speed_completes_two_clean_laps(track_name):
     # faster speed factors finish their laps sooner
     lap2 = np.array([sum(t[:2]) for t in sim.lap_times]).reshape(len(RACELINE_KINDS), len(DRIVER_KINDS), 3)
     assert np.all(np.diff(lap2, axis=2) < 0)
+
+
+@pytest.mark.parametrize("track_name", list_tracks())
+def test_every_driver_line_and_speed_completes_two_clean_laps(track_name):
+    """2 drivers x 4 lines x 3 speed factors = 24 cars, one batched simulation, collisions off."""
+    _two_clean_laps_for_every_driver_line_and_speed(load_track(track_name))
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("seed", range(8))
+def test_every_driver_line_and_speed_completes_two_clean_laps_on_generated_tracks(seed):
+    """The same on procedurally generated tracks (the held-out tracks of cross-track splits)."""
+    _two_clean_laps_for_every_driver_line_and_speed(generate_track(seed))

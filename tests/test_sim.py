@@ -153,6 +153,38 @@ def test_steering_delay_shifts_the_steering_response():
         assert np.all(traces[delay][:delay] == 0.0)
 
 
+@pytest.mark.parametrize("action_type", ["highlevel", "raw"])
+def test_a_delayed_car_holds_its_initial_steering(action_type):
+    """Before the first delayed command arrives the steering stays where it was, for either action type."""
+    track = Track.circle(50.0)
+    sim = _placed(track, [0.0], [0.0], v=2.0, steer_delay=3)
+    sim.state[0, DELTA] = 0.3
+    hold = np.array([[0.3, 2.0]]) if action_type == "highlevel" else np.array([[0.0, 0.0]])
+    for _ in range(6):
+        sim.step(hold, action_type=action_type)
+        assert sim.state[0, DELTA] == pytest.approx(0.3, abs=1e-12)
+
+
+def test_laps_count_only_full_forward_laps():
+    """Rolling back over the start line and forward again does not count a lap twice; a car starting
+    behind the line completes its first lap one track length after its own start."""
+    track = Track.circle(10.0)
+    length = track.length
+    sim = _placed(track, [length - 1.0], [0.0], v=0.0, crash_mode="ignore", steer_delay=0)
+    start = sim.state.copy()
+    # teleport along the centerline (as if driving) in small steps: forward 2 m, back 2 m, forward again
+    path = np.concatenate([np.linspace(0, 2, 21), np.linspace(2, 0, 21), np.linspace(0, length + 0.5, 2000)])
+    for ds in path:
+        state = start.copy()
+        state[0, :2] = track.position(length - 1.0 + ds)
+        sim.state = state
+        sim.step(np.zeros((1, 2)), action_type="raw")
+        sim.state = state
+    assert sim.laps[0] == 1
+    assert sim.progress[0] == pytest.approx(length + 0.5, abs=0.05)
+    assert len(sim.lap_times[0]) == 1
+
+
 def test_same_inputs_same_trajectory():
     track = Track.circle(15.0)
     rng = np.random.default_rng(0)

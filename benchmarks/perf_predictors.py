@@ -27,7 +27,7 @@ from f1race_env.integrate import rollout as np_rollout
 from f1race_env.vehicle import DEFAULT_PARAMS, kinematic_bicycle_derivative
 from predictors import Samples
 from predictors.bicycle import rollout, rollout_loop
-from predictors.train import TrainConfig, fit_module, make_optimizer, weighted_l1
+from predictors.train import TrainConfig, fit_module, make_optimizer, noisy_history, train_step
 
 LEARNED = ("lstm", "pcmp", "pcmp_paper")
 ALL = ("cv", "ctrv", "lstm", "pcmp")
@@ -70,21 +70,19 @@ def _trained_shape(name: str, data: Samples):
 
 
 def _train_step_fn(name: str, data: Samples) -> Callable[[], None]:
+    """One iteration of `fit_module`'s inner loop: gather a noisy batch, forward, backward, optimiser step."""
     p = _trained_shape(name, data)
     module = p.module.train()
     cfg = p.train_config()
     opt = make_optimizer(module.parameters(), cfg)
     weights = torch.tensor(cfg.loss_weights)
-    h, c, f = (torch.from_numpy(a[:BATCH]) for a in (data.history, data.context, data.future))
+    history, context, future = (torch.from_numpy(a) for a in (data.history, data.context, data.future))
     gen = torch.Generator().manual_seed(0)
+    index = torch.randperm(len(data), generator=gen)[:BATCH]
 
     def step() -> None:
-        hist = h.clone()
-        hist[..., :4] += 0.01 * torch.randn(hist.shape[:2] + (4,), generator=gen)
-        loss = weighted_l1(module(hist, c), f, weights)
-        opt.zero_grad(set_to_none=True)
-        loss.backward()
-        opt.step()
+        batch = noisy_history(history, index, cfg.noise_std, gen)
+        train_step(module, opt, batch, context[index], future[index], weights, cfg.grad_clip).item()
 
     return step
 

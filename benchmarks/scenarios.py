@@ -10,17 +10,16 @@ Recorded per step (`TRACE_COLUMNS`): x, y (CoG, m), theta (yaw, rad, continuous:
 d (lateral offset from the centerline, m, + left), s (centerline arc length, m, in [0, track length)).
 Step 0 is the start state; a trace of T states covers (T - 1) control periods.
 
-Track specs: a built-in name (`f1race_env.tracks.list_tracks()`), the path of an F1TENTH centerline CSV,
-``"generated-<seed>"`` for `generate_track(seed)`, or a `Track` object.
+Track specs are read by `f1race_env.tracks.get_track`, the one resolver the envs use too: a built-in name
+(`f1race_env.tracks.list_tracks()`), the path of an F1TENTH centerline CSV, ``"generated-<seed>"`` for
+`generate_track(seed)`, or a `Track` object.
 """
 
 from __future__ import annotations
 
-import functools
 import hashlib
 import itertools
 import os
-import re
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -33,13 +32,12 @@ from f1race_env.controllers import DRIVER_KINDS, DriverBatch, DriverSpec
 from f1race_env.racelines import DEFAULT_OFFSET, RACELINE_KINDS, standard_lines
 from f1race_env.sim import RaceSim, states_on_path
 from f1race_env.track import Track
-from f1race_env.tracks import generate_track, get_track, list_tracks
+from f1race_env.tracks import generated_seed, get_track, list_tracks
 
 SPEED_FACTORS = (0.75, 0.85, 1.0)
 TRACE_COLUMNS = ("x", "y", "theta", "v", "d", "s")
 X, Y, THETA, V, D, S = range(len(TRACE_COLUMNS))
 _CHECK_EVERY = 50  # steps between checks whether every trace has finished
-_GENERATED = re.compile(r"^generated[-:](\d+)$")
 #: Simulator modules whose source is fingerprinted into dataset cache keys (a change rebuilds the data).
 SIMULATOR_MODULES = ("vehicle", "validation", "path", "track", "racelines", "controllers", "sim", "io", "history")
 #: The dataset's modules (also fingerprinted, as when they were one file; keep in step with its imports).
@@ -92,17 +90,8 @@ def scenario_grid(
 
 
 def resolve_track(spec: str | os.PathLike | Track) -> Track:
-    """The Track for a spec: built-in name, centerline CSV path, ``"generated-<seed>"`` or a Track."""
-    if isinstance(spec, str):
-        match = _GENERATED.match(spec)
-        if match and spec not in list_tracks() and not os.path.exists(spec):
-            return _generated(int(match.group(1)))
+    """The Track for a spec: `f1race_env.tracks.get_track` (built-in, CSV path, ``"generated-<seed>"``, Track)."""
     return get_track(spec)
-
-
-@functools.lru_cache(maxsize=32)
-def _generated(seed: int) -> Track:
-    return generate_track(seed)
 
 
 def track_identity(spec: str | os.PathLike | Track, track: Track) -> dict:
@@ -120,7 +109,7 @@ def track_identity(spec: str | os.PathLike | Track, track: Track) -> dict:
         kind, label = "object", spec.name
     elif isinstance(spec, str) and spec in list_tracks():
         kind, label = "builtin", spec
-    elif isinstance(spec, str) and _GENERATED.match(spec) and not os.path.exists(spec):
+    elif generated_seed(spec) is not None:
         kind, label = "generated", spec
     else:
         kind, label = "file", Path(spec).name

@@ -8,9 +8,11 @@ What it does:
 1. generates (or loads from the cache) a small dataset on a built-in track with sensor noise, and splits it
    with the paper's interleaved split (train / val / test = 80 / 10 / 10, windows dealt at random);
 2. predicts the validation and test windows with the predictor (CTRV by default: no training needed);
-3. calibrates 95% regions on the validation windows (split into a fitting and a calibration half): rotated
-   rectangles, Frenet boxes and circles at `--level` (default "single"), and joint Frenet regions that hold
-   the whole trajectory;
+3. calibrates 95% regions on the validation windows, split into a fitting and a calibration half that share
+   no recorded step (contiguous runs per trace; fitting windows next to calibration windows are dropped):
+   rotated rectangles, Frenet boxes and circles at `--level` (default "single"), and joint Frenet regions that
+   hold the whole trajectory ("multi" needs 2,399 calibration windows: on a small dataset it is unbounded and
+   reported so; `python -m benchmarks.conformal_study` runs every level on the paper-size data);
 4. prints their coverage and areas on the test windows (markdown);
 5. draws one test window in a corner, each region kind in its own panel (the union of the 60 step regions
    filled, every 10th step outlined; history grey, prediction yellow, truth white), and an overview of the
@@ -120,8 +122,10 @@ def main(argv: list[str] | None = None) -> None:
         reports[f"{shape}/{level}"] = regions[kind].evaluate(None, test_traj)
         if args.save_calibration:
             regions[kind].save(Path(args.save_calibration) / f"{name}-{shape}-{level}")
+    info = regions["frenet"].info
     print(f"{name} on {track.name}: {len(ds)} windows; calibration on {len(val)} validation windows "
-          f"({regions['frenet'].n_fit} fit + {regions['frenet'].n_cal} calibration), test on {len(test)}\n")
+          f"({regions['frenet'].n_fit} fit + {regions['frenet'].n_cal} calibration, {info['n_dropped']} fitting "
+          f"windows dropped so that no recorded step is shared), test on {len(test)}\n")
     print(coverage_table(reports))
 
     covered = regions["joint"].region(test_traj.prediction).contains(test_traj.truth).all(axis=(1, 2))

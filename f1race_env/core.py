@@ -1,4 +1,4 @@
-"""The race both environments share: simulator, action mapping, observations, rewards, episode end, frames.
+"""The race both environments share: simulator, action mapping, observations, rewards, episode end.
 
 `RaceCore` holds a `RaceSim` of N cars and knows nothing about agents or Gymnasium/PettingZoo: the
 ParallelEnv (`f1race_env.parallel`) maps agents to cars and the single-agent env (`f1race_env.single`)
@@ -16,11 +16,15 @@ Actions (per car, float32 Box of shape (2,)):
 
 Actions outside the Box are clipped into it (as Gymnasium's envs do); a NaN or infinite action raises a
 ValueError.
+
+Drawing is kept apart: `f1race_env.display` turns a `RaceCore` into frames and windows, `f1race_env.render`
+draws them.
 """
 
 from __future__ import annotations
 
 import inspect
+import weakref
 from collections.abc import Sequence
 
 import numpy as np
@@ -28,21 +32,28 @@ from gymnasium import spaces
 from numba import njit
 
 from f1race_env.observations import DEFAULT_CURVATURE_DISTANCES, Observer
+from f1race_env.racelines import PROFILE_V_MAX, RaceLine, make_raceline
 from f1race_env.rewards import RewardConfig, reward_config, step_outcomes
 from f1race_env.sim import ACTION_TYPES, CRASH_MODES, RaceSim
 from f1race_env.starts import START_KINDS, GridLayout, start_states
 from f1race_env.track import Track
+from f1race_env.tracks import get_track
 from f1race_env.vehicle import STATE_DIM, VehicleParams
 
-#: Default top speed (m/s) of the normalised speed action: the F1TENTH race lines' speed cap.
-DEFAULT_MAX_SPEED = 8.0
+# Race lines built so far, per track (weakly: a track that goes away takes its lines with it).
+_LINES: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
 
 
-def resolve_track(track) -> Track:
-    """A Track from a built-in name, a Track, or an F1TENTH centerline CSV path (see `get_track`)."""
-    from f1race_env.tracks import get_track
+def race_line(track: Track, kind: str, vehicle: VehicleParams) -> RaceLine:
+    """The standard race line `kind` of `track` for `vehicle` (`make_raceline` defaults), built once and cached.
 
-    return get_track(track)
+    The envs share this cache: opponents' lines, ``start_line`` kinds and the lines drawn by `render()`.
+    """
+    per_track = _LINES.setdefault(track, {})
+    key = (kind, vehicle)
+    if key not in per_track:
+        per_track[key] = make_raceline(track, kind, vehicle=vehicle)
+    return per_track[key]
 
 
 class RaceCore:
@@ -52,12 +63,14 @@ class RaceCore:
     `integrator`); this is where they are documented.
 
     Args:
-        track: built-in name, `Track`, or path of an F1TENTH centerline CSV.
+        track: anything `f1race_env.tracks.get_track` takes: built-in name, ``"generated-<seed>"``, `Track`,
+            or path of an F1TENTH centerline CSV.
         n_cars: number of cars.
         vehicle: `VehicleParams` of every car (default: F1TENTH).
         action_type: ``"highlevel"`` (default) or ``"raw"``.
         normalize_actions: [-1, 1] actions (True, default) or physical units (False).
-        max_speed: top of the speed action range (m/s), in (0, vehicle.v_max] (default 8).
+        max_speed: top of the speed action range (m/s), in (0, vehicle.v_max] (default
+            `racelines.PROFILE_V_MAX`, 8: the race lines' speed cap).
         allow_reverse: let the speed action go down to vehicle.v_min instead of 0 (default False).
         observation, lidar, curvature_distances, observed_opponents, opponent_range: see `Observer`
             (defaults "state", no LiDAR, (0, 1, 2, 4, 8) m, 3 opponents, 20 m).
@@ -79,7 +92,7 @@ class RaceCore:
         vehicle: VehicleParams | None = None,
         action_type: str = "highlevel",
         normalize_actions: bool = True,
-        max_speed: float = DEFAULT_MAX_SPEED,
+        max_speed: float = PROFILE_V_MAX,
         allow_reverse: bool = False,
         observation: str = "state",
         lidar=None,
@@ -96,7 +109,7 @@ class RaceCore:
         steer_delay: int = 2,
         integrator: str = "rk4",
     ):
-        self.track = resolve_track(track)
+        self.track = get_track(track)
         self.vehicle = vehicle or VehicleParams()
         if isinstance(n_cars, bool) or int(n_cars) != n_cars or int(n_cars) < 1:
             raise ValueError(f"n_cars must be an integer >= 1, got {n_cars!r}")
@@ -149,15 +162,12 @@ class RaceCore:
         self.finished = np.zeros(n, dtype=np.bool_)
         self.crashed_now = np.zeros(n, dtype=np.bool_)
         self._last_progress = np.zeros(n)
-        self._renderer = None
 
     def _start_path(self, line):
         if line is None:
             return None
         if isinstance(line, str):
-            from f1race_env.racelines import make_raceline
-
-            return make_raceline(self.track, line, vehicle=self.vehicle).path
+            return race_line(self.track, line, self.vehicle).path
         return getattr(line, "path", line)
 
     # --- actions --------------------------------------------------------------------------------
@@ -217,16 +227,6 @@ class RaceCore:
         """Fresh observations of all cars (see `Observer.observe`)."""
         return self.observer.observe(self.sim, rng)
 
-    # --- drawing --------------------------------------------------------------------------------
-    def frame(self, overlays=(), labels=None, lines=None, size: tuple[int, int] = (800, 800)) -> np.ndarray:
-        """An RGB frame (H, W, 3) uint8 of the race (the renderer is built on the first call)."""
-        if self._renderer is None:
-            from f1race_env.render import Renderer
-
-            self._renderer = Renderer(self.track, lines=lines, width=size[0], height=size[1],
-                                      vehicle=self.vehicle)
-        return self._renderer.render(self.sim.state, self.sim.active, overlays=overlays, labels=labels)
-
 
 #: The `RaceCore` keywords the env constructors accept and pass through ("race options").
 RACE_OPTIONS = tuple(name for name in inspect.signature(RaceCore).parameters
@@ -250,68 +250,12 @@ def check_max_steps(max_steps) -> int | None:
     return int(max_steps)
 
 
-class Display:
-    """Rendering for an env: ``"rgb_array"`` frames, a ``"human"`` window, and overlays.
-
-    The simulator runs at 1 / dt (100 Hz by default); frames are shown at `fps` (`render_fps` of the env's
-    metadata), so in human mode every `frame_skip = round(1 / (dt * fps))`-th step is drawn (every second
-    step at 50 fps). `render()` in rgb_array mode returns the current frame whenever it is called.
-    """
-
-    def __init__(self, core: RaceCore, render_mode: str | None, render_modes: Sequence[str], fps: int,
-                 labels: Sequence[str] | None = None, lines=None, size: tuple[int, int] = (800, 800)):
-        if render_mode is not None and render_mode not in render_modes:
-            raise ValueError(f"render_mode must be one of {list(render_modes)} or None, got {render_mode!r}")
-        self.core = core
-        self.render_mode = render_mode
-        self.fps = int(fps)
-        self.frame_skip = max(1, round(1.0 / (core.sim.dt * fps)))
-        self.labels = list(labels) if labels is not None else None
-        self.lines = lines
-        self.size = (int(size[0]), int(size[1]))
-        self.overlays: list = []
-        self._window = None
-
-    def frame(self) -> np.ndarray:
-        return self.core.frame(tuple(self.overlays), self.labels, self.lines, self.size)
-
-    def show(self) -> None:
-        if self._window is None:
-            from f1race_env.render import HumanWindow
-
-            self._window = HumanWindow()
-        self._window.show(self.frame(), self.fps)
-
-    def render(self):
-        """The frame (rgb_array), or None after showing it (human) / warning (no render mode)."""
-        if self.render_mode == "rgb_array":
-            return self.frame()
-        if self.render_mode == "human":
-            self.show()
-            return None
-        import warnings
-
-        warnings.warn("render() called without a render_mode; pass render_mode='rgb_array' or 'human' "
-                      "to the env constructor", stacklevel=3)
-        return None
-
-    def after_step(self) -> None:
-        """Human mode: draw every `frame_skip`-th step (call after each step)."""
-        if self.render_mode == "human" and self.core.sim.step_count % self.frame_skip == 0:
-            self.show()
-
-    def close(self) -> None:
-        if self._window is not None:
-            self._window.close()
-            self._window = None
-
-
 class CoreEnvMixin:
-    """What both envs expose of their `core` (a `RaceCore`) and `_display` (its `Display`): the simulator,
-    the track, the feature names, rendering and overlays."""
+    """What both envs expose of their `core` (a `RaceCore`): the simulator, the track and the feature names.
+
+    Rendering and overlays come from `f1race_env.display.DisplayMixin`."""
 
     core: RaceCore
-    _display: Display
 
     @property
     def feature_names(self) -> tuple[str, ...]:
@@ -326,28 +270,6 @@ class CoreEnvMixin:
     @property
     def track(self) -> Track:
         return self.core.track
-
-    def render(self):
-        return self._display.render()
-
-    def close(self):
-        self._display.close()
-
-    # --- overlays -------------------------------------------------------------------------------
-    def set_overlays(self, overlays) -> None:
-        """Replace the overlays drawn on every frame (objects with a ``draw(canvas)`` method)."""
-        self._display.overlays = list(overlays)
-
-    def add_overlay(self, overlay) -> None:
-        """Draw `overlay` (an object with ``draw(canvas)``) on every frame from now on."""
-        self._display.overlays.append(overlay)
-
-    def clear_overlays(self) -> None:
-        self._display.overlays = []
-
-    @property
-    def overlays(self) -> list:
-        return self._display.overlays
 
 
 @njit(cache=True)

@@ -42,11 +42,12 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 from gymnasium import spaces
-from numba import njit
+from numba import njit, types
+from numba.extending import overload
 
 from f1race_env.path import interp_periodic
 from f1race_env.track import Track
-from f1race_env.vehicle import VehicleParams
+from f1race_env.vehicle import VehicleParams, wrap_angle
 
 OBSERVATION_TYPES = ("state", "lidar", "state+lidar", "dict")
 SELF_FEATURES = (
@@ -215,9 +216,16 @@ class Observer:
         return batch[i]
 
 
-@njit(cache=True)
-def _wrap(a):
-    return a - 2.0 * math.pi * math.floor((a + math.pi) / (2.0 * math.pi))
+@overload(wrap_angle, jit_options={"cache": True})
+def _wrap_angle_nopython(a):
+    """Lets numba kernels call `vehicle.wrap_angle` on a scalar: its formula, bit for bit, to (-pi, pi]."""
+    if isinstance(a, types.Float | types.Integer):
+        def impl(a):
+            out = np.pi - np.mod(np.pi - float(a), 2.0 * np.pi)
+            return out + 2.0 * np.pi if out <= -np.pi else out
+
+        return impl
+    return None
 
 
 @njit(cache=True)
@@ -254,13 +262,13 @@ def _features(state, s, d, visible, grids, params, dists, k_opp, bounds, out):
         f = u - g
         h0 = heading[g % n_grid]
         h1 = heading[(g + 1) % n_grid]
-        track_heading = h0 + f * _wrap(h1 - h0)
+        track_heading = h0 + f * wrap_angle(h1 - h0)
         _put(out, i, 0, v, bounds)
         _put(out, i, 1, psi_dot, bounds)
         _put(out, i, 2, beta, bounds)
         _put(out, i, 3, delta, bounds)
         _put(out, i, 4, di, bounds)
-        _put(out, i, 5, _wrap(psi - track_heading), bounds)
+        _put(out, i, 5, wrap_angle(psi - track_heading), bounds)
         _put(out, i, 6, interp_periodic(grids[2], ds, si) - di, bounds)
         _put(out, i, 7, interp_periodic(grids[3], ds, si) + di, bounds)
         for m in range(n_curv):
@@ -299,7 +307,7 @@ def _features(state, s, d, visible, grids, params, dists, k_opp, bounds, out):
                 _put(out, i, col, 1.0, bounds)
                 _put(out, i, col + 1, c * dx + sn * dy, bounds)
                 _put(out, i, col + 2, -sn * dx + c * dy, bounds)
-                _put(out, i, col + 3, _wrap(state[j, 4] - psi), bounds)
+                _put(out, i, col + 3, wrap_angle(state[j, 4] - psi), bounds)
                 _put(out, i, col + 4, state[j, 3] - v, bounds)
             else:
                 out[i, col] = 0.0

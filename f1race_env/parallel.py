@@ -6,13 +6,15 @@ import numpy as np
 from gymnasium.utils import seeding
 from pettingzoo import ParallelEnv
 
-from f1race_env.core import CoreEnvMixin, Display, RaceCore, check_max_steps, check_race_options
+from f1race_env.core import CoreEnvMixin, RaceCore, check_max_steps, check_race_options
+from f1race_env.display import Display, DisplayMixin
+from f1race_env.racelines import RACELINE_KINDS
 
 DEFAULT_TRACK = "sweeper"
 DEFAULT_MAX_STEPS = 6000
 
 
-class RaceParallelEnv(CoreEnvMixin, ParallelEnv):
+class RaceParallelEnv(CoreEnvMixin, DisplayMixin, ParallelEnv):
     """N F1TENTH cars on one track, all controlled by the caller (PettingZoo Parallel API).
 
     Agents are ``car_0`` ... ``car_{N-1}``; agent ``car_k`` drives car k of the simulator (`RaceSim`,
@@ -70,7 +72,8 @@ class RaceParallelEnv(CoreEnvMixin, ParallelEnv):
 
     ## Arguments
 
-    ``track`` (built-in name, `Track` or F1TENTH centerline CSV path; default "sweeper"), ``n_cars`` (2),
+    ``track`` (built-in name, ``"generated-<seed>"`` for `generate_track(seed)`, `Track` or F1TENTH
+    centerline CSV path, as `f1race_env.tracks.get_track` reads it; default "sweeper"), ``n_cars`` (2),
     ``max_steps`` (6000; None: never truncate), ``render_mode`` ("human" or "rgb_array"), ``render_size``
     ((800, 800)), and as keywords the race options (`f1race_env.core.RACE_OPTIONS`: ``start``, actions,
     observations, ``reward``, ``laps``, ``crash_mode``, ``vehicle``, ``dt``, ...), documented with their
@@ -78,6 +81,9 @@ class RaceParallelEnv(CoreEnvMixin, ParallelEnv):
 
     ## Rendering
 
+    Frames show the track surface and boundaries, the start line, the four standard race lines
+    (`f1race_env.racelines.standard_lines`: center, left, right, race; built on the first frame and cached
+    per track), a legend, and the cars as oriented boxes labelled with their agent names.
     ``render_fps`` is 50: the simulator runs at 100 Hz, so human mode draws every second step.
     Overlays (objects with ``draw(canvas)``) are added with ``add_overlay`` / ``set_overlays``.
     """
@@ -109,7 +115,8 @@ class RaceParallelEnv(CoreEnvMixin, ParallelEnv):
         self.action_spaces = {a: self.core.make_action_space() for a in self.possible_agents}
         self.render_mode = render_mode
         self._display = Display(self.core, render_mode, self.metadata["render_modes"],
-                                self.metadata["render_fps"], labels=self.possible_agents, size=render_size)
+                                self.metadata["render_fps"], labels=self.possible_agents, lines=RACELINE_KINDS,
+                                size=render_size)
         self._np_random: np.random.Generator | None = None
         self._np_random_seed: int | None = None
         self._live_rows: list[int] = []

@@ -2,39 +2,108 @@
 
 from __future__ import annotations
 
-import weakref
 from collections.abc import Sequence
 
 import gymnasium as gym
 import numpy as np
+from numba import njit
 
-from f1race_env.controllers import DRIVER_KINDS, DriverBatch, DriverSpec, follow_speed_limits
-from f1race_env.core import CoreEnvMixin, Display, RaceCore, check_max_steps, check_race_options
+from f1race_env.controllers import (
+    DRIVER_KINDS,
+    FOLLOW_BAND,
+    FOLLOW_GAIN,
+    FOLLOW_GAP,
+    FOLLOW_RANGE,
+    DriverBatch,
+    DriverSpec,
+    follow_speed_limits,
+)
+from f1race_env.path import interp_periodic
+from f1race_env.core import CoreEnvMixin, RaceCore, check_max_steps, check_race_options, race_line
+from f1race_env.display import Display, DisplayMixin
+from f1race_env.racelines import RACELINE_KINDS
 from f1race_env.sim import states_on_path
-from f1race_env.vehicle import VehicleParams, highlevel_to_raw
+from f1race_env.vehicle import highlevel_to_raw
 
 DEFAULT_TRACK = "sweeper"
-#: Race lines the opponents pick from by default. The minimum-curvature "race" line is left out because
-#: building it takes several seconds per track at the moment; pass it in `opponent_lines` to use it.
-DEFAULT_OPPONENT_LINES = ("center", "left", "right")
+#: Race lines the opponents pick from by default: all four standard lines (`RACELINE_KINDS`), the
+#: minimum-curvature "race" line included (built once per track and vehicle, in about 0.1 s, then cached).
+DEFAULT_OPPONENT_LINES = RACELINE_KINDS
 DEFAULT_SPEED_FACTORS = (0.75, 0.85, 1.0)
 
-# Race lines built so far, per track (weakly: a track that goes away takes its lines with it).
-_LINES: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
 _EGO = np.zeros(1, dtype=np.int64)
-
-def race_line(track, kind: str, vehicle: VehicleParams):
-    """The standard race line `kind` of `track` for `vehicle`, built once and cached."""
-    from f1race_env.racelines import make_raceline
-
-    per_track = _LINES.setdefault(track, {})
-    key = (kind, vehicle)
-    if key not in per_track:
-        per_track[key] = make_raceline(track, kind, vehicle=vehicle)
-    return per_track[key]
+#: Spacing (m) of the samples along the track at which `merge_speed_limits` compares two lines.
+MERGE_SAMPLE_M = 0.25
 
 
-class F1RaceEnv(CoreEnvMixin, gym.Env):
+def line_offsets(line) -> np.ndarray:
+    """Lateral offsets (n,) of a race line from its track's centerline, on the centerline grid `s_grid`."""
+    center = line.track.center
+    s, d = center.to_frenet(line.path.xy_grid)
+    return np.interp(center.s_grid, s, d, period=center.length)
+
+
+def merge_speed_limits(sim, rows: np.ndarray, line_of: np.ndarray, offsets: np.ndarray,
+                       car_length: float) -> np.ndarray:
+    """Speed caps (len(rows),) for the scripted cars `rows` so that they do not merge into a car beside them.
+
+    `follow_speed_limits` looks straight ahead and sees a car on another line only once it has cut in, too
+    late where two lines cross (the minimum-curvature line crosses the others). Here a follower i on line
+    a treats another car j up to FOLLOW_RANGE metres ahead along the centerline as its leader when j is
+    within FOLLOW_BAND of line a now, or when j's line b comes within FOLLOW_BAND of line a anywhere in
+    the next FOLLOW_RANGE metres past j; the cap is then the adaptive-cruise one, v_lead + FOLLOW_GAIN *
+    (gap - car_length - FOLLOW_GAP), with the gap between the two centres measured along the centerline.
+    Of two cars level with each other the one behind yields. Cars without a line (the ego car: `line_of` -1) and crashed cars count with their
+    current offset only.
+
+    Args:
+        sim: the `RaceSim` (Frenet positions, speeds, yaws, active and crashed flags are read).
+        rows: the followers' car indices (M,).
+        line_of: line index of every car (N,) into `offsets`, or -1.
+        offsets: (L, n) lateral offsets of the lines on the centerline grid (`line_offsets`).
+        car_length: bumper-to-bumper correction (m).
+    """
+    out = np.empty(len(rows))
+    params = np.array([sim.track.center.ds, car_length, FOLLOW_RANGE, FOLLOW_BAND, FOLLOW_GAIN, FOLLOW_GAP,
+                       MERGE_SAMPLE_M])
+    _merge_caps(sim.s, sim.d, sim.state, sim.active, sim.crashed, rows, line_of, offsets, params, out)
+    return out
+
+
+@njit(cache=True)
+def _merge_caps(s, d, state, active, crashed, rows, line_of, offsets, params, out):
+    # the follow constants come in `params`, not as globals, so that numba's cache never holds stale ones
+    ds, car_length, reach, band = params[0], params[1], params[2], params[3]
+    gain, gap0, step = params[4], params[5], params[6]
+    n = s.shape[0]
+    length = offsets.shape[1] * ds
+    samples = int(reach / step) + 1
+    for k in range(rows.shape[0]):
+        i = rows[k]
+        a = line_of[i]
+        cap = np.inf
+        for j in range(n):
+            if a < 0 or j == i or not active[j]:
+                continue
+            gap = s[j] - s[i]
+            gap -= length * np.floor((gap + 0.5 * length) / length)
+            if gap <= 0.0 or gap >= reach:
+                continue
+            conflict = abs(interp_periodic(offsets[a], ds, s[j]) - d[j]) < band
+            b = -1 if crashed[j] else line_of[j]
+            if not conflict and b >= 0:
+                for m in range(samples):
+                    at = s[j] + m * step
+                    if abs(interp_periodic(offsets[a], ds, at) - interp_periodic(offsets[b], ds, at)) < band:
+                        conflict = True
+                        break
+            if conflict:
+                lead = state[j, 3] * np.cos(state[j, 4] - state[i, 4])
+                cap = min(cap, lead + gain * (gap - car_length - gap0))
+        out[k] = max(cap, 0.0)
+
+
+class F1RaceEnv(CoreEnvMixin, DisplayMixin, gym.Env):
     """One learning ("ego") F1TENTH car racing scripted opponents (Gymnasium API, id ``F1Race-v0``).
 
     The ego car is car 0 of a `RaceSim`; the opponents (cars 1..M) follow race lines with pure pursuit or
@@ -87,8 +156,9 @@ class F1RaceEnv(CoreEnvMixin, gym.Env):
 
     ## Arguments
 
-    ``track`` ("sweeper"), ``n_opponents`` (3), ``opponent_drivers`` (pure_pursuit, stanley),
-    ``opponent_lines`` (center, left, right), ``opponent_speed_factors`` (0.75, 0.85, 1.0),
+    ``track`` ("sweeper"; a built-in name, ``"generated-<seed>"``, a `Track` or a centerline CSV path, as
+    `f1race_env.tracks.get_track` reads it), ``n_opponents`` (3), ``opponent_drivers`` (pure_pursuit,
+    stanley), ``opponent_lines`` (center, left, right, race), ``opponent_speed_factors`` (0.75, 0.85, 1.0),
     ``opponent_follow`` (True), ``start`` ("shuffled_grid"), ``max_steps`` (None), ``render_mode``,
     ``render_size`` ((800, 800)), and as keywords the race options the ParallelEnv takes too
     (`f1race_env.core.RACE_OPTIONS`), documented with their defaults in `f1race_env.core.RaceCore`.
@@ -96,6 +166,9 @@ class F1RaceEnv(CoreEnvMixin, gym.Env):
 
     ## Rendering
 
+    Frames show the track surface and boundaries, the start line, the race lines the opponents pick from
+    (``opponent_lines``: by default all four standard lines) with a legend, and the cars as oriented boxes
+    labelled ``ego``, ``opp_1``, ... The lines are built on the first frame (cached per track).
     ``render_fps`` 50: human mode draws every second 100 Hz step. ``add_overlay`` / ``set_overlays`` add
     objects with ``draw(canvas)`` to every frame.
     """
@@ -117,8 +190,6 @@ class F1RaceEnv(CoreEnvMixin, gym.Env):
         render_size: tuple[int, int] = (800, 800),
         **race_options,
     ):
-        from f1race_env.racelines import RACELINE_KINDS
-
         check_race_options(type(self).__name__, race_options)
         if isinstance(n_opponents, bool) or int(n_opponents) != n_opponents or n_opponents < 0:
             raise ValueError(f"n_opponents must be an integer >= 0, got {n_opponents!r}")
@@ -143,10 +214,14 @@ class F1RaceEnv(CoreEnvMixin, gym.Env):
         self.action_space = self.core.make_action_space()
         self.render_mode = render_mode
         labels = ["ego"] + [f"opp_{k}" for k in range(1, self.n_opponents + 1)]
+        drawn = [kind for kind in RACELINE_KINDS if kind in self.opponent_lines]
         self._display = Display(self.core, render_mode, self.metadata["render_modes"],
-                                self.metadata["render_fps"], labels=labels, size=render_size)
+                                self.metadata["render_fps"], labels=labels, lines=drawn, size=render_size)
         self.drivers: DriverBatch | None = None
         self.opponent_specs: list[DriverSpec] = []
+        self._offsets: dict[str, np.ndarray] = {}  # line_offsets of the lines used so far, by name
+        self._line_offsets = np.zeros((0, 0))
+        self._line_of = np.full(self.n_opponents + 1, -1, dtype=np.int64)  # the ego car has no line
 
     # --- API ------------------------------------------------------------------------------------
     def reset(self, *, seed: int | None = None, options: dict | None = None):
@@ -173,6 +248,13 @@ class F1RaceEnv(CoreEnvMixin, gym.Env):
         if specs:
             self.drivers = DriverBatch(specs, vehicle=core.vehicle)
             self.drivers.reset(core.sim.state[1:])
+            lines = list({id(spec.line): spec.line for spec in specs}.values())
+            for line in lines:
+                if line.name not in self._offsets:
+                    self._offsets[line.name] = line_offsets(line)
+            self._line_offsets = np.stack([self._offsets[line.name] for line in lines])
+            self._line_of[1:] = [next(k for k, line in enumerate(lines) if line is spec.line) for spec in specs]
+
         observation = core.observer.row(core.observe(rng), 0)
         info = self._info()
         self._display.after_step()
@@ -202,7 +284,10 @@ class F1RaceEnv(CoreEnvMixin, gym.Env):
         others = sim.state[1:]
         cmd = self.drivers.act(others)
         if self.opponent_follow:
-            cap = follow_speed_limits(sim.state, sim.active, self._opponent_rows, self.core.vehicle.length)
+            length = self.core.vehicle.length
+            cap = follow_speed_limits(sim.state, sim.active, self._opponent_rows, length)
+            np.minimum(cmd[:, 1], cap, out=cmd[:, 1])
+            cap = merge_speed_limits(sim, self._opponent_rows, self._line_of, self._line_offsets, length)
             np.minimum(cmd[:, 1], cap, out=cmd[:, 1])
         if self.core.action_type == "raw":
             return highlevel_to_raw(others, cmd[:, 0], cmd[:, 1], self.core.vehicle)

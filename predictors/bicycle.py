@@ -37,7 +37,7 @@ repeated in the output). Any float dtype; no input limits are applied (bound the
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 
 import torch
 from torch import Tensor
@@ -149,7 +149,9 @@ def _rollout_forward(p0, controls, h, wheelbase, rear_axle, variant, rk4):
     """Forward pass of `rollout`: (poses (B, T, 4), tensors kept for the backward pass).
 
     Stage quantities are laid out as (K, B, T) (K = 4 RK4 stages, 1 for Euler) so that the stage sums are
-    plain additions of contiguous blocks.
+    plain additions of contiguous blocks. The slip angle beta is held over a step, so the stage directions
+    theta_k + beta are applied as one rotation by beta of the step's sums (C, S) = sum_k w_k (cos, sin) theta_k
+    instead of rotating every stage.
     """
     x0, y0, theta0, v0 = (p0[:, k : k + 1] for k in range(4))
     delta, accel = controls[..., 0], controls[..., 1]
@@ -176,21 +178,32 @@ def _rollout_forward(p0, controls, h, wheelbase, rear_axle, variant, rk4):
     theta_start = theta_end - d_theta
     if rk4:
         half = 0.5 * hk
-        # Stage headings theta, theta + h/2 k1, theta + h/2 k2, theta + h k3 (the last is theta_end).
+        # Stage headings theta, theta + h/2 k1, theta + h/2 k2, theta + h k3 (the last is theta_end), and the
+        # RK4 weights h/6 (1, 2, 2, 1) times the stage speeds.
         angles = torch.stack([theta_start, torch.addcmul(theta_start, half, v_start),
                               torch.addcmul(theta_start, half, v_mid), theta_end])
-        weights = torch.stack([v_start + offset, 2.0 * (v_mid + offset), 2.0 * (v_mid + offset),
-                               v_end + offset]).mul_(h / 6.0)
+        w_mid = (v_mid + offset).mul_(h / 3.0)
+        weights = torch.stack([(v_start + offset).mul_(h / 6.0), w_mid, w_mid, (v_end + offset).mul_(h / 6.0)])
     else:
         angles = theta_start.unsqueeze(0)
         weights = ((v_start + offset) * h).unsqueeze(0)
     cos_a, sin_a = torch.cos(angles), torch.sin(angles)
-    if cos_b is not None:  # directions theta + beta, beta held over the step
-        cos_a, sin_a = cos_a * cos_b - sin_a * sin_b, sin_a * cos_b + cos_a * sin_b
-    x = torch.cumsum((weights * cos_a).sum(0), 1).add_(x0)
-    y = torch.cumsum((weights * sin_a).sum(0), 1).add_(y0)
-    saved = (tan_d, tan_d if cos_b is None else cos_b, hk, v_start, v_mid, cos_a, sin_a, weights)
-    return torch.stack([x, y, theta_end, v_end], dim=-1), saved
+    dx, dy = (weights * cos_a).sum(0), (weights * sin_a).sum(0)
+    if cos_b is not None:  # directions theta + beta: rotate the step's sums by beta
+        dx, dy = cos_b * dx - sin_b * dy, sin_b * dx + cos_b * dy
+    poses = stack_last([dx.cumsum(1).add_(x0), dy.cumsum(1).add_(y0), theta_end, v_end])
+    saved = (tan_d, tan_d if cos_b is None else cos_b, tan_d if sin_b is None else sin_b, hk, v_start, v_mid,
+             cos_a, sin_a, weights)
+    return poses, saved
+
+
+def stack_last(tensors: Sequence[Tensor]) -> Tensor:
+    """`torch.stack(tensors, dim=-1)` (broadcasting the tensors to a common shape), written one component at
+    a time: the same values, 2-3x faster than torch's stack along the last dimension on CPU."""
+    out = tensors[0].new_empty(torch.broadcast_shapes(*(t.shape for t in tensors)) + (len(tensors),))
+    for k, t in enumerate(tensors):
+        out[..., k] = t
+    return out
 
 
 class _Rollout(torch.autograd.Function):
@@ -206,13 +219,18 @@ class _Rollout(torch.autograd.Function):
     @staticmethod
     @torch.autograd.function.once_differentiable
     def backward(ctx, grad):
-        tan_d, cos_b, hk, v_start, v_mid, cos_a, sin_a, weights = ctx.saved_tensors
+        tan_d, cos_b, sin_b, hk, v_start, v_mid, cos_a, sin_a, weights = ctx.saved_tensors
         h, wheelbase, rear_axle, variant, rk4 = ctx.setup
         g_x, g_y, g_theta, g_v = grad.unbind(-1)
-        # x = x0 + cumsum(sum_k w_k cos psi_k): adjoints of the position sums and of the stage directions.
-        gx_sum, gy_sum = _reverse_cumsum(g_x), _reverse_cumsum(g_y)
-        g_w = gx_sum * cos_a + gy_sum * sin_a
-        g_psi = weights * (gy_sum * cos_a - gx_sum * sin_a)
+        # x = x0 + cumsum(dx), (dx, dy) = R(beta) sum_k w_k (cos, sin) theta_k: adjoints of the increments, of
+        # the unrotated sums and of the stage headings theta_k.
+        g_dx, g_dy = _reverse_cumsum(g_x), _reverse_cumsum(g_y)
+        if variant == "cog":
+            g_c, g_s = cos_b * g_dx + sin_b * g_dy, cos_b * g_dy - sin_b * g_dx
+        else:
+            g_c, g_s = g_dx, g_dy
+        g_w = torch.addcmul(g_c * cos_a, g_s, sin_a)
+        g_psi = torch.addcmul(g_s * cos_a, g_c, sin_a, value=-1.0).mul_(weights)
         g_psi_total = g_psi.sum(0)  # also the gradient on beta, which every stage direction contains
         g_theta_end = g_theta + g_psi_total  # stages 1-3 reach theta_end through theta_start, stage 4 directly
         if rk4:
@@ -238,9 +256,10 @@ class _Rollout(torch.autograd.Function):
         else:
             g_tan = g_hk * (h / wheelbase)
         g_delta = g_tan * (1.0 + tan_d * tan_d)
-        g_p0 = torch.stack([gx_sum[:, 0], gy_sum[:, 0], g_theta_end.sum(1), g_v_end.sum(1)], dim=-1)
-        g_controls = torch.stack([g_delta, torch.broadcast_to(g_accel, g_delta.shape)], dim=-1)
-        return g_p0, g_controls, None, None, None, None, None
+        g_p0 = None  # the initial pose is data when training a predictor: its gradient is rarely needed
+        if ctx.needs_input_grad[0]:
+            g_p0 = torch.stack([g_dx[:, 0], g_dy[:, 0], g_theta_end.sum(1), g_v_end.sum(1)], dim=-1)
+        return g_p0, stack_last([g_delta, g_accel]), None, None, None, None, None
 
 
 def rollout(p0: Tensor, controls: Tensor, dt: float = 0.01, wheelbase: float = DEFAULT_WHEELBASE,

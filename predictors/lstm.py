@@ -27,6 +27,7 @@ observed speed (trained only when the loss weight on v is > 0).
 
 from __future__ import annotations
 
+import contextlib
 import copy
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -52,6 +53,21 @@ CONTEXT_MODES = ("input", "head", "none")
 VELOCITY_MODES = ("diff", "output")
 _STD_FLOOR = 1e-3  # smallest scale used when standardising (a constant feature must not divide by zero)
 PREDICT_CHUNK = 8192  # samples per forward pass in `predict`
+SINGLE_THREAD_BATCH = 1024  # `predict` runs batches up to this size on one thread (module docstring)
+
+
+@contextlib.contextmanager
+def torch_threads(n: int | None):
+    """Run the block with `n` torch threads (None: leave the setting alone) and restore the setting after."""
+    previous = torch.get_num_threads()
+    if n is None or n == previous:
+        yield
+        return
+    torch.set_num_threads(n)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(previous)
 
 
 # ---------------------------------------------------------------------------------------------------------
@@ -63,8 +79,11 @@ def to_pose_frame(history: Tensor, origin: Tensor) -> Tensor:
     c, s = torch.cos(origin[:, 2:3]), torch.sin(origin[:, 2:3])
     dx = history[..., 0] - origin[:, 0:1]
     dy = history[..., 1] - origin[:, 1:2]
-    local = torch.stack([c * dx + s * dy, c * dy - s * dx, history[..., 2] - origin[:, 2:3]], dim=-1)
-    return torch.cat([local, history[..., 3:]], dim=-1)
+    local = history.clone()  # written in place: faster than stacking the columns
+    local[..., 0] = c * dx + s * dy
+    local[..., 1] = c * dy - s * dx
+    local[..., 2] -= origin[:, 2:3]
+    return local
 
 
 def from_pose_frame(xy_theta: Tensor, origin: Tensor) -> Tensor:
@@ -368,11 +387,12 @@ class NeuralPredictor(BasePredictor):
         return self._run_batched(history, context)[0]
 
     def _run_batched(self, history: np.ndarray, context: np.ndarray, with_controls: bool = False):
-        """Network outputs in chunks of `PREDICT_CHUNK` samples (bounded memory for large sets)."""
+        """Network outputs in chunks of `PREDICT_CHUNK` samples (bounded memory for large sets), without
+        autograd, on one thread for batches of up to `SINGLE_THREAD_BATCH` samples (module docstring)."""
         h, c = self._tensors(history, context)
         module = self._eval_module()
         outs = []
-        with torch.inference_mode():
+        with torch.inference_mode(), torch_threads(1 if h.shape[0] <= SINGLE_THREAD_BATCH else None):
             for start in range(0, h.shape[0], PREDICT_CHUNK):
                 sl = slice(start, start + PREDICT_CHUNK)
                 out = module.forward_with_controls(h[sl], c[sl]) if with_controls else (module(h[sl], c[sl]),)

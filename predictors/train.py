@@ -148,6 +148,32 @@ def make_optimizer(params, cfg: TrainConfig) -> torch.optim.Optimizer:
     return torch.optim.Adam(params, lr=cfg.lr, weight_decay=cfg.weight_decay, fused=True)
 
 
+def noisy_history(history: Tensor, index: Tensor, noise_std: float, generator: torch.Generator) -> Tensor:
+    """The training batch `history[index]` (a copy) with Gaussian noise of `noise_std` on x, y, theta, v of every
+    step, drawn from `generator`."""
+    batch = history[index]
+    if noise_std > 0:
+        noise = torch.randn(batch.shape[:2] + (POSE_DIM,), generator=generator)
+        batch[..., :POSE_DIM] += noise.mul_(noise_std)
+    return batch
+
+
+def train_step(module: nn.Module, optimizer: torch.optim.Optimizer, history: Tensor, context: Tensor,
+               future: Tensor, weights: Tensor, grad_clip: float | None = None) -> Tensor:
+    """One optimiser step on a batch: forward, weighted L1 over the first `future.shape[1]` steps, backward,
+    optional gradient clipping, step. Returns the (detached) loss."""
+    pred = module(history, context)
+    if pred.shape[1] != future.shape[1]:  # curriculum: a shorter loss horizon (no slice at the full one)
+        pred = pred[:, : future.shape[1]]
+    loss = weighted_l1(pred, future, weights)
+    optimizer.zero_grad(set_to_none=True)
+    loss.backward()
+    if grad_clip is not None:
+        torch.nn.utils.clip_grad_norm_(module.parameters(), grad_clip, foreach=True)
+    optimizer.step()
+    return loss.detach()
+
+
 @torch.no_grad()
 def evaluate(module: nn.Module, samples: Samples, weights: Tensor, horizon: int,
              noise: Tensor | None = None) -> float:
@@ -246,17 +272,8 @@ def _run(module, train, val, cfg, horizon, model_config, name, checkpoint_dir, r
             idx = order[begin : begin + bs]
             if len(idx) < 2:  # BatchNorm cannot train on a single sample
                 continue
-            hist = history[idx]
-            if cfg.noise_std > 0:
-                noise = torch.randn((len(idx),) + hist.shape[1:2] + (POSE_DIM,), generator=generator)
-                hist[..., :POSE_DIM] += cfg.noise_std * noise
-            pred = module(hist, context[idx])
-            loss = weighted_l1(pred[:, :h], future[idx, :h], weights)
-            optimizer.zero_grad(set_to_none=True)
-            loss.backward()
-            if cfg.grad_clip is not None:
-                torch.nn.utils.clip_grad_norm_(module.parameters(), cfg.grad_clip, foreach=True)
-            optimizer.step()
+            hist = noisy_history(history, idx, cfg.noise_std, generator)
+            loss = train_step(module, optimizer, hist, context[idx], future[idx, :h], weights, cfg.grad_clip)
             total += loss.item() * len(idx)
             count += len(idx)
         train_loss = total / max(count, 1)

@@ -410,13 +410,98 @@ def test_bad_inputs_are_named():
         ConformalRegions.calibrate(None, t.subset(np.arange(25, 50)), fit_data=t.subset(np.arange(30)))
 
 
-def test_default_split_keeps_groups_together():
+def windowed(rng, n_traces: int, windows: int, keep: float, t: int = 60, history: int = 10, stride: int = 10):
+    """A fake dataset: `keep` of the windows (stride 10, 10 input + 60 target steps) of `n_traces` traces of
+    `windows` windows each, chosen at random (keep = 1: every window; 0.1: like an interleaved val split)."""
+    trace = np.repeat(np.arange(n_traces), windows)
+    window = np.tile(np.arange(windows), n_traces)
+    idx = np.sort(rng.permutation(len(trace))[: int(round(keep * len(trace)))])
+    n = len(idx)
+    e = ar_errors(rng, n, t, 2)
+    future = np.concatenate([e, np.zeros((n, t, 2))], axis=2)
+    meta = {"trace": trace[idx], "window": window[idx], "start": stride * window[idx], "sample_id": idx}
+    return type("Data", (), {"history": np.zeros((n, history, 5)), "future": future, "context": None,
+                             "meta": meta})()
+
+
+def recorded_steps(t: Trajectories) -> set:
+    """Every (trace, step) a set of trajectories uses as input or target."""
+    return {(int(tr), step) for tr, (a, b) in zip(t.trace, t.steps, strict=True) for step in range(a, b)}
+
+
+def old_group_split(t: Trajectories, windows: np.ndarray, fraction: float, seed: int):
+    """The former split: whole groups `window // 7` per trace dealt at random."""
+    groups = t.trace * (1 << 32) + windows // 7
+    uniq, inverse = np.unique(groups, return_inverse=True)
+    order = np.random.default_rng(seed).permutation(len(uniq))
+    first = np.zeros(len(uniq), dtype=bool)
+    first[order[: int(fraction * len(uniq))]] = True
+    return t.subset(np.flatnonzero(first[inverse])), t.subset(np.flatnonzero(~first[inverse]))
+
+
+@pytest.mark.parametrize("keep", [1.0, 0.1])
+def test_fit_and_calibration_parts_share_no_recorded_step(keep):
+    """The default fit / calibration split: no (trace, step) is used by both parts, for dense windows (every
+    window of a trace) and sparse ones (an interleaved validation split); the former `window // 7` grouping
+    fails the same check. The fitting part gives way; the calibration part keeps all its windows."""
     rng = np.random.default_rng(12)
-    t = synthetic(ar_errors(rng, 700, 60, 2))
-    t.groups = np.arange(700) // 7
-    fit, cal = t.split(0.5, seed=3)
-    assert len(fit) + len(cal) == 700 and abs(len(fit) - 350) <= 7
-    assert not set(fit.groups.tolist()) & set(cal.groups.tolist())
+    data = windowed(rng, n_traces=5, windows=400, keep=keep)
+    t = Trajectories.from_data(lambda h, c: np.zeros((len(h), 60, 4)), data)
+    assert t.trace is not None and np.array_equal(t.steps[:, 1] - t.steps[:, 0], np.full(len(t), 70))
+    for seed, fraction in ((0, 0.5), (1, 0.5), (2, 0.3), (3, 0.44)):
+        labels = t.split_labels(fraction, seed)
+        fit, cal = t.split(fraction, seed)
+        assert len(fit) == np.sum(labels == 0) and len(cal) == np.sum(labels == 1)
+        assert not recorded_steps(fit) & recorded_steps(cal)
+        assert set(fit.ids.tolist()).isdisjoint(cal.ids.tolist())
+        for tr in range(5):  # both parts spread over every trace, the calibration part at its share
+            mine = t.trace == tr
+            assert np.sum(labels[mine] == 0) > 0
+            assert abs(np.mean(labels[mine] == 1) - (1 - fraction)) <= 2 * 2 / np.sum(mine) + 1e-9
+        # dropped: only fitting windows next to a calibration window, at most 6 at each of the <= 4 boundaries
+        # of a trace (2 runs of each part); with dense windows the drop is needed: the dropped windows share
+        # steps with the calibration part
+        dropped = int(np.sum(labels < 0))
+        assert dropped <= 6 * 4 * 5
+        if keep == 1.0:
+            assert dropped > 0 and t.subset(np.flatnonzero(labels < 0)).shares_steps_with(cal).all()
+    old_fit, old_cal = old_group_split(t, data.meta["window"], 0.5, seed=0)
+    assert recorded_steps(old_fit) & recorded_steps(old_cal)  # the old grouping shares steps at its boundaries
+    # calibrate uses this split and records it
+    regions = ConformalRegions.calibrate(None, t, level="joint", seed=1)
+    assert regions.n_fit == len(t.split(0.5, 1)[0]) and regions.n_cal == len(t.split(0.5, 1)[1])
+    assert regions.info["step_disjoint"] and regions.info["n_dropped"] == np.sum(t.split_labels(0.5, 1) < 0)
+    # without step information, samples are dealt one by one
+    plain = synthetic(ar_errors(rng, 700, 60, 2))
+    fit, cal = plain.split(0.5, seed=3)
+    assert (len(fit), len(cal)) == (350, 350)
+    with pytest.raises(ValueError, match="go together"):
+        Trajectories(plain.prediction, plain.truth, trace=np.zeros(700))
+
+
+def test_unbounded_multi_level_says_what_to_do():
+    """Paper-size validation data (about 4,330 windows) halved for fitting leaves fewer than 2,399 calibration
+    windows: "multi" regions are unbounded, and the warning names the ways out with their numbers."""
+    rng = np.random.default_rng(14)
+    val = Trajectories.from_data(lambda h, c: np.zeros((len(h), 60, 4)), windowed(rng, 24, 1800, keep=0.1))
+    n = len(val)
+    assert n == 4320
+    with pytest.warns(UnboundedRegionWarning) as caught:
+        regions = ConformalRegions.calibrate(None, val, level="multi")
+    assert regions.unbounded and regions.info["fit"] == "split"
+    message = str(caught[0].message)
+    assert "2399" in message and "fit_data=train" in message and "fit_fraction=0.44" in message
+    assert f"at least {math.ceil(2399 / 0.5)} windows" in message
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        bounded = ConformalRegions.calibrate(None, val, level="multi", fit_fraction=0.44)
+    assert not bounded.unbounded and bounded.n_cal >= 2399
+    # a separate fitting set: all of data calibrates; too few windows are still reported
+    train = Trajectories.from_data(lambda h, c: np.zeros((len(h), 60, 4)), windowed(rng, 24, 100, keep=1.0))
+    train.ids = train.ids + 10**6
+    assert not ConformalRegions.calibrate(None, val, fit_data=train, level="multi").unbounded
+    with pytest.warns(UnboundedRegionWarning, match="calibrate on at least 2399 windows"):
+        ConformalRegions.calibrate(None, val.subset(np.arange(2000)), fit_data=train, level="multi")
 
 
 # --- a real predictor on generated data ----------------------------------------------------------------
@@ -440,6 +525,8 @@ def test_ctrv_single_step_coverage_on_generated_data(tmp_path):
     ctrv = predictors.make("ctrv")
     val = Trajectories.from_data(ctrv, ds.subset(parts["val"]))
     test = Trajectories.from_data(ctrv, ds.subset(parts["test"]))
+    fit, cal = val.split(0.5, seed=0)  # the split `calibrate` makes: no recorded step in common
+    assert len(cal) > 0.45 * len(val) and not recorded_steps(fit) & recorded_steps(cal)
     delta = 0.05
     for kind in ("rectangle", "frenet", "circle"):
         regions = ConformalRegions.calibrate(None, val, kind=kind, level="single", delta=delta, track=track)

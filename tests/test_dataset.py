@@ -339,6 +339,24 @@ def test_track_identity_hashes_the_file_content_not_its_path(tmp_path):
     assert builtin["kind"] == "generated" and builtin["name"] == "generated-3"
 
 
+def test_tracks_resolve_through_get_track_and_keep_their_identity(tmp_path, monkeypatch):
+    from f1race_env.tracks import generate_track, get_track
+
+    for spec in ("hairpin", "generated-3"):
+        assert resolve_track(spec) is get_track(spec)  # one resolver, one cached object
+    ident = track_identity("generated-3", resolve_track("generated-3"))
+    assert ident == track_identity("generated-3", generate_track(3))  # the hash is of the data
+    assert (ident["kind"], ident["spec"]) == ("generated", "generated-3")
+    assert track_identity("hairpin", get_track("hairpin"))["kind"] == "builtin"
+    assert track_identity(CIRCLE, CIRCLE)["kind"] == "object"
+    # a file that happens to be called like a generated track is a file, for the resolver and the key alike
+    monkeypatch.chdir(tmp_path)
+    write_centerline_csv(tmp_path / "generated-3", CIRCLE)
+    track = resolve_track("generated-3")
+    assert track.length == pytest.approx(CIRCLE.length)
+    assert track_identity("generated-3", track)["kind"] == "file"
+
+
 # --- card and CLI --------------------------------------------------------------------------------
 
 

@@ -1,5 +1,6 @@
 """The PettingZoo ParallelEnv: PettingZoo's own API tests, multi-step determinism (with LiDAR noise),
-agent termination / truncation semantics, observation layout, bad input, registry and overlays."""
+agent termination / truncation semantics, observation layout, bad input, registry, overlays, generated tracks
+by name, the race-line cache and the observation kernels' angle wrapping."""
 
 import numpy as np
 import pettingzoo
@@ -13,7 +14,8 @@ from f1race_env.parallel import RaceParallelEnv
 from f1race_env.racelines import make_raceline
 from f1race_env.sim import states_on_path
 from f1race_env.track import Track
-from f1race_env.vehicle import PSI
+from f1race_env.tracks import get_track
+from f1race_env.vehicle import PSI, VehicleParams
 
 STEPS = 500
 
@@ -395,3 +397,66 @@ def test_lidar_sees_the_other_car_and_not_a_retired_one():
     assert obs["car_1"][beam] < 1.5
     env.core.retire([0])
     assert env.core.observe(None)[1, beam] > 1.7  # now the beam reaches the left wall
+
+
+def test_generated_track_by_name():
+    env = f1race_env.parallel_env(track="generated-7", n_cars=2)
+    obs, _ = env.reset(seed=0)
+    assert env.track.name == "generated-7" and env.track is get_track("generated-7")
+    obs, rewards, *_ = env.step({a: np.array([0.0, 0.5], np.float32) for a in env.agents})
+    assert set(obs) == {"car_0", "car_1"} and all(np.isfinite(r) for r in rewards.values())
+    with pytest.raises(ValueError, match="generated-<seed>"):
+        f1race_env.parallel_env(track="generated-seven")
+
+
+def test_render_lines_are_built_only_with_a_render_mode(monkeypatch):
+    import f1race_env.core as core
+
+    built = []
+    original = core.make_raceline
+    monkeypatch.setattr(core, "make_raceline", lambda *a, **kw: built.append(a[1]) or original(*a, **kw))
+    track = Track.circle(15.0, 2.2)  # a track of its own, so that nothing is cached yet
+    env = RaceParallelEnv(track, render_mode=None)
+    env.reset(seed=0)
+    env.step({a: np.zeros(2, np.float32) for a in env.agents})
+    assert built == []
+    env = RaceParallelEnv(track, render_mode="rgb_array", render_size=(64, 64))
+    env.reset(seed=0)
+    assert built == []  # not before the first frame
+    env.render()
+    assert built == ["center", "left", "right", "race"]
+    RaceParallelEnv(track, render_mode="rgb_array", render_size=(64, 64)).render()
+    assert len(built) == 4  # cached per track
+
+
+def test_cached_race_lines_are_the_standard_lines():
+    from f1race_env.core import race_line
+    from f1race_env.racelines import standard_lines
+
+    track, vehicle = get_track("hairpin"), VehicleParams()
+    for kind, line in standard_lines(track).items():
+        cached = race_line(track, kind, vehicle)
+        assert cached is race_line(track, kind, vehicle) and cached.name == kind
+        np.testing.assert_array_equal(cached.path.xy_grid, line.path.xy_grid)
+        np.testing.assert_array_equal(cached.speed_grid, line.speed_grid)
+
+
+def test_observation_kernels_wrap_angles_as_vehicle_wrap_angle():
+    from numba import njit
+
+    import f1race_env.observations  # noqa: F401 (registers the nopython wrap_angle)
+    from f1race_env.vehicle import wrap_angle
+
+    @njit
+    def wrap_each(a):
+        out = np.empty_like(a)
+        for i in range(a.size):
+            out[i] = wrap_angle(a[i])
+        return out
+
+    k = np.arange(-30, 31) * np.pi
+    angles = np.concatenate([np.random.default_rng(0).normal(0.0, 20.0, 10_000), k,
+                             np.nextafter(k, np.inf), np.nextafter(k, -np.inf), [0.0, 1e-300, -1e-300]])
+    wrapped = wrap_each(angles)
+    np.testing.assert_array_equal(wrapped, wrap_angle(angles))
+    assert np.all((wrapped > -np.pi) & (wrapped <= np.pi))

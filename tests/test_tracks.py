@@ -22,6 +22,7 @@ from f1race_env.tracks import (
     UnknownTrackError,
     design,
     generate_track,
+    generated_seed,
     get_track,
     list_tracks,
     load_track,
@@ -375,9 +376,31 @@ def test_get_track_unknown_name_lists_the_builtins(tmp_path: Path):
         get_track("monaco")
     assert isinstance(info.value, ValueError)
     assert all(name in str(info.value) for name in BUILTIN)
+    assert "generated-<seed>" in str(info.value)
     with pytest.raises(UnknownTrackError, match="sweeper"):
         load_track("monaco")
     with pytest.raises(FileNotFoundError):
         get_track(str(tmp_path / "missing.csv"))
     with pytest.raises(TypeError):
         get_track(42)
+
+
+def test_get_track_reads_generated_seed_names():
+    track = get_track("generated-7")
+    assert track.name == "generated-7"
+    np.testing.assert_array_equal(track.points, generate_track(7).points)
+    assert get_track("generated-7") is track  # cached, as the built-ins are
+    assert generated_seed("generated-7") == 7 and generated_seed("generated-0") == 0
+    for spec in ("generated-", "generated-x", "generated--1", "generated-7.csv", "hairpin", 7):
+        assert generated_seed(spec) is None, spec
+    for spec in ("generated-", "generated-x", "generated--1", "Generated-7"):
+        with pytest.raises(UnknownTrackError, match="generated-<seed>"):
+            get_track(spec)
+
+
+def test_an_existing_file_named_like_a_generated_track_is_read_as_a_file(tmp_path: Path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    write_centerline_csv(tmp_path / "generated-7", Track.circle(9.0))
+    assert generated_seed("generated-7") is None
+    track = get_track("generated-7")
+    assert track.name == "generated-7" and track.length == pytest.approx(2 * math.pi * 9.0, rel=1e-3)

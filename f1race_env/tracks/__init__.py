@@ -4,9 +4,11 @@
 
     list_tracks()                                         # ['chicane', 'hairpin', 'speedway', 'sweeper']
     track = get_track("hairpin")                          # a built-in (cached)
+    track = get_track("generated-7")                      # generate_track(7) (cached)
     track = get_track("Spielberg/Spielberg_centerline.csv")  # any F1TENTH centerline file
-    track = generate_track(seed=7)                        # a random valid track
+    track = generate_track(seed=7)                        # a random valid track (built anew)
 
+`get_track` is the one resolver of track specs: the envs, the dataset and the command-line tools all call it.
 The built-ins are designed by `f1race_env/tracks/design.py`, which regenerates the CSV files exactly.
 """
 
@@ -14,6 +16,7 @@ from __future__ import annotations
 
 import functools
 import os
+import re
 from importlib import resources
 
 from f1race_env.io import read_centerline_csv
@@ -22,18 +25,25 @@ from f1race_env.tracks.generator import generate_track
 from f1race_env.tracks.validate import check_track, track_problems
 
 __all__ = [
+    "GENERATED_PREFIX",
     "UnknownTrackError",
     "check_track",
     "generate_track",
+    "generated_seed",
     "get_track",
     "list_tracks",
+    "load_generated",
     "load_track",
     "track_problems",
 ]
 
+#: Track specs ``"generated-<seed>"`` name `generate_track(seed)` (whose track is named the same).
+GENERATED_PREFIX = "generated-"
+_GENERATED = re.compile(rf"^{GENERATED_PREFIX}(\d+)$")
+
 
 class UnknownTrackError(ValueError):
-    """A track name that is neither a built-in track nor a CSV file."""
+    """A track name that is neither a built-in track, nor ``"generated-<seed>"``, nor a CSV file."""
 
 
 def list_tracks() -> list[str]:
@@ -52,16 +62,44 @@ def load_track(name: str) -> Track:
         return read_centerline_csv(path, name=name)
 
 
+@functools.lru_cache(maxsize=64)
+def load_generated(seed: int) -> Track:
+    """`generate_track(seed)` with the default options (cached: the same object on every call; do not modify
+    it). Its name is ``"generated-<seed>"``."""
+    return generate_track(seed)
+
+
+def generated_seed(spec) -> int | None:
+    """The seed of a ``"generated-<seed>"`` spec as `get_track` reads it, else None.
+
+    A built-in name or an existing file of the same name takes precedence (`get_track` loads those instead).
+    """
+    if not isinstance(spec, str):
+        return None
+    match = _GENERATED.match(spec)
+    if match is None or spec in list_tracks() or os.path.exists(spec):
+        return None
+    return int(match.group(1))
+
+
 def get_track(spec: str | os.PathLike | Track) -> Track:
-    """A Track from a Track (returned as is), a built-in name, or the path of a centerline CSV."""
+    """A Track from a spec, tried in this order: a Track (returned as is), a built-in name (`load_track`), the
+    path of an existing file, ``"generated-<seed>"`` (`load_generated`), a path ending in ``.csv``.
+
+    Raises UnknownTrackError (a ValueError) for any other string, naming the forms it accepts.
+    """
     if isinstance(spec, Track):
         return spec
     if not isinstance(spec, str | os.PathLike):
         raise TypeError(f"expected a track name, a path or a Track, got {type(spec).__name__}")
     if isinstance(spec, str) and spec in list_tracks():
         return load_track(spec)
+    seed = generated_seed(spec)
+    if seed is not None:
+        return load_generated(seed)
     if isinstance(spec, os.PathLike) or os.path.exists(spec) or str(spec).lower().endswith(".csv"):
         return read_centerline_csv(spec)
     raise UnknownTrackError(
-        f"unknown track {spec!r}: not a built-in track ({', '.join(list_tracks())}) and not a .csv file"
+        f"unknown track {spec!r}: not a built-in track ({', '.join(list_tracks())}), not "
+        f"'{GENERATED_PREFIX}<seed>' (a generated track, e.g. '{GENERATED_PREFIX}7') and not a .csv file"
     )

@@ -21,7 +21,7 @@ def generate_track(
 ) -> Track:
     """A random closed track, the same for the same arguments (only `numpy.random.default_rng(seed)`).
 
-    Recipe: 8 to 15 control points at sorted, jittered angles and random radii around a centre, a periodic
+    Recipe: 8 to 18 control points at sorted, jittered angles and random radii around a centre, a periodic
     spline through them, scaled to a length drawn from `length_range`, sampled every 0.4 m. Candidates are
     redrawn from the same generator until `track_problems` finds nothing: centerline radius >= `min_radius`,
     no self-intersection, parts of the track clear of each other. Half of the tracks run clockwise.

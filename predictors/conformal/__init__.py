@@ -13,7 +13,8 @@ Region shapes (`scores`): "rectangle" (signed x, y errors in the last pose's fra
 errors on the track) and "circle" (Euclidean error). Calibration (`cqr`, `joint`, `calibration`): CQR with
 constant per-step quantiles as in the PCMP paper, at the "single" (delta / D), "multi" (delta / (D T)) or the
 paper's "paper" (delta / T) union-bound level, or a "joint" max-normalised region with exact trajectory
-coverage. Online: ACI (`aci`). Quality: `metrics`. Quantile arithmetic: `quantile`.
+coverage. Online: ACI (`aci`). Quality: `metrics`. Quantile arithmetic: `quantile`. Predictions, truths and
+the fitting / calibration split that shares no recorded step of any trace: `data`.
 
 No conformal library is used: none fits (N, T, D) arrays of signed errors with constant per-step quantiles.
 """

@@ -20,18 +20,24 @@ Levels (D dimensions of the kind, T steps, overall miscoverage delta):
 - ``"joint"``: one max-normalised score per trajectory (`joint`): exact whole-trajectory coverage
   (>= 1 - delta, < 1 - delta + 1 / (n_cal + 1)) with a smaller area than the union bound.
 
-The fitting split (the CQR quantiles, the joint scales) and the calibration split must be disjoint, and the
-calibration split must be exchangeable with the data the regions will be used on. By default `calibrate`
+The fitting split (the CQR quantiles, the joint scales) and the calibration split must be independent, and
+the calibration split must be exchangeable with the data the regions will be used on. By default `calibrate`
 splits the data it is given (the validation / calibration set; never the predictor's training set) into a
-fitting and a calibration part (`fit_fraction`, seeded, whole groups of overlapping windows kept together).
-`fit_data=` uses a separate fitting set instead, e.g. the training set as the paper did (still valid: the
-quantiles only need to be independent of the calibration split; but a learned predictor's errors on its own
-training data are optimistic, so the regions lose efficiency, not validity).
+fitting part (about `fit_fraction` of it) and a calibration part that share no recorded step: contiguous runs
+of windows per trace, the fitting windows that overlap a calibration window dropped (`Trajectories.split`;
+dataset windows carry their trace and steps in `meta`). `fit_data=` uses a separate fitting set instead, e.g.
+the training set as the paper did; all of `data` then calibrates. That is valid when the two sets share no
+recorded step, as the dataset's "blocks" splits guarantee. The paper's "interleaved" split only keeps inputs
+apart (targets of a training window overlap inputs of the next 6 windows, some of them validation windows),
+so the independence is approximate: `info["fit_overlap"]` counts the calibration windows that share a step
+with a fitting window. A learned predictor's errors on its own training data are also optimistic, so such
+regions lose efficiency.
 """
 
 from __future__ import annotations
 
 import json
+import math
 import os
 import time
 import warnings
@@ -200,20 +206,32 @@ class ConformalRegions:
                 `Trajectories` (precomputed predictions).
             data: the calibration set: a dataset (`history`, `future`, `context`, `meta`), `predictors.Samples`,
                 `Trajectories` or a (prediction, truth, last_pose) tuple. Without `fit_data` it is split into a
-                fitting part (`fit_fraction` of it) and a calibration part.
+                fitting part (about `fit_fraction` of it) and a calibration part sharing no recorded step.
             fit_data: a separate fitting set (disjoint from `data`), e.g. the training set to follow the paper.
             kind: "rectangle", "frenet" (needs `track`) or "circle".
             delta: overall miscoverage (0.05 for 95% regions).
             level: "single", "multi", "paper" or "joint" (module docstring).
+            fit_fraction: share of `data` that fits the quantiles when `fit_data` is None.
             seed: seed of the fit / calibration split.
+
+        Calibration size: a level needs n_cal >= divisor / delta - 1 calibration windows for bounded regions
+        (`min_calibration_size`). For "multi" that is D T / delta - 1 = 2,399 at T = 60, D = 2, delta = 0.05,
+        and a paper-size validation split (about 4,330 windows) halved by the default `fit_fraction=0.5`
+        leaves about 2,170: every "multi" region is then unbounded, reported as such (inf bounds, an
+        `UnboundedRegionWarning`, `unbounded` True), never clipped. To get bounded "multi" regions pass
+        `fit_data=train` (as the paper: all of `data` calibrates), or a calibration set large enough that its
+        calibration part reaches the minimum, or a smaller `fit_fraction` (at most about 1 - 2,399 / n; the
+        warning names the largest that works for the data given, 0.44 for 4,330 windows). "joint" gives
+        whole-trajectory coverage from 19 calibration windows at delta = 0.05.
         """
         check_kind(kind)
         check_level(level)
         base = as_trajectories(predictor, data, batch_size)
         if fit_data is None:
-            fit, cal = base.split(fit_fraction, seed)
+            labels = base.split_labels(fit_fraction, seed)
+            fit, cal = base.subset(np.flatnonzero(labels == 0)), base.subset(np.flatnonzero(labels == 1))
             info = {"fit": "split", "fit_fraction": float(fit_fraction), "seed": int(seed),
-                    "grouped": base.groups is not None}
+                    "step_disjoint": base.trace is not None, "n_dropped": int(np.sum(labels < 0))}
         else:
             fit, cal = as_trajectories(predictor, fit_data, batch_size), base
             if fit.ids is not None and cal.ids is not None:
@@ -221,12 +239,18 @@ class ConformalRegions:
                 if len(shared):
                     raise ValueError(f"fit_data and data share {len(shared)} samples (e.g. sample id {shared[0]}): "
                                      "the fitting and calibration splits must be disjoint")
-            info = {"fit": "given"}
+            overlap = None if fit.trace is None or cal.trace is None else int(cal.shares_steps_with(fit).sum())
+            info = {"fit": "given", "fit_overlap": overlap}
         if fit.horizon != cal.horizon:
             raise ValueError(f"fitting horizon {fit.horizon} != calibration horizon {cal.horizon}")
         fit_err = signed_errors(kind, fit.prediction, fit.truth, fit.last_pose, track)
         cal_err = signed_errors(kind, cal.prediction, cal.truth, cal.last_pose, track)
-        return cls.from_errors(fit_err, cal_err, kind=kind, level=level, delta=delta, track=track, info=info)
+        out = cls.from_errors(fit_err, cal_err, kind=kind, level=level, delta=delta, track=track, info=info,
+                              warn=False)
+        if out.unbounded:
+            warnings.warn(out._unbounded_message() + " " + _advice(out, base, fit_data is None, fit_fraction, seed),
+                          UnboundedRegionWarning, stacklevel=2)
+        return out
 
     @classmethod
     def from_errors(cls, fit_errors: np.ndarray, cal_errors: np.ndarray, *, kind: str = "rectangle",
@@ -263,11 +287,15 @@ class ConformalRegions:
         out = cls(kind=kind, level=level, delta=delta, q_low=q_low, q_high=q_high, scale=scale,
                   residuals=residuals, n_fit=len(fit_errors), track=track, info=dict(info or {}))
         if warn and out.unbounded:
-            warnings.warn(f"{kind}/{level} regions at delta = {delta:g} need at least {out.min_calibration_size} "
-                          f"calibration trajectories (delta_bar = {out.delta_bar:.3g}), got {out.n_cal}: every "
-                          "region is unbounded (inf bounds). Use more calibration data, a smaller fit_fraction "
-                          "or a separate fit_data.", UnboundedRegionWarning, stacklevel=3)
+            warnings.warn(out._unbounded_message() + f" Pass at least {out.min_calibration_size} calibration "
+                          "errors, or use level 'joint' (whole-trajectory coverage from far fewer).",
+                          UnboundedRegionWarning, stacklevel=2)
         return out
+
+    def _unbounded_message(self) -> str:
+        return (f"{self.kind}/{self.level} regions at delta = {self.delta:g} need at least {self.min_calibration_size} "
+                f"calibration trajectories (delta_bar = {self.delta_bar:.3g}), got {self.n_cal}: every region is "
+                "unbounded (inf bounds).")
 
     # --- bounds at a level ---------------------------------------------------------------------------
     def bounds_at(self, alpha: float, residuals: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
@@ -300,12 +328,13 @@ class ConformalRegions:
 
     # --- live use -----------------------------------------------------------------------------------
     def region(self, prediction: np.ndarray, last_pose: np.ndarray | None = None, *, alpha: float | None = None,
-               residuals: np.ndarray | None = None) -> Region:
+               residuals: np.ndarray | None = None, prediction_frenet: np.ndarray | None = None) -> Region:
         """The region of predictions (B, T, >= 2) or (T, >= 2) (world positions, e.g. `predict` output).
 
         Args:
             last_pose: (B, >= 3) or (>= 3,) x, y, theta of the last observed pose (needed for rectangles).
             alpha, residuals: another miscoverage / residual set (`bounds_at`); default the calibrated one.
+            prediction_frenet: (B, T, 2) Frenet (s, d) of the predicted points, if already known (Frenet kind).
         """
         pred = as_xy(prediction, "prediction")
         single = pred.ndim == 2
@@ -327,7 +356,13 @@ class ConformalRegions:
         else:
             alpha = self.delta if alpha is None else float(alpha)
             lower, upper = self.bounds_at(alpha, residuals)
-        return Region(self.kind, lower[None], upper[None], pred, pose, self.track, level=self.level,
+        pf = None
+        if self.kind == "frenet" and prediction_frenet is not None:
+            pf = np.asarray(prediction_frenet, dtype=np.float64)
+            pf = pf[None] if single and pf.ndim == 2 else pf
+            if pf.shape != pred.shape:
+                raise ValueError(f"prediction_frenet must have the prediction's shape {pred.shape}, got {pf.shape}")
+        return Region(self.kind, lower[None], upper[None], pred, pose, self.track, pf, level=self.level,
                       delta=self.delta, alpha=alpha, single=single)
 
     def errors(self, trajectories: Trajectories) -> np.ndarray:
@@ -413,6 +448,34 @@ def _files(path: str | os.PathLike) -> tuple[Path, Path]:
     return p.with_name(p.name + ".npz"), p.with_name(p.name + ".json")
 
 
+
+
+def _advice(regions: ConformalRegions, data: Trajectories, split: bool, fit_fraction: float, seed: int) -> str:
+    """What to do about an unbounded calibration made by `calibrate` (for its warning)."""
+    need, n = regions.min_calibration_size, len(data)
+    if not split:
+        return (f"All {n} windows of data calibrate already (the quantiles are fitted on fit_data): calibrate on "
+                f"at least {need} windows, or use level 'joint' (whole-trajectory coverage from "
+                f"{min_calibration_size(regions.delta)} windows).")
+    advice = (f"The {n} windows given were split into {regions.n_fit} fitting and {regions.n_cal} calibration "
+              f"windows (fit_fraction={fit_fraction:g}). Pass fit_data=train to fit the quantiles on the training "
+              f"split as the paper does (all {n} windows then calibrate{'' if n >= need else ', still too few'}); or "
+              f"a calibration set of at least {math.ceil(need / (1.0 - fit_fraction))} windows at this fit_fraction")
+    fraction = math.floor(100.0 * (1.0 - need / n)) / 100.0 if n > need else 0.0
+    while fraction > 0.0:
+        try:
+            labels = data.split_labels(fraction, seed)
+        except ValueError:
+            fraction = 0.0
+            break
+        if int(np.sum(labels == 1)) >= need:
+            break
+        fraction = round(fraction - 0.01, 2)
+    if fraction > 0.0:
+        n_cal = int(np.sum(data.split_labels(fraction, seed) == 1))
+        return advice + (f"; or fit_fraction={fraction:g} (the largest multiple of 0.01 that leaves >= {need}: "
+                         f"{n_cal} calibration windows here).")
+    return advice + f"; no fit_fraction helps with {n} windows."
 
 
 def _resolve_track(track, saved: dict | None, sidecar: Path):

@@ -72,12 +72,22 @@ class CoverageReport:
                 f"{100 * self.unbounded_fraction:.1f}%")
 
 
-def coverage_report(region, truth: np.ndarray, *, n_cal: int = 0, k: int = 0, delta_bar: float = float("nan"),
-                    ) -> CoverageReport:
-    """The `CoverageReport` of a batched `Region` (B, T) against true positions (B, T, >= 2)."""
+def coverage_report(region, truth: np.ndarray | None, *, n_cal: int = 0, k: int = 0,
+                    delta_bar: float = float("nan"), errors: np.ndarray | None = None) -> CoverageReport:
+    """The `CoverageReport` of a batched `Region` (B, T) against true positions (B, T, >= 2).
+
+    `errors`: the signed errors (B, T, D) of the truth in the region's score frame (`scores.signed_errors`),
+    if already known; they replace `truth` (and skip its Frenet projection).
+    """
     if region.single:
         raise ValueError("coverage needs a batch of regions, not a single one")
-    inside = region.contains(truth)  # (N, T, D)
+    if errors is None:
+        inside = region.contains(truth)  # (N, T, D)
+    else:
+        errors = np.asarray(errors, dtype=np.float64)
+        if errors.shape != region.lower.shape:
+            raise ValueError(f"errors must have the regions' shape {region.lower.shape}, got {errors.shape}")
+        inside = (region.lower <= errors) & (errors <= region.upper)
     step_in = inside.all(axis=-1)
     area = region.area()
     return CoverageReport(

@@ -9,7 +9,8 @@ Three kinds (the PCMP paper's two and the usual baseline), each giving errors of
   and lateral offset d (positive left). A box in that frame is a curved band following the track.
 - ``"circle"`` (D = 1, dim r): the Euclidean distance between truth and prediction (one-sided, >= 0).
 
-numpy only (the track is used through `to_frenet`, `to_cartesian`, `curvature` and `length`).
+numpy only (the track is used through `to_frenet`, `to_cartesian`, `curvature`, `length` and
+`center.distance_ahead`, the wrap-aware arc length of `f1race_env.path.ClosedPath`).
 """
 
 from __future__ import annotations
@@ -68,13 +69,6 @@ def frenet_of(track, xy: np.ndarray) -> np.ndarray:
     return np.stack([np.asarray(s, dtype=np.float64), np.asarray(d, dtype=np.float64)], axis=-1)
 
 
-def wrapped_ds(track, s_from: np.ndarray, s_to: np.ndarray) -> np.ndarray:
-    """Signed shortest arc length s_to - s_from on the closed track, in [-L/2, L/2)."""
-    length = float(track.length)
-    half = 0.5 * length
-    return np.mod(np.asarray(s_to) - np.asarray(s_from) + half, length) - half
-
-
 def signed_errors(
     kind: str,
     prediction: np.ndarray,
@@ -108,7 +102,9 @@ def signed_errors(
         raise ValueError("Frenet regions need the track (track=...)")
     pf = frenet_of(track, pred) if prediction_frenet is None else prediction_frenet
     tf = frenet_of(track, true)
-    return np.stack([wrapped_ds(track, pf[..., 0], tf[..., 0]), tf[..., 1] - pf[..., 1]], axis=-1)
+    # the shortest signed arc length on the closed centerline: the track's own definition (ClosedPath)
+    ds = track.center.distance_ahead(pf[..., 0], tf[..., 0])
+    return np.stack([np.asarray(ds, dtype=np.float64), tf[..., 1] - pf[..., 1]], axis=-1)
 
 
 def track_fingerprint(track) -> dict:

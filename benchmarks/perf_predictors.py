@@ -82,7 +82,8 @@ def _train_step_fn(name: str, data: Samples) -> Callable[[], None]:
 
     def step() -> None:
         batch = noisy_history(history, index, cfg.noise_std, gen)
-        train_step(module, opt, batch, context[index], future[index], weights, cfg.grad_clip).item()
+        train_step(module, opt, batch, context.index_select(0, index), future.index_select(0, index), weights,
+                   cfg.grad_clip).item()
 
     return step
 

@@ -18,9 +18,9 @@ from f1race_env.controllers import (
     DriverSpec,
     follow_speed_limits,
 )
-from f1race_env.path import interp_periodic
 from f1race_env.core import CoreEnvMixin, RaceCore, check_max_steps, check_race_options, race_line
 from f1race_env.display import Display, DisplayMixin
+from f1race_env.path import interp_periodic
 from f1race_env.racelines import RACELINE_KINDS
 from f1race_env.sim import states_on_path
 from f1race_env.vehicle import highlevel_to_raw
@@ -53,8 +53,8 @@ def merge_speed_limits(sim, rows: np.ndarray, line_of: np.ndarray, offsets: np.n
     within FOLLOW_BAND of line a now, or when j's line b comes within FOLLOW_BAND of line a anywhere in
     the next FOLLOW_RANGE metres past j; the cap is then the adaptive-cruise one, v_lead + FOLLOW_GAIN *
     (gap - car_length - FOLLOW_GAP), with the gap between the two centres measured along the centerline.
-    Of two cars level with each other the one behind yields. Cars without a line (the ego car: `line_of` -1) and crashed cars count with their
-    current offset only.
+    Of two cars level with each other the one behind yields. Cars without a line (the ego car: `line_of`
+    -1) and crashed cars count with their current offset only.
 
     Args:
         sim: the `RaceSim` (Frenet positions, speeds, yaws, active and crashed flags are read).
@@ -110,7 +110,9 @@ class F1RaceEnv(CoreEnvMixin, DisplayMixin, gym.Env):
     Stanley controllers at speed factors of the line's speed profile. Each opponent's driver, line and
     speed factor are drawn from ``self.np_random`` at every reset. With ``opponent_follow`` (default) an
     opponent caps its speed behind a car straight ahead (`follow_speed_limits`: a simple adaptive cruise
-    control), so that scripted cars do not rear-end each other or the ego car; they never overtake.
+    control) and behind a car about to merge into its line (`merge_speed_limits`: where two lines cross,
+    the car behind yields), so that scripted cars do not run into each other or the ego car; they never
+    overtake where their lines come close.
     Observation, reward and episode-end code is the ParallelEnv's (`f1race_env.core.RaceCore`).
 
     ## Action Space

@@ -124,7 +124,25 @@ def atomic_torch_save(obj, path: str | Path) -> None:
 
 def weighted_l1(pred: Tensor, target: Tensor, weights: Tensor) -> Tensor:
     """Mean over samples and steps of sum_d w_d |pred_d - target_d|; pred, target (B, h, 4)."""
-    return (pred - target).abs().mul_(weights).sum() / (pred.shape[0] * pred.shape[1])
+    return _WeightedL1.apply(pred, target, weights)
+
+
+class _WeightedL1(torch.autograd.Function):
+    """`weighted_l1` with a hand-written backward, sign(pred - target) * w * grad / (B h): one pass instead
+    of autograd's chain through sum, mul, abs and sub (the same numbers, bit for bit)."""
+
+    @staticmethod
+    def forward(ctx, pred, target, weights):
+        diff = pred - target
+        ctx.save_for_backward(diff, weights)
+        return diff.abs().mul_(weights).sum() / (pred.shape[0] * pred.shape[1])
+
+    @staticmethod
+    @torch.autograd.function.once_differentiable
+    def backward(ctx, grad):
+        diff, weights = ctx.saved_tensors
+        g_pred = diff.sgn().mul_(weights * (grad / (diff.shape[0] * diff.shape[1])))
+        return g_pred, (-g_pred if ctx.needs_input_grad[1] else None), None
 
 
 def data_fingerprint(*samples: Samples | None) -> str:
@@ -151,7 +169,7 @@ def make_optimizer(params, cfg: TrainConfig) -> torch.optim.Optimizer:
 def noisy_history(history: Tensor, index: Tensor, noise_std: float, generator: torch.Generator) -> Tensor:
     """The training batch `history[index]` (a copy) with Gaussian noise of `noise_std` on x, y, theta, v of every
     step, drawn from `generator`."""
-    batch = history[index]
+    batch = history.index_select(0, index)  # several times faster than advanced indexing on CPU
     if noise_std > 0:
         noise = torch.randn(batch.shape[:2] + (POSE_DIM,), generator=generator)
         batch[..., :POSE_DIM] += noise.mul_(noise_std)
@@ -273,7 +291,8 @@ def _run(module, train, val, cfg, horizon, model_config, name, checkpoint_dir, r
             if len(idx) < 2:  # BatchNorm cannot train on a single sample
                 continue
             hist = noisy_history(history, idx, cfg.noise_std, generator)
-            loss = train_step(module, optimizer, hist, context[idx], future[idx, :h], weights, cfg.grad_clip)
+            target = future.index_select(0, idx)[:, :h]
+            loss = train_step(module, optimizer, hist, context.index_select(0, idx), target, weights, cfg.grad_clip)
             total += loss.item() * len(idx)
             count += len(idx)
         train_loss = total / max(count, 1)

@@ -1,5 +1,6 @@
 """Renderer: frame shape, cars and overlays where they belong, background off the track, determinism,
-no pygame for rgb_array, and the human window under SDL's dummy video driver."""
+no pygame for rgb_array, the human window under SDL's dummy video driver, and the race lines on the envs'
+frames."""
 
 import subprocess
 import sys
@@ -11,6 +12,7 @@ from f1race_env.racelines import centerline
 from f1race_env.render import (
     BACKGROUND,
     INACTIVE,
+    LINE_COLORS,
     TRACK_SURFACE,
     HumanWindow,
     PolygonOverlay,
@@ -203,3 +205,46 @@ def test_human_window_without_pygame(monkeypatch):
     monkeypatch.setitem(sys.modules, "pygame", None)  # makes `import pygame` fail
     with pytest.raises(ImportError, match="pip install pygame"):
         HumanWindow().show(np.zeros((8, 8, 3), dtype=np.uint8), fps=10)
+
+
+# --- the envs' frames ----------------------------------------------------------------------------------
+
+
+def _share_on_line(frame, renderer, line, color, n=80, tolerance=30):
+    """Share of n points along `line` with a pixel of `color` (within `tolerance` per channel) next to them."""
+    s = np.linspace(0.0, line.path.length, n, endpoint=False)
+    cols_rows = np.round(renderer.world_to_pixel(line.path.position(s))).astype(int)
+    hits = 0
+    for col, row in cols_rows:
+        patch = frame[max(row - 1, 0) : row + 2, max(col - 1, 0) : col + 2].reshape(-1, 3).astype(int)
+        hits += int(np.abs(patch - np.asarray(color)).max(axis=1).min() <= tolerance)
+    return hits / n
+
+
+def test_parallel_env_frames_show_the_standard_race_lines():
+    from f1race_env.parallel import RaceParallelEnv
+
+    env = RaceParallelEnv(render_mode="rgb_array")
+    env.reset(seed=0)
+    frame = env.render()
+    renderer = env._display.renderer
+    assert [line.name for line in renderer.lines] == ["center", "left", "right", "race"]
+    bare = Renderer(env.track, width=renderer.width, height=renderer.height).render(env.sim.state, env.sim.active)
+    for n, line in enumerate(renderer.lines):
+        color = renderer.line_color(line, n)
+        assert _share_on_line(frame, renderer, line, color) > 0.5, line.name
+        assert _share_on_line(bare, renderer, line, color) < 0.05, line.name  # the track has no such colour
+    assert _share_on_line(frame, renderer, renderer.lines[3], LINE_COLORS["race"]) > 0.5
+
+
+def test_f1race_frames_show_the_opponents_lines():
+    import gymnasium as gym
+
+    env = gym.make("F1Race-v0", n_opponents=2, render_mode="rgb_array")
+    env.reset(seed=0)
+    frame = env.render()
+    unwrapped = env.unwrapped
+    renderer = unwrapped._display.renderer
+    for spec in unwrapped.opponent_specs:  # standard lines take their colour by name
+        assert _share_on_line(frame, renderer, spec.line, renderer.line_color(spec.line, 0)) > 0.5, spec.line.name
+    env.close()

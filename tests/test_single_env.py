@@ -1,5 +1,6 @@
-"""Gymnasium F1Race-v0: registration, Gymnasium's and SB3's env checkers, opponents drawn from the seed,
-info for predictors, episode end, bad input, shared code with the ParallelEnv."""
+"""Gymnasium F1Race-v0: registration, Gymnasium's and SB3's env checkers, opponents drawn from the seed (on all
+four standard lines), following and merging without crashes, info for predictors, episode end, bad input,
+generated tracks by name, shared code with the ParallelEnv."""
 
 import warnings
 
@@ -9,10 +10,13 @@ import pytest
 from gymnasium.utils.env_checker import check_env as gym_check_env
 
 import f1race_env
+from f1race_env.core import race_line
 from f1race_env.parallel import RaceParallelEnv
-from f1race_env.sim import states_on_path
-from f1race_env.single import F1RaceEnv
-from f1race_env.vehicle import PSI
+from f1race_env.racelines import RACELINE_KINDS
+from f1race_env.sim import RaceSim, states_on_path
+from f1race_env.single import DEFAULT_OPPONENT_LINES, F1RaceEnv, line_offsets, merge_speed_limits
+from f1race_env.tracks import get_track
+from f1race_env.vehicle import PSI, VehicleParams
 
 
 def _checker_warnings(caught):
@@ -106,6 +110,69 @@ def test_scripted_opponents_race_without_crashing_into_each_other_or_a_parked_eg
     assert info["opponent_active"].all()
     moving = [k for k, s in enumerate(env.opponent_specs) if s.line.name != "center"]
     assert info["opponent_progress"][moving].min() > 30.0
+
+
+@pytest.mark.parametrize(("track", "seed"), [("sweeper", 17), ("chicane", 10), ("chicane", 21), ("chicane", 22)])
+def test_opponents_on_crossing_lines_do_not_collide_side_by_side(track, seed):
+    """Grid starts in which a car on the race line and one on another line, level with each other, met where
+    the lines cross (they collided with straight-ahead following alone)."""
+    env = F1RaceEnv(track, n_opponents=4, max_steps=None)
+    env.reset(seed=seed)
+    assert "race" in [spec.line.name for spec in env.opponent_specs]
+    for _ in range(1000):
+        env.step(np.array([0.0, -1.0], np.float32))
+    assert not env.sim.crashed.any()
+
+
+def test_merge_speed_limits_make_the_car_behind_yield():
+    track, vehicle = get_track("sweeper"), VehicleParams()
+    lines = {k: race_line(track, k, vehicle) for k in ("race", "left", "right")}
+    offsets = np.stack([line_offsets(lines[k]) for k in ("race", "left", "right")])
+    # the race line runs 1 m right of the left line at s = 45 m and crosses it at s = 52.7 m
+    assert abs(np.interp(45.0, track.center.s_grid, offsets[0] - offsets[1])) > 0.9
+    sim = RaceSim(track, 3, vehicle=vehicle)
+    rows = np.array([1, 2])
+
+    def caps(placed, line_of):
+        """Cars (centerline s, line name or None for a line-less car at d = 0, speed); caps of cars 1, 2."""
+        states = []
+        for s_center, name, v in placed:
+            path = track.center if name is None else lines[name].path
+            s_on = path.to_frenet(track.center.position(s_center))[0]
+            states.append(states_on_path(path, np.array([s_on]), 0.0, v)[0])
+        sim.reset(np.array(states))
+        return merge_speed_limits(sim, rows, np.array(line_of), offsets, vehicle.length)
+
+    ego_far = (200.0, None, 0.0)
+    behind, ahead = caps([ego_far, (45.0, "race", 6.0), (44.8, "left", 6.0)], [-1, 0, 1])
+    assert np.isinf(behind) and ahead < 5.0  # car 2, 0.2 m behind, yields; car 1 goes on
+    first, second = caps([ego_far, (44.8, "race", 6.0), (45.0, "left", 6.0)], [-1, 0, 1])
+    assert first < 5.0 and np.isinf(second)
+    # lines that never come close (left and right, 1 m apart): side by side is fine
+    assert np.isinf(caps([ego_far, (45.0, "right", 6.0), (44.8, "left", 6.0)], [-1, 2, 1])).all()
+    # a line-less car (the ego) parked on the follower's line 3 m ahead: stop behind it, FOLLOW_GAP clear
+    cap = caps([(103.0, "race", 0.0), (100.0, "race", 6.0), (30.0, "left", 6.0)], [-1, 0, 1])
+    assert cap[0] == pytest.approx(2.0 * (sim.s[0] - sim.s[1] - vehicle.length - 0.6)) and np.isinf(cap[1])
+
+
+def test_default_opponent_lines_are_all_four_standard_lines():
+    assert DEFAULT_OPPONENT_LINES == RACELINE_KINDS
+    env = F1RaceEnv(n_opponents=3)
+    assert env.opponent_lines == RACELINE_KINDS
+    used = set()
+    for seed in range(6):
+        env.reset(seed=seed)
+        used |= {spec.line.name for spec in env.opponent_specs}
+    assert used == set(RACELINE_KINDS)
+
+
+def test_generated_track_by_name():
+    env = gym.make("F1Race-v0", track="generated-3", n_opponents=2)
+    obs, info = env.reset(seed=0)
+    assert env.unwrapped.track.name == "generated-3" and env.observation_space.contains(obs)
+    obs, reward, *_ = env.step(np.array([0.0, 0.5], np.float32))
+    assert np.isfinite(reward) and info["opponent_states"].shape == (2, 7)
+    env.close()
 
 
 def test_without_following_scripted_opponents_do_crash():

@@ -11,7 +11,14 @@ import time
 
 import numpy as np
 
-from f1race_env.controllers import DRIVER_KINDS, DriverBatch, DriverSpec, follow_speed_limits
+from f1race_env.controllers import (
+    DRIVER_KINDS,
+    DriverBatch,
+    DriverSpec,
+    follow_speed_limits,
+    line_offsets,
+    merge_speed_limits,
+)
 from f1race_env.racelines import RACELINE_KINDS, standard_lines
 from f1race_env.sim import RaceSim, states_on_path
 from f1race_env.tracks import get_track, list_tracks
@@ -42,10 +49,16 @@ def race(
     start = time.perf_counter()
     max_steps = int(laps * track.length / 0.5 / sim.dt)
     everyone = np.arange(n_cars)
+    kinds = list(RACELINE_KINDS)
+    line_of = np.array([kinds.index(spec.line.name) for spec in specs])
+    offsets = np.stack([line_offsets(lines[kind]) for kind in kinds])
     for _ in range(max_steps):
         command = drivers.act(sim.state)
-        if follow:  # slow down behind a car straight ahead instead of running into it
-            cap = follow_speed_limits(sim.state, sim.active, everyone, sim.vehicle.length)
+        if follow:  # slow down behind a car ahead, or one about to merge into the line, instead of hitting it
+            cap = np.minimum(
+                follow_speed_limits(sim.state, sim.active, everyone, sim.vehicle.length),
+                merge_speed_limits(sim, everyone, line_of, offsets, sim.vehicle.length),
+            )
             np.minimum(command[:, 1], cap, out=command[:, 1])
         sim.step(command)
         finished_now = sim.active & (sim.laps >= laps)

@@ -202,6 +202,77 @@ def follow_speed_limits(states: np.ndarray, active: np.ndarray, rows: np.ndarray
 
 
 
+#: Spacing (m) of the samples along the track at which `merge_speed_limits` compares two lines.
+MERGE_SAMPLE_M = 0.25
+
+
+def line_offsets(line) -> np.ndarray:
+    """Lateral offsets (n,) of a race line from its track's centerline, on the centerline grid `s_grid`."""
+    center = line.track.center
+    s, d = center.to_frenet(line.path.xy_grid)
+    return np.interp(center.s_grid, s, d, period=center.length)
+
+
+def merge_speed_limits(sim, rows: np.ndarray, line_of: np.ndarray, offsets: np.ndarray,
+                       car_length: float) -> np.ndarray:
+    """Speed caps (len(rows),) for the scripted cars `rows` so that they do not merge into a car beside them.
+
+    `follow_speed_limits` looks straight ahead and sees a car on another line only once it has cut in, too
+    late where two lines cross (the minimum-curvature line crosses the others). Here a follower i on line
+    a treats another car j up to FOLLOW_RANGE metres ahead along the centerline as its leader when j is
+    within FOLLOW_BAND of line a now, or when j's line b comes within FOLLOW_BAND of line a anywhere in
+    the next FOLLOW_RANGE metres past j; the cap is then the adaptive-cruise one, v_lead + FOLLOW_GAIN *
+    (gap - car_length - FOLLOW_GAP), with the gap between the two centres measured along the centerline.
+    Of two cars level with each other the one behind yields. Cars without a line (the ego car: `line_of`
+    -1) and crashed cars count with their current offset only.
+
+    Args:
+        sim: the `RaceSim` (Frenet positions, speeds, yaws, active and crashed flags are read).
+        rows: the followers' car indices (M,).
+        line_of: line index of every car (N,) into `offsets`, or -1.
+        offsets: (L, n) lateral offsets of the lines on the centerline grid (`line_offsets`).
+        car_length: bumper-to-bumper correction (m).
+    """
+    out = np.empty(len(rows))
+    params = np.array([sim.track.center.ds, car_length, FOLLOW_RANGE, FOLLOW_BAND, FOLLOW_GAIN, FOLLOW_GAP,
+                       MERGE_SAMPLE_M])
+    _merge_caps(sim.s, sim.d, sim.state, sim.active, sim.crashed, rows, line_of, offsets, params, out)
+    return out
+
+
+@njit(cache=True)
+def _merge_caps(s, d, state, active, crashed, rows, line_of, offsets, params, out):
+    # the follow constants come in `params`, not as globals, so that numba's cache never holds stale ones
+    ds, car_length, reach, band = params[0], params[1], params[2], params[3]
+    gain, gap0, step = params[4], params[5], params[6]
+    n = s.shape[0]
+    length = offsets.shape[1] * ds
+    samples = int(reach / step) + 1
+    for k in range(rows.shape[0]):
+        i = rows[k]
+        a = line_of[i]
+        cap = np.inf
+        for j in range(n):
+            if a < 0 or j == i or not active[j]:
+                continue
+            gap = s[j] - s[i]
+            gap -= length * np.floor((gap + 0.5 * length) / length)
+            if gap <= 0.0 or gap >= reach:
+                continue
+            conflict = abs(interp_periodic(offsets[a], ds, s[j]) - d[j]) < band
+            b = -1 if crashed[j] else line_of[j]
+            if not conflict and b >= 0:
+                for m in range(samples):
+                    at = s[j] + m * step
+                    if abs(interp_periodic(offsets[a], ds, at) - interp_periodic(offsets[b], ds, at)) < band:
+                        conflict = True
+                        break
+            if conflict:
+                lead = state[j, 3] * np.cos(state[j, 4] - state[i, 4])
+                cap = min(cap, lead + gain * (gap - car_length - gap0))
+        out[k] = max(cap, 0.0)
+
+
 @njit(cache=True)
 def _drive(states, line_id, kind, factor, s_warm, starts, counts, ds, xy, speed, gains, out_steer, out_speed):
     lookahead, lookahead_gain, min_lookahead = gains[0], gains[1], gains[2]

@@ -42,8 +42,7 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 from gymnasium import spaces
-from numba import njit, types
-from numba.extending import overload
+from numba import njit
 
 from f1race_env.path import interp_periodic
 from f1race_env.track import Track
@@ -214,18 +213,6 @@ class Observer:
         if self.kind == "dict":
             return {"state": batch["state"][i], "lidar": batch["lidar"][i]}
         return batch[i]
-
-
-@overload(wrap_angle, jit_options={"cache": True})
-def _wrap_angle_nopython(a):
-    """Lets numba kernels call `vehicle.wrap_angle` on a scalar: its formula, bit for bit, to (-pi, pi]."""
-    if isinstance(a, types.Float | types.Integer):
-        def impl(a):
-            out = np.pi - np.mod(np.pi - float(a), 2.0 * np.pi)
-            return out + 2.0 * np.pi if out <= -np.pi else out
-
-        return impl
-    return None
 
 
 @njit(cache=True)

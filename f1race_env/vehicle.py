@@ -17,7 +17,8 @@ from dataclasses import dataclass, fields
 from typing import NamedTuple
 
 import numpy as np
-from numba import njit
+from numba import njit, types
+from numba.extending import overload
 
 from f1race_env.validation import coerce_finite_fields
 
@@ -351,6 +352,18 @@ def wrap_angle(a: float | np.ndarray) -> float | np.ndarray:
     out = np.pi - np.mod(np.pi - arr, 2.0 * np.pi)
     out = np.where(out <= -np.pi, out + 2.0 * np.pi, out)  # mod may round up to exactly 2 pi
     return float(out) if out.ndim == 0 else out
+
+
+@overload(wrap_angle, jit_options={"cache": True})
+def _wrap_angle_nopython(a):
+    """Lets numba kernels call `vehicle.wrap_angle` on a scalar: its formula, bit for bit, to (-pi, pi]."""
+    if isinstance(a, types.Float | types.Integer):
+        def impl(a):
+            out = np.pi - np.mod(np.pi - float(a), 2.0 * np.pi)
+            return out + 2.0 * np.pi if out <= -np.pi else out
+
+        return impl
+    return None
 
 
 def constrain_inputs(states: np.ndarray, inputs: np.ndarray,

@@ -10,11 +10,12 @@ import pytest
 from gymnasium.utils.env_checker import check_env as gym_check_env
 
 import f1race_env
+from f1race_env.controllers import line_offsets, merge_speed_limits
 from f1race_env.core import race_line
 from f1race_env.parallel import RaceParallelEnv
 from f1race_env.racelines import RACELINE_KINDS
 from f1race_env.sim import RaceSim, states_on_path
-from f1race_env.single import DEFAULT_OPPONENT_LINES, F1RaceEnv, line_offsets, merge_speed_limits
+from f1race_env.single import DEFAULT_OPPONENT_LINES, F1RaceEnv
 from f1race_env.tracks import get_track
 from f1race_env.vehicle import PSI, VehicleParams
 

@@ -37,12 +37,13 @@ repeated in the output). Any float dtype; no input limits are applied (bound the
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
+from collections.abc import Callable
 
 import torch
 from torch import Tensor
 
 from f1race_env.vehicle import DEFAULT_PARAMS
+from predictors.tensor_ops import stack_last
 
 VARIANTS = ("cog", "rear", "paper")
 INTEGRATORS = ("rk4", "euler")
@@ -195,15 +196,6 @@ def _rollout_forward(p0, controls, h, wheelbase, rear_axle, variant, rk4):
     saved = (tan_d, tan_d if cos_b is None else cos_b, tan_d if sin_b is None else sin_b, hk, v_start, v_mid,
              cos_a, sin_a, weights)
     return poses, saved
-
-
-def stack_last(tensors: Sequence[Tensor]) -> Tensor:
-    """`torch.stack(tensors, dim=-1)` (broadcasting the tensors to a common shape), written one component at
-    a time: the same values, 2-3x faster than torch's stack along the last dimension on CPU."""
-    out = tensors[0].new_empty(torch.broadcast_shapes(*(t.shape for t in tensors)) + (len(tensors),))
-    for k, t in enumerate(tensors):
-        out[..., k] = t
-    return out
 
 
 class _Rollout(torch.autograd.Function):

@@ -27,7 +27,6 @@ observed speed (trained only when the loss weight on v is > 0).
 
 from __future__ import annotations
 
-import contextlib
 import copy
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -47,6 +46,7 @@ from predictors.base import (
     TrainLog,
     config_from_kwargs,
 )
+from predictors.tensor_ops import tiled, torch_threads
 
 FRAMES = ("last_pose", "world")
 CONTEXT_MODES = ("input", "head", "none")
@@ -54,20 +54,6 @@ VELOCITY_MODES = ("diff", "output")
 _STD_FLOOR = 1e-3  # smallest scale used when standardising (a constant feature must not divide by zero)
 PREDICT_CHUNK = 8192  # samples per forward pass in `predict`
 SINGLE_THREAD_BATCH = 1024  # `predict` runs batches up to this size on one thread (module docstring)
-
-
-@contextlib.contextmanager
-def torch_threads(n: int | None):
-    """Run the block with `n` torch threads (None: leave the setting alone) and restore the setting after."""
-    previous = torch.get_num_threads()
-    if n is None or n == previous:
-        yield
-        return
-    torch.set_num_threads(n)
-    try:
-        yield
-    finally:
-        torch.set_num_threads(previous)
 
 
 # ---------------------------------------------------------------------------------------------------------
@@ -129,8 +115,8 @@ class HistoryEncoder(nn.Module):
     def inputs(self, history: Tensor, context: Tensor) -> tuple[Tensor, Tensor]:
         """The normalised history and context the network sees."""
         h = to_pose_frame(history, history[:, -1]) if self.frame == "last_pose" else history
-        if self.standardize:
-            h = (h - self.feature_mean) / self.feature_std
+        if self.standardize:  # statistics tiled over the steps: a broadcast (F,) vector is slow on CPU
+            h = (h - tiled(self.feature_mean, h.shape[1:])) / tiled(self.feature_std, h.shape[1:])
             context = (context - self.context_mean) / self.context_std
         return h, context
 

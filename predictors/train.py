@@ -48,6 +48,7 @@ from tqdm.auto import tqdm
 
 from f1race_env.storage import atomic_write, atomic_write_text
 from predictors.base import POSE_DIM, Samples, TrainLog
+from predictors.tensor_ops import tiled
 
 OPTIMIZERS = ("adam", "sgd")
 SCHEDULES = ("constant", "cosine")
@@ -134,6 +135,7 @@ class _WeightedL1(torch.autograd.Function):
     @staticmethod
     def forward(ctx, pred, target, weights):
         diff = pred - target
+        weights = tiled(weights, diff.shape[1:])  # (h, 4): a broadcast (4,) vector is slow on CPU
         ctx.save_for_backward(diff, weights)
         return diff.abs().mul_(weights).sum() / (pred.shape[0] * pred.shape[1])
 

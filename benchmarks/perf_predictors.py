@@ -1,11 +1,13 @@
 """Predictor performance: training throughput, one paper-size epoch, inference latency, rollout variants.
 
 `run(repeats)` returns medians over `repeats` timed runs (after a warm-up):
-- `train_samples_per_s`: forward + backward + optimiser step at batch 512 (one thread, the training default),
-  for each learned predictor; `train_samples_per_s_2_threads` for PCMP with two threads.
+- `train_samples_per_s`: one iteration of the training loop at batch 512 (`noisy_history` + `train_step`:
+  gather and noise, forward, backward, optimiser step) on one thread, the training default, for each
+  learned predictor; `train_samples_per_s_2_threads` for PCMP with two threads.
 - `paper_epoch_s`: one full epoch of `fit` (34,686 training samples, shuffling, noise, validation on 4,336).
 - `predict_batch1_us` and `predict_batch4096_ms`: `predict` on numpy input, per predictor, with torch's
-  default thread count (`predict_batch1_us_1_thread`: PCMP with one thread).
+  default thread count (`predict` itself runs batches of up to 256 on one thread;
+  `predict_batch1_us_1_thread`: PCMP with torch set to one thread).
 - `rollout_fwd_bwd_ms`: the 60-step RK4 rollout at batch 512, fused (analytic backward) vs the step-by-step
   loop through autograd.
 Goals: PCMP training >= 50,000 samples/s (a paper epoch under a second) and one PCMP prediction < 1 ms.

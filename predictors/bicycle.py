@@ -28,8 +28,10 @@ Two rollouts integrate a control sequence from an initial pose with the control 
   velocity components. This is classical RK4 (or Euler), not an approximation: tests check it against the
   loop and against the numpy model to 1e-10 in float64. It replaces 60 x 4 sequential derivative
   evaluations by about 30 vectorised operations, and its backward pass is written by hand (checked by
-  gradcheck) instead of recording ~100 autograd nodes: 2.5-4 ms forward + backward at batch 512 against
-  65-77 ms for the loop through autograd, which is what makes PCMP training fast on a CPU.
+  gradcheck) instead of recording ~100 autograd nodes: about 2 ms forward + backward at batch 512 on one
+  thread against 70-100 ms for the loop through autograd, which is what makes PCMP training fast on a CPU.
+  (Measured details: the slip angle is applied once per step to the stage sums rather than to every stage,
+  and the (B, T, 4) output is written component-wise, `predictors.tensor_ops.stack_last`.)
 
 Everything is batched: poses (B, 4), controls (B, T, 2) -> future poses (B, T, 4) (the initial pose is not
 repeated in the output). Any float dtype; no input limits are applied (bound the controls upstream).
@@ -154,8 +156,8 @@ def _rollout_forward(p0, controls, h, wheelbase, rear_axle, variant, rk4):
     theta_k + beta are applied as one rotation by beta of the step's sums (C, S) = sum_k w_k (cos, sin) theta_k
     instead of rotating every stage.
     """
-    x0, y0, theta0, v0 = (p0[:, k : k + 1] for k in range(4))
-    delta, accel = controls[..., 0], controls[..., 1]
+    x0, y0, theta0, v0 = p0.unsqueeze(2).unbind(1)  # (B, 1) each
+    delta, accel = controls.unbind(2)
     # Speeds at the start, midpoint (stages 2 and 3) and end (stage 4) of every step.
     v_end = torch.cumsum(accel, 1).mul_(h).add_(v0)
     v_start = v_end - h * accel
@@ -180,14 +182,17 @@ def _rollout_forward(p0, controls, h, wheelbase, rear_axle, variant, rk4):
     if rk4:
         half = 0.5 * hk
         # Stage headings theta, theta + h/2 k1, theta + h/2 k2, theta + h k3 (the last is theta_end), and the
-        # RK4 weights h/6 (1, 2, 2, 1) times the stage speeds.
+        # stage weights: RK4's h/6 (1, 2, 2, 1) times the stage speeds (+ the paper variant's offset).
         angles = torch.stack([theta_start, torch.addcmul(theta_start, half, v_start),
                               torch.addcmul(theta_start, half, v_mid), theta_end])
-        w_mid = (v_mid + offset).mul_(h / 3.0)
-        weights = torch.stack([(v_start + offset).mul_(h / 6.0), w_mid, w_mid, (v_end + offset).mul_(h / 6.0)])
+        weights = torch.stack([v_start, v_mid, v_mid, v_end])
     else:
-        angles = theta_start.unsqueeze(0)
-        weights = ((v_start + offset) * h).unsqueeze(0)
+        angles, weights = theta_start.unsqueeze(0), v_start.unsqueeze(0).clone()
+    if offset:
+        weights.add_(offset)
+    if rk4:
+        weights[1:3].mul_(2.0)  # (1, 2, 2, 1) h / 6
+    weights.mul_(h / 6.0 if rk4 else h)
     cos_a, sin_a = torch.cos(angles), torch.sin(angles)
     dx, dy = (weights * cos_a).sum(0), (weights * sin_a).sum(0)
     if cos_b is not None:  # directions theta + beta: rotate the step's sums by beta

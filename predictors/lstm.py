@@ -23,6 +23,14 @@ untrained network predicts the mean manoeuvre. The speed is ``velocity="diff"`` 
 between consecutive predicted positions over dt (the first from the last observed position), since the
 paper's targets and loss hold no speed; or ``"output"``: a fourth output per step, an offset from the last
 observed speed (trained only when the loss weight on v is > 0).
+
+Speed on a CPU (small networks, so per-call overheads count): `predict` runs without autograd, calls the
+LSTM op directly (`HistoryEncoder.final_hidden`) and the MLP's functional ops in eval mode (`run_mlp`), the
+same numbers as the modules. Batches of up to `SINGLE_THREAD_BATCH` = 256 samples run on one torch thread:
+on the 2-core benchmark machine a second thread gains nothing at these sizes and costs up to 7x when another
+process holds the other core (a parallel region waits for a descheduled thread); larger batches use torch's
+thread setting (two threads: 1.7x faster at batch 4096 on an idle machine, slower under load). Predictions
+are bit-identical for any thread count. Training threads: `predictors.train`.
 """
 
 from __future__ import annotations
@@ -35,6 +43,7 @@ from typing import Any, ClassVar
 import numpy as np
 import torch
 from torch import Tensor, nn
+from torch.nn import functional as F
 
 from predictors.base import (
     DT,
@@ -53,7 +62,7 @@ CONTEXT_MODES = ("input", "head", "none")
 VELOCITY_MODES = ("diff", "output")
 _STD_FLOOR = 1e-3  # smallest scale used when standardising (a constant feature must not divide by zero)
 PREDICT_CHUNK = 8192  # samples per forward pass in `predict`
-SINGLE_THREAD_BATCH = 1024  # `predict` runs batches up to this size on one thread (module docstring)
+SINGLE_THREAD_BATCH = 256  # `predict` runs batches up to this size on one thread (module docstring)
 
 
 # ---------------------------------------------------------------------------------------------------------
@@ -62,13 +71,14 @@ SINGLE_THREAD_BATCH = 1024  # `predict` runs batches up to this size on one thre
 
 def to_pose_frame(history: Tensor, origin: Tensor) -> Tensor:
     """History (B, l, F) with x, y, theta relative to `origin` poses (B, >= 3); other features unchanged."""
-    c, s = torch.cos(origin[:, 2:3]), torch.sin(origin[:, 2:3])
-    dx = history[..., 0] - origin[:, 0:1]
-    dy = history[..., 1] - origin[:, 1:2]
+    x0, y0, theta0 = origin[:, :3].unsqueeze(2).unbind(1)  # (B, 1) each
+    c, s = torch.cos(theta0), torch.sin(theta0)
+    x, y, theta = history[..., :3].unbind(-1)
+    dx, dy = x - x0, y - y0
     local = history.clone()  # written in place: faster than stacking the columns
     local[..., 0] = c * dx + s * dy
     local[..., 1] = c * dy - s * dx
-    local[..., 2] -= origin[:, 2:3]
+    local[..., 2] = theta - theta0
     return local
 
 
@@ -85,13 +95,29 @@ def from_pose_frame(xy_theta: Tensor, origin: Tensor) -> Tensor:
 # ---------------------------------------------------------------------------------------------------------
 
 def make_mlp(in_dim: int, widths: tuple[int, ...], out_dim: int) -> nn.Sequential:
-    """Linear -> BatchNorm -> ELU for each width, then a linear output layer."""
+    """Linear -> BatchNorm -> ELU for each width, then a linear output layer (apply it with `run_mlp`)."""
     layers: list[nn.Module] = []
     for width in widths:
         layers += [nn.Linear(in_dim, width), nn.BatchNorm1d(width), nn.ELU()]
         in_dim = width
     layers.append(nn.Linear(in_dim, out_dim))
     return nn.Sequential(*layers)
+
+
+def run_mlp(head: nn.Sequential, x: Tensor) -> Tensor:
+    """`head(x)` for a `make_mlp` stack. In eval mode the layers' functional ops are called directly: the same
+    numbers, without the per-module Python overhead that is most of the MLP's time at small batches."""
+    if head.training:
+        return head(x)
+    for layer in head:
+        if isinstance(layer, nn.Linear):
+            x = F.linear(x, layer.weight, layer.bias)
+        elif isinstance(layer, nn.BatchNorm1d):  # normalised with the running statistics
+            x = F.batch_norm(x, layer.running_mean, layer.running_var, layer.weight, layer.bias, False, 0.0,
+                             layer.eps)
+        else:
+            x = layer(x)
+    return x
 
 
 class HistoryEncoder(nn.Module):
@@ -116,7 +142,7 @@ class HistoryEncoder(nn.Module):
         """The normalised history and context the network sees."""
         h = to_pose_frame(history, history[:, -1]) if self.frame == "last_pose" else history
         if self.standardize:  # statistics tiled over the steps: a broadcast (F,) vector is slow on CPU
-            h = (h - tiled(self.feature_mean, h.shape[1:])) / tiled(self.feature_std, h.shape[1:])
+            h = (h - tiled(self.feature_mean, h)) / tiled(self.feature_std, h)
             context = (context - self.context_mean) / self.context_std
         return h, context
 
@@ -137,11 +163,22 @@ class HistoryEncoder(nn.Module):
         h, c = self.inputs(history, context)
         if self._use_context and self.context_mode == "input":
             h = torch.cat([h, c.unsqueeze(1).expand(-1, h.shape[1], -1)], dim=-1)
-        _, (h_n, _) = self.lstm(h)
-        features = h_n.transpose(0, 1).reshape(h.shape[0], -1)  # final hidden state of every layer
+        features = self.final_hidden(h)
         if self._use_context and self.context_mode == "head":
             features = torch.cat([features, c], dim=-1)
         return features
+
+    def final_hidden(self, x: Tensor) -> Tensor:
+        """(B, layers * hidden): the final hidden state of every LSTM layer for inputs x (B, l, in).
+
+        The call `nn.LSTM.forward` makes (zero initial state), without its Python-side argument checks, which
+        take a fifth of the LSTM's time at batch 1.
+        """
+        lstm = self.lstm
+        h0, c0 = (x.new_zeros(lstm.num_layers, x.shape[0], lstm.hidden_size) for _ in range(2))
+        _, h_n, _ = torch.lstm(x, (h0, c0), lstm._flat_weights, lstm.bias, lstm.num_layers, lstm.dropout,
+                               lstm.training, lstm.bidirectional, lstm.batch_first)
+        return h_n.transpose(0, 1).reshape(x.shape[0], -1)
 
 
 class LSTMNet(nn.Module):
@@ -178,7 +215,7 @@ class LSTMNet(nn.Module):
             self.target_std.copy_(rel.std(0).nan_to_num(1.0).clamp_min(_STD_FLOOR))
 
     def forward(self, history: Tensor, context: Tensor) -> Tensor:
-        raw = self.head(self.encoder(history, context)).view(-1, self.horizon, self.n_out)
+        raw = run_mlp(self.head, self.encoder(history, context)).view(-1, self.horizon, self.n_out)
         rel = raw * self.target_std + self.target_mean if self.encoder.standardize else raw
         last = history[:, -1, :POSE_DIM]
         if self.encoder.frame == "last_pose":
@@ -377,15 +414,13 @@ class NeuralPredictor(BasePredictor):
         autograd, on one thread for batches of up to `SINGLE_THREAD_BATCH` samples (module docstring)."""
         h, c = self._tensors(history, context)
         module = self._eval_module()
-        outs = []
+        run = module.forward_with_controls if with_controls else lambda a, b: (module(a, b),)
         with torch.inference_mode(), torch_threads(1 if h.shape[0] <= SINGLE_THREAD_BATCH else None):
-            for start in range(0, h.shape[0], PREDICT_CHUNK):
-                sl = slice(start, start + PREDICT_CHUNK)
-                out = module.forward_with_controls(h[sl], c[sl]) if with_controls else (module(h[sl], c[sl]),)
-                outs.append([o.numpy() for o in out])
-        if len(outs) == 1:
-            return outs[0]
-        return [np.concatenate(parts) for parts in zip(*outs, strict=True)]
+            if h.shape[0] <= PREDICT_CHUNK:
+                return [o.numpy() for o in run(h, c)]
+            starts = range(0, h.shape[0], PREDICT_CHUNK)
+            outs = [run(h[s : s + PREDICT_CHUNK], c[s : s + PREDICT_CHUNK]) for s in starts]
+            return [torch.cat(parts).numpy() for parts in zip(*outs, strict=True)]
 
     # --- persistence ------------------------------------------------------------------------------
     def _save_weights(self, path: Path) -> None:

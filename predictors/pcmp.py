@@ -31,7 +31,7 @@ from torch import Tensor, nn
 
 from f1race_env.vehicle import DEFAULT_PARAMS
 from predictors.bicycle import INTEGRATORS, VARIANTS, KinematicBicycle
-from predictors.lstm import HistoryEncoder, NeuralConfig, NeuralPredictor, make_mlp
+from predictors.lstm import HistoryEncoder, NeuralConfig, NeuralPredictor, make_mlp, run_mlp
 from predictors.tensor_ops import tiled
 
 PAPER_BOUNDS = (7.0 * math.pi / 16.0, 20.0)
@@ -97,8 +97,8 @@ class PCMPNet(nn.Module):
 
     def controls(self, history: Tensor, context: Tensor) -> Tensor:
         """Bounded controls (B, n, 2) = [steering angle, acceleration]: w * tanh(z / 2)."""
-        z = self.head(self.encoder(history, context)).view(-1, self.horizon, 2)
-        bounds = tiled(self.bounds, z.shape[1:])  # (n, 2): a broadcast (2,) vector is slow on CPU
+        z = run_mlp(self.head, self.encoder(history, context)).view(-1, self.horizon, 2)
+        bounds = tiled(self.bounds, z)  # (n, 2): a broadcast (2,) vector is slow on CPU
         return (2.0 * torch.sigmoid(z) - 1.0) * bounds  # tanh(z/2) = 2 sigmoid(z) - 1, and faster
 
     def forward_with_controls(self, history: Tensor, context: Tensor) -> tuple[Tensor, Tensor]:

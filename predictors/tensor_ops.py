@@ -21,18 +21,27 @@ from collections.abc import Iterator, Sequence
 import torch
 from torch import Tensor
 
+#: Below this many elements per operand, the plain torch calls win (fewer ops: per-op overhead dominates).
+SMALL = 4096
+
 
 def stack_last(tensors: Sequence[Tensor]) -> Tensor:
-    """`torch.stack(tensors, dim=-1)` of tensors broadcast to one shape, written one component at a time."""
-    out = tensors[0].new_empty(torch.broadcast_shapes(*(t.shape for t in tensors)) + (len(tensors),))
+    """`torch.stack(tensors, dim=-1)` (tensors of one shape), written one component at a time when they are large."""
+    first = tensors[0]
+    if first.numel() < SMALL:
+        return torch.stack(tensors, dim=-1)
+    out = first.new_empty(first.shape + (len(tensors),))
     for k, t in enumerate(tensors):
         out[..., k] = t
     return out
 
 
-def tiled(v: Tensor, shape: Sequence[int]) -> Tensor:
-    """`v` broadcast to `shape` as a contiguous tensor, to combine with tensors whose trailing dims are `shape`."""
-    return v.expand(shape).contiguous()
+def tiled(v: Tensor, like: Tensor) -> Tensor:
+    """`v` broadcast to the shape of one sample of `like` (its dims after the first) as a contiguous tensor, to
+    combine with `like` elementwise; `v` itself when `like` is small."""
+    if like.numel() < SMALL:
+        return v
+    return v.expand(like.shape[1:]).contiguous()
 
 
 @contextlib.contextmanager

@@ -17,9 +17,16 @@ the same at every epoch).
 
 Reproducibility: `seed` seeds the weight initialisation (the predictors draw it from the global RNG under
 `torch.random.fork_rng`, leaving the caller's RNG untouched) and the run's `torch.Generator`, which draws
-the batch order and the noise. `num_threads` (default 1: the fastest for these small models, and immune to
-oversubscription on a busy machine) is set for the run and restored after it. The same seed, data and
-config give bit-identical weights on the same machine.
+the batch order and the noise. `num_threads` is set for the run and restored after it; the default 1 is the
+robust choice for these small models: on the 2-core benchmark machine two threads train PCMP ~1.1-1.3x
+faster when the machine is idle but 3-4x slower when another process keeps one core busy (each parallel
+region waits for the descheduled thread), and results depend on the thread count (the reductions split
+differently), so a load-dependent choice would break reproducibility. The same seed, data, config and
+`num_threads` give bit-identical weights on the same machine.
+
+Speed: one iteration is `noisy_history` (gather with `index_select`, several times faster than advanced
+indexing) and `train_step` (forward, `weighted_l1` with a hand-written backward, backward, optimiser step);
+`benchmarks.perf_predictors` times exactly these.
 
 Checkpoints (with `checkpoint_dir`): `last.pt` after every epoch (weights, optimiser state, generator state,
 epoch, log, best loss and a fingerprint of the model config, training config and data) and `best.pt`
@@ -135,7 +142,7 @@ class _WeightedL1(torch.autograd.Function):
     @staticmethod
     def forward(ctx, pred, target, weights):
         diff = pred - target
-        weights = tiled(weights, diff.shape[1:])  # (h, 4): a broadcast (4,) vector is slow on CPU
+        weights = tiled(weights, diff)  # (h, 4): a broadcast (4,) vector is slow on CPU
         ctx.save_for_backward(diff, weights)
         return diff.abs().mul_(weights).sum() / (pred.shape[0] * pred.shape[1])
 

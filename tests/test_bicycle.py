@@ -160,6 +160,16 @@ def test_gradients_are_finite_through_a_60_step_rollout_at_saturated_controls(lo
     assert torch.isfinite(poses).all()
 
 
+@pytest.mark.parametrize("batch", [2, 512])
+def test_the_speed_helpers_give_the_plain_torch_results(batch):
+    from predictors.tensor_ops import stack_last, tiled
+
+    parts = [torch.randn(batch, 60) for _ in range(4)]
+    assert torch.equal(stack_last(parts), torch.stack(parts, dim=-1))
+    x, w = torch.randn(batch, 60, 4), torch.randn(4)
+    assert torch.equal(x * tiled(w, x), x * w)
+
+
 def test_rollout_rejects_bad_arguments():
     p0 = torch.zeros(2, 4)
     with pytest.raises(ValueError, match="variant"):

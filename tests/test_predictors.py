@@ -304,6 +304,54 @@ def test_last_pose_frame_makes_predictions_equivariant_to_rigid_motions(name):
                                                              + shift)).max() > 1e-2
 
 
+@pytest.mark.parametrize("name", ["pcmp", "lstm"])
+def test_the_fast_prediction_path_gives_the_modules_numbers_on_any_thread_count(data, trained, name):
+    """`predict` calls the LSTM op and the MLP's functional ops directly and picks its own thread count: bit
+    for bit what the modules give, and the caller's thread setting is left as it was."""
+    from predictors.lstm import run_mlp
+
+    p, _ = trained[name]  # trained: the BatchNorm running statistics are not the defaults
+    test = data["test"]
+    h, c = torch.from_numpy(test.history), torch.from_numpy(test.context)
+    module, lstm = p.module, p.module.encoder.lstm
+    x = torch.randn(len(h), 10, lstm.input_size)
+    for train in (True, False):
+        lstm.train(train)
+        _, (h_n, _) = lstm(x)
+        assert torch.equal(module.encoder.final_hidden(x), h_n.transpose(0, 1).reshape(len(h), -1))
+    module.eval()
+    with torch.no_grad():
+        features = module.encoder(h, c)
+        assert torch.equal(run_mlp(module.head, features), module.head(features))
+    previous = torch.get_num_threads()
+    try:
+        outs = []
+        for threads in (2, 1):
+            torch.set_num_threads(threads)
+            outs.append([p.predict(test.history[:n], test.context[:n]) for n in (1, 300)])
+            assert torch.get_num_threads() == threads
+    finally:
+        torch.set_num_threads(previous)
+    for a, b in zip(*outs, strict=True):
+        np.testing.assert_array_equal(a, b)
+
+
+def test_weighted_l1_has_autograds_gradient_bit_for_bit():
+    from predictors.train import weighted_l1
+
+    torch.manual_seed(0)
+    weights = torch.tensor([1.0, 0.5, 4.0, 0.0])
+    for shape in ((3, 5, 4), (512, 60, 4)):  # small and tiled weights
+        pred, target = torch.randn(shape, requires_grad=True), torch.randn(shape)
+        target[0, 0] = pred[0, 0].detach()  # |0| has gradient 0
+        loss = weighted_l1(pred, target, weights)
+        (grad,) = torch.autograd.grad(loss, pred)
+        plain = pred.detach().requires_grad_()
+        ref = (plain - target).abs().mul(weights).sum() / (shape[0] * shape[1])
+        (ref_grad,) = torch.autograd.grad(ref, plain)
+        assert torch.equal(loss, ref.detach()) and torch.equal(grad, ref_grad)
+
+
 # ---------------------------------------------------------------------------------------------------------
 # Training
 # ---------------------------------------------------------------------------------------------------------

@@ -232,7 +232,7 @@ class RaceSim:
         if n_laps:
             for i in np.flatnonzero(self._lap_events):
                 crossing_time = self.time - (1.0 - self._lap_fraction[i]) * self.dt
-                self.lap_times[i].append(crossing_time - self._lap_start[i])
+                self.lap_times[i].append(float(crossing_time - self._lap_start[i]))
                 self._lap_start[i] = crossing_time
         if self.crash_mode != "ignore" and not first:
             hit = self.moving & (self.collided | self.off_track)  # newly crashed this step

@@ -16,6 +16,7 @@ Run alone with `python -m benchmarks.perf_predictors`.
 
 from __future__ import annotations
 
+import os
 import statistics
 import time
 from collections.abc import Callable
@@ -101,7 +102,8 @@ def _with_threads(n: int, fn: Callable[[], float]) -> float:
 
 def run(repeats: int = 5) -> dict:
     data = synthetic_samples(4096)
-    figures: dict = {"torch": torch.__version__, "default_threads": torch.get_num_threads()}
+    figures: dict = {"torch": torch.__version__, "default_threads": torch.get_num_threads(),
+                     "load_1min": round(os.getloadavg()[0], 2)}  # other processes skew every figure below
 
     train_rate = {}
     for name in LEARNED:

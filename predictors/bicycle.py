@@ -153,7 +153,7 @@ def _rollout_forward(p0, controls, h, wheelbase, rear_axle, variant, rk4):
 
     Stage quantities are laid out as (K, B, T) (K = 4 RK4 stages, 1 for Euler) so that the stage sums are
     plain additions of contiguous blocks. The slip angle beta is held over a step, so the stage directions
-    theta_k + beta are applied as one rotation by beta of the step's sums (C, S) = sum_k w_k (cos, sin) theta_k
+    theta_k + beta are applied as one rotation by beta of the step's sums sum_k w_k (cos theta_k, sin theta_k)
     instead of rotating every stage.
     """
     x0, y0, theta0, v0 = p0.unsqueeze(2).unbind(1)  # (B, 1) each
@@ -219,8 +219,8 @@ class _Rollout(torch.autograd.Function):
         tan_d, cos_b, sin_b, hk, v_start, v_mid, cos_a, sin_a, weights = ctx.saved_tensors
         h, wheelbase, rear_axle, variant, rk4 = ctx.setup
         g_x, g_y, g_theta, g_v = grad.unbind(-1)
-        # x = x0 + cumsum(dx), (dx, dy) = R(beta) sum_k w_k (cos, sin) theta_k: adjoints of the increments, of
-        # the unrotated sums and of the stage headings theta_k.
+        # x = x0 + cumsum(dx), (dx, dy) = R(beta) sum_k w_k (cos theta_k, sin theta_k): adjoints of the
+        # increments, of the unrotated sums (g_c, g_s) and of the stage weights and headings.
         g_dx, g_dy = _reverse_cumsum(g_x), _reverse_cumsum(g_y)
         if variant == "cog":
             g_c, g_s = cos_b * g_dx + sin_b * g_dy, cos_b * g_dy - sin_b * g_dx

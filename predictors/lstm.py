@@ -171,8 +171,8 @@ class HistoryEncoder(nn.Module):
     def final_hidden(self, x: Tensor) -> Tensor:
         """(B, layers * hidden): the final hidden state of every LSTM layer for inputs x (B, l, in).
 
-        The call `nn.LSTM.forward` makes (zero initial state), without its Python-side argument checks, which
-        take a fifth of the LSTM's time at batch 1.
+        The call `nn.LSTM.forward` makes (zero initial state, the module's own flat weight list), without its
+        Python-side argument checks, which take a fifth of the LSTM's time at batch 1.
         """
         lstm = self.lstm
         h0, c0 = (x.new_zeros(lstm.num_layers, x.shape[0], lstm.hidden_size) for _ in range(2))

@@ -3,7 +3,8 @@
 Every figure is the median of `--repeats` timed runs after a warm-up (numba compiles on the first call).
 Sections: physics (batched dynamics throughput), sim (one RaceSim.step), lidar (one scan of 1080 beams),
 env (ParallelEnv steps/s and the first observation of a fresh process), dataset (the paper-size grid
-generated from nothing), predictors (training samples/s and inference latency).
+generated from nothing), predictors (training samples/s and inference latency), metrics (exact box-IoU
+pairs/s on one core).
 """
 
 from __future__ import annotations
@@ -16,7 +17,7 @@ import sys
 import time
 from collections.abc import Callable
 
-from benchmarks import perf_dataset, perf_env, perf_lidar, perf_physics, perf_predictors, perf_sim
+from benchmarks import perf_dataset, perf_env, perf_lidar, perf_metrics, perf_physics, perf_predictors, perf_sim
 from f1race_env.storage import atomic_write_text
 
 SECTIONS: dict[str, Callable[[int], dict]] = {
@@ -26,6 +27,7 @@ SECTIONS: dict[str, Callable[[int], dict]] = {
     "env": perf_env.run,
     "dataset": perf_dataset.run,
     "predictors": perf_predictors.run,
+    "metrics": perf_metrics.run,
 }
 
 

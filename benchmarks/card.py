@@ -67,7 +67,8 @@ def render_card(ds: RacingDataset, splits: dict[str, np.ndarray], title: str | N
     lines_out = [
         title or f"Dataset card: {track_lengths}",
         "",
-        f"- {len(ds)} samples from {ds.n_traces} traces of {c.laps:g} laps "
+        f"- {len(ds)} samples from {ds.n_traces} traces of "
+        f"{f'{c.laps:g} laps' if c.duration is None else f'{c.duration:g} s'} "
         f"({int(ds.trace_meta['length'].sum())} recorded steps at {1 / c.dt:g} Hz); key {ds.key}",
         f"- windows: {c.history} input steps, {c.horizon} target steps, stride {c.stride}; context: "
         f"curvature at {', '.join(f'{d:g}' for d in c.curvature_distances)} m ahead + s; "

@@ -63,7 +63,8 @@ config: track identity (spec, name and a hash of the centerline data), grid, lap
 distances, and a fingerprint of the simulator and dataset sources (an edited simulator rebuilds the data).
 A sidecar that does not match the key, or an archive that cannot be read or whose content hash (sha256 of
 every array, stored in the sidecar) differs, is reported with a `DatasetCacheWarning` (and on stderr) and
-rebuilt, never used. The cache dir is `$F1RACE_CACHE_DIR/datasets` if that variable is set, else
+rebuilt, never used. Two processes that need the same entry do not both build it: the entry is built
+under a file lock (`benchmarks.cache.entry_lock`), so the second waits and reads it. The cache dir is `$F1RACE_CACHE_DIR/datasets` if that variable is set, else
 `~/.cache/f1race/datasets`; `cache_dir=` (CLI `--out`) overrides both.
 
 Modules: this one holds the config, the `RacingDataset`, loading and the CLI; `benchmarks.windows` cuts
@@ -76,6 +77,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import hashlib
 import os
 import sys
 import time
@@ -94,6 +96,8 @@ from benchmarks.cache import (  # noqa: F401 (re-exported)
     config_key,
     content_hash,
     default_cache_dir,
+    entry_lock,
+    entry_locked,
     read_cache,
     write_cache,
 )
@@ -120,7 +124,7 @@ from benchmarks.windows import (  # noqa: F401 (re-exported)
 )
 from f1race_env.controllers import DRIVER_KINDS
 from f1race_env.history import PREDICTION_CURVATURE_DISTANCES
-from f1race_env.racelines import DEFAULT_OFFSET, RACELINE_KINDS
+from f1race_env.racelines import DEFAULT_OFFSET, RACELINE_KINDS, load_raceline
 from f1race_env.track import Track
 
 #: Default track and laps: chosen so the default grid has about the paper's 43,358 samples (see the card).
@@ -146,6 +150,10 @@ class DatasetConfig:
     Args:
         track: built-in name, F1TENTH centerline CSV path, ``"generated-<seed>"`` or a `Track`.
         laps: centerline laps driven per trace (a fraction is allowed, e.g. for short test grids).
+        duration: seconds recorded per trace; when set it replaces `laps`, so the dataset's size does not
+            depend on the track's length (`for_samples` picks it for a target sample count).
+        raceline: an F1TENTH race-line CSV (e.g. `<Name>_raceline.csv` of the racetracks collection) driven as
+            the "race" line instead of the minimum-curvature line; its content enters the cache key.
         lines, drivers, speeds: the scenario grid (race line kinds, controller kinds, speed factors).
         history, horizon, stride: input steps, target steps, and steps between window starts.
         curvature_distances: metres ahead of the last input point at which the context samples curvature.
@@ -168,6 +176,8 @@ class DatasetConfig:
     integrator: str = "rk4"
     offset: float = DEFAULT_OFFSET
     noise_sigma: float = 0.01
+    duration: float | None = None
+    raceline: str | None = None
 
     def __post_init__(self):
         if not isinstance(self.track, str | os.PathLike | Track):
@@ -186,6 +196,14 @@ class DatasetConfig:
             object.__setattr__(self, name, int(value))
         if not (np.isfinite(self.laps) and self.laps > 0):
             raise ValueError(f"laps must be a finite number > 0, got {self.laps!r}")
+        if self.raceline is not None:
+            if not isinstance(self.raceline, str | os.PathLike) or not Path(self.raceline).is_file():
+                raise ValueError(f"raceline must be the path of a race-line CSV file, got {self.raceline!r}")
+            object.__setattr__(self, "raceline", os.fspath(self.raceline))
+        if self.duration is not None:
+            if isinstance(self.duration, bool) or not (np.isfinite(self.duration) and self.duration > 0):
+                raise ValueError(f"duration must be a number of seconds > 0 or None, got {self.duration!r}")
+            object.__setattr__(self, "duration", float(self.duration))
         if not (np.isfinite(self.dt) and self.dt > 0):
             raise ValueError(f"dt must be a finite number > 0, got {self.dt!r}")
         if self.integrator not in ("rk4", "euler"):
@@ -201,6 +219,20 @@ class DatasetConfig:
         """A copy with some fields changed."""
         return dataclasses.replace(self, **changes)
 
+    @property
+    def n_traces(self) -> int:
+        return len(self.lines) * len(self.drivers) * len(self.speeds)
+
+    def for_samples(self, samples: int) -> DatasetConfig:
+        """A copy that records a fixed duration per trace, chosen so the grid yields `samples` windows
+        (rounded down to a whole number of windows per trace), whatever the track's length."""
+        if isinstance(samples, bool) or not isinstance(samples, int | np.integer) or samples < self.n_traces:
+            raise ValueError(f"samples must be an integer >= the number of traces ({self.n_traces}), "
+                             f"got {samples!r}")
+        per_trace = int(samples) // self.n_traces
+        steps = (per_trace - 1) * self.stride + self.history + self.horizon - 1  # states after the first
+        return self.replace(duration=round(steps * self.dt, 9))
+
     def generation_dict(self, track: Track | None = None) -> dict:
         """The JSON-able config that the cache key hashes (track identity resolved, noise excluded)."""
         track = resolve_track(self.track) if track is None else track
@@ -208,6 +240,8 @@ class DatasetConfig:
             "format_version": FORMAT_VERSION,
             "track": track_identity(self.track, track),
             "laps": float(self.laps),
+            **({} if self.duration is None else {"duration": self.duration}),
+            **({} if self.raceline is None else {"raceline": _file_hash(self.raceline)}),
             "lines": list(self.lines),
             "drivers": list(self.drivers),
             "speeds": list(self.speeds),
@@ -220,6 +254,10 @@ class DatasetConfig:
             "offset": float(self.offset),
             "code": code_fingerprint(),
         }
+
+
+def _file_hash(path: str) -> str:
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
 
 
 # --- the dataset -------------------------------------------------------------------------------------
@@ -392,6 +430,10 @@ def load_dataset(
     generation = config.generation_dict(track)
     key = config_key(generation)
     npz, sidecar = cache_files(key, track.name, cache_dir)
+    if use_cache and not entry_locked(npz):  # one process builds an entry; another waits, then reads it
+        with entry_lock(npz):
+            return load_dataset(config, cache_dir=cache_dir, rebuild=rebuild, progress=progress, dtype=dtype,
+                                timings=timings)
     if use_cache and not rebuild:
         arrays, problem = read_cache(npz, sidecar, generation, key)
         if arrays is not None:
@@ -401,17 +443,20 @@ def load_dataset(
                                  source="cache", key=key, cache_path=npz)
         if problem is not None:
             message = f"dataset cache entry unusable, rebuilding: {problem}"
-            warnings.warn(message, DatasetCacheWarning, stacklevel=2)
+            warnings.warn(message, DatasetCacheWarning, stacklevel=3)  # the caller of the locked call
             print(message, file=sys.stderr)
     if progress:
         n_traces = len(config.lines) * len(config.drivers) * len(config.speeds)
-        print(f"generating dataset {key} on {track!r}: {n_traces} traces of {config.laps:g} laps",
+        length = f"{config.laps:g} laps" if config.duration is None else f"{config.duration:g} s"
+        print(f"generating dataset {key} on {track!r}: {n_traces} traces of {length}",
               file=sys.stderr, flush=True)
     stage: dict = {}
     traces = simulate_grid(
         track,
         scenario_grid(config.lines, config.drivers, config.speeds),
         laps=config.laps,
+        duration=config.duration,
+        race_line=None if config.raceline is None else load_raceline(config.raceline, track, name="race"),
         dt=config.dt,
         integrator=config.integrator,
         offset=config.offset,

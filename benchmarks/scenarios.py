@@ -29,7 +29,7 @@ import numpy as np
 
 from f1race_env import vehicle
 from f1race_env.controllers import DRIVER_KINDS, DriverBatch, DriverSpec
-from f1race_env.racelines import DEFAULT_OFFSET, RACELINE_KINDS, standard_lines
+from f1race_env.racelines import DEFAULT_OFFSET, RACELINE_KINDS, RaceLine, standard_lines
 from f1race_env.sim import RaceSim, states_on_path
 from f1race_env.track import Track
 from f1race_env.tracks import generated_seed, get_track, list_tracks
@@ -173,24 +173,36 @@ def simulate_grid(
     offset: float = DEFAULT_OFFSET,
     progress: bool | Callable[[int, int], None] = False,
     timings: dict | None = None,
+    duration: float | None = None,
+    race_line: RaceLine | None = None,
 ) -> Traces:
-    """Drive every scenario for `laps` centerline lengths in one batched simulation and record it.
+    """Drive every scenario for `laps` centerline lengths (or for `duration` seconds) in one batched
+    simulation and record it.
 
     Each car starts on its line at s = 0, facing along it, at its scaled profile speed. A trace ends at the
     first step where the car's progress reaches `laps` track lengths (that state included); the batch runs
-    until the last car is done. Raises `OffTrackError` if any car touches the track edge before its trace
-    ends, or does not finish within twice the profile's lap time.
+    until the last car is done. With `duration`, every trace instead holds round(duration / dt) + 1 states,
+    however far its car got, so the dataset's size does not depend on the track's length. Raises
+    `OffTrackError` if any car touches the track edge before its trace ends, or does not finish its laps
+    within twice the profile's lap time.
 
     Args:
+        duration: seconds recorded per trace; replaces `laps` when given.
+        race_line: the "race" line to drive (e.g. a race-line file of the F1TENTH collection) instead of the
+            minimum-curvature line.
         progress: True for a progress bar (tqdm if installed, else prints), or a callable(step, total).
         timings: if given, filled with wall-clock seconds of "lines" and "simulation".
     """
     if not (np.isfinite(laps) and laps > 0):
         raise ValueError(f"laps must be > 0, got {laps!r}")
+    if duration is not None and not (np.isfinite(duration) and duration > 0):
+        raise ValueError(f"duration must be a number of seconds > 0 or None, got {duration!r}")
     scenarios = list(scenarios)
     t0 = time.perf_counter()
     wanted = {sc.line for sc in scenarios}
     lines = standard_lines(track, offset=offset)
+    if race_line is not None:
+        lines["race"] = race_line
     lines = {k: v for k, v in lines.items() if k in wanted}
     t1 = time.perf_counter()
     specs = [DriverSpec(lines[sc.line], sc.driver, sc.speed) for sc in scenarios]
@@ -204,9 +216,9 @@ def simulate_grid(
     sim.reset(start)
     drivers.reset(sim.state)
 
-    goal = laps * track.length
-    expected = max(laps * sp.line.lap_time(sp.speed_factor) for sp in specs)
-    max_steps = int(np.ceil(2.0 * expected / dt)) + 1000
+    goal = laps * track.length if duration is None else np.inf
+    expected = max(laps * sp.line.lap_time(sp.speed_factor) for sp in specs) if duration is None else duration
+    max_steps = int(np.ceil(2.0 * expected / dt)) + 1000 if duration is None else int(round(duration / dt))
     # Per step only copies into preallocated arrays; ends and off-track events are found afterwards.
     # Every _CHECK_EVERY steps the cars past their goal leave the simulation.
     rows = max_steps + _CHECK_EVERY + 1
@@ -229,6 +241,10 @@ def simulate_grid(
             off_track[t] = sim.off_track
         if report is not None and t % 500 == 0:
             report(t)
+        if duration is not None:
+            if t >= max_steps:
+                break
+            continue
         finished = sim.active & (sim.progress >= goal)
         if finished.any():
             if finished.sum() == sim.active.sum():
@@ -242,7 +258,10 @@ def simulate_grid(
             )
     if report is not None:
         report(t, final=True)
-    end = np.argmax(progress_m[: t + 1] >= goal, axis=0)  # the first state at the goal, per trace
+    if duration is None:
+        end = np.argmax(progress_m[: t + 1] >= goal, axis=0)  # the first state at the goal, per trace
+    else:
+        end = np.full(n, max_steps)
     length = end + 1
     ran = np.arange(t + 1)[:, None] <= end[None, :]
     left = off_track[: t + 1] & ran
@@ -267,7 +286,7 @@ def simulate_grid(
         data[rows, V] = states[:k, i, vehicle.V]
         data[rows, D] = frenet[:k, 0, i]
         data[rows, S] = frenet[:k, 1, i]
-    n_laps = int(np.ceil(laps))
+    n_laps = int(np.ceil(laps)) if duration is None else max(1, max(len(times) for times in sim.lap_times))
     lap_times = np.full((n, n_laps), np.nan)
     for i, times in enumerate(sim.lap_times):
         m = min(n_laps, len(times))

@@ -1,0 +1,3 @@
+from benchmarks.run.cli import main
+
+main()

@@ -1,0 +1,363 @@
+"""Turn the stored results of a run into `results.json`'s tables, `leaderboard.md` and the terminal summary.
+
+The tables (see docs/harness.md for the JSON shape): "id" (the paper's split), "id_blocks", "ood" (race
+line held out, with the in-distribution reference and the OOD / ID ratio), "ood_speed", "tracks", "paired"
+(bootstrap intervals of ADE differences), "ablations", "wheelbase", "coverage" and "aci"; plus the
+per-horizon curves and the training records the figures draw.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import defaultdict
+
+import numpy as np
+
+from benchmarks.run import paper, stats
+from benchmarks.run.plan import ABLATION_REFERENCE, SPLITS, Plan, Task
+from benchmarks.run.tasks import METRICS, load_eval, load_record
+
+COLUMNS = ("ade", "fde", "iou", "heading", "miss")
+
+
+def _group(tasks) -> dict[tuple[str, str], list[Task]]:
+    groups: dict[tuple[str, str], list[Task]] = defaultdict(list)
+    for t in tasks:
+        groups[(t.entry.label, t.split)].append(t)
+    return groups
+
+
+def _runs(tasks: list[Task], cache, test: str) -> dict[str, np.ndarray]:
+    """Per-sample metrics of every (training seed, noise seed) run stacked: (runs, N), plus the sample ids."""
+    evals = [load_eval(t, cache) for t in tasks]
+    out = {m: np.concatenate([e[f"{test}.{m}"] for e in evals]) for m in METRICS}
+    for m in ("error_step", "iou_step"):
+        out[m] = np.concatenate([e[f"{test}.{m}"] for e in evals]).mean(axis=0)
+    for m in ("sample_id", "trace", "window"):
+        out[m] = evals[0][f"{test}.{m}"]
+    return out
+
+
+def _row(runs: dict[str, np.ndarray], n_tasks: int) -> dict:
+    row = {m if m != "miss" else "miss_rate": stats.cell(runs[m]) for m in METRICS}
+    row["n_samples"] = int(runs["ade"].shape[1])
+    row["n_runs"] = int(runs["ade"].shape[0])
+    row["n_train_seeds"] = n_tasks
+    return row
+
+
+def build_tables(plan: Plan, cache, results: list[dict], profile, conformal: dict[str, dict]) -> tuple[dict, dict]:
+    """(tables, curves): every table of results.json, and the per-step curves and training logs for figures."""
+    summary = {t.train_key(): r for t, r in zip(plan.tasks, results, strict=True)}
+    tables: dict = {}
+    curves: dict = {"horizon": {}, "training": {}}
+    per_sample: dict = {}
+    groups = _group(plan.main)
+    for (label, split), tasks in groups.items():
+        spec = SPLITS[split]
+        name = {"ood_line": "ood"}.get(split, split)
+        for test in spec.tests:
+            runs = _runs(tasks, cache, test)
+            row = _row(runs, len(tasks))
+            row["learned"] = bool(summary[tasks[0].train_key()]["learned"])
+            key = name if test in ("test", "test_ood") else f"{name}:id"
+            per_sample[(key, label)] = runs
+            curves["horizon"].setdefault(key, {})[label] = {"error_step": runs["error_step"].tolist(),
+                                                            "iou_step": runs["iou_step"].tolist()}
+            if test == "test_id":
+                tables.setdefault(name, {}).setdefault(label, {})["id"] = {m: row[m] for m in ("ade", "fde", "iou")}
+                continue
+            tables.setdefault(name, {}).setdefault(label, {}).update(row)
+        if split == "id":
+            record = load_record(tasks[0], cache)
+            curves["training"][label] = record.get("log", {})
+    for name in ("ood", "ood_speed", "tracks"):
+        for row in tables.get(name, {}).values():
+            if "id" in row:
+                row["ratio_ade"] = row["ade"]["mean"] / row["id"]["ade"]["mean"]
+    if plan.cross:
+        for (label, _), tasks in _group(plan.cross).items():
+            runs = _runs(tasks, cache, "test_ood")
+            row = _row(runs, len(tasks))
+            row["id"] = {m: v for m, v in _row(_runs(tasks, cache, "test_id"), len(tasks)).items()
+                         if m in ("ade", "fde", "iou")}
+            row["ratio_ade"] = row["ade"]["mean"] / row["id"]["ade"]["mean"]
+            row["learned"] = bool(summary[tasks[0].train_key()]["learned"])
+            tables.setdefault("tracks", {})[label] = row
+            per_sample[("tracks", label)] = runs
+    tables["paired"] = _paired(tables, per_sample, profile)
+    if plan.ablations:
+        tables["ablations"] = _ablations(plan, cache, tables, per_sample, profile)
+    if plan.wheelbase:
+        tables["wheelbase"] = _wheelbase(plan, cache)
+    tables["coverage"] = {label: c["coverage"] for label, c in conformal.items()}
+    tables["aci"] = {label: c["aci"] for label, c in conformal.items()}
+    tables["training"] = _training(plan, summary)
+    return tables, curves
+
+
+def _paired(tables: dict, per_sample: dict, profile) -> dict:
+    """For each table: every learned predictor against the best baseline, and against the best learned one."""
+    out: dict = {}
+    for name in ("id", "id_blocks", "ood", "ood_speed", "tracks"):
+        table = tables.get(name)
+        if not table:
+            continue
+        learned = [k for k, r in table.items() if r.get("learned")]
+        baselines = [k for k, r in table.items() if not r.get("learned")]
+        best = {}
+        if baselines:
+            best["baseline"] = min(baselines, key=lambda k: table[k]["ade"]["mean"])
+        if learned:
+            best["learned"] = min(learned, key=lambda k: table[k]["ade"]["mean"])
+        rows = {}
+        for label in learned:
+            a = per_sample[(name, label)]
+            for kind, other in best.items():
+                if other == label:
+                    continue
+                b = per_sample[(name, other)]
+                _same_samples(a, b, name, label, other)
+                result = stats.paired_bootstrap(a["ade"].mean(axis=0), b["ade"].mean(axis=0),
+                                                stats.clusters(a["trace"], a["window"]), profile.bootstrap)
+                rows.setdefault(label, {})[f"vs_best_{kind}"] = {"against": other, **result}
+        out[name] = rows
+    return out
+
+
+def _same_samples(a, b, name, la, lb) -> None:
+    if not np.array_equal(a["sample_id"], b["sample_id"]):
+        raise RuntimeError(f"table {name}: {la} and {lb} were scored on different samples; cannot pair them")
+
+
+def _ablations(plan: Plan, cache, tables: dict, per_sample: dict, profile) -> dict:
+    out = {}
+    groups = _group(plan.ablations)
+    reference = _runs(groups[(ABLATION_REFERENCE, "id")], cache, "test")
+    for (label, _), tasks in groups.items():
+        runs = reference if label == ABLATION_REFERENCE else _runs(tasks, cache, "test")
+        row = _row(runs, len(tasks))
+        row["config"] = tasks[0].entry.config
+        row["epochs"] = tasks[0].epochs
+        if label != ABLATION_REFERENCE:
+            _same_samples(runs, reference, "ablations", label, "pcmp")
+            row["vs_pcmp"] = stats.paired_bootstrap(runs["ade"].mean(axis=0), reference["ade"].mean(axis=0),
+                                                    stats.clusters(runs["trace"], runs["window"]), profile.bootstrap)
+        out[label] = row
+    if "ctrv" in tables.get("id", {}) and "ctrv_paper" in tables.get("id", {}):
+        a, b = per_sample[("id", "ctrv_paper")], per_sample[("id", "ctrv")]
+        out["ctrv: yaw rate from the last two samples (paper)"] = {
+            **{k: tables["id"]["ctrv_paper"][k] for k in ("ade", "fde", "iou", "heading", "miss_rate", "n_samples")},
+            "config": {"mode": "paper"},
+            "vs_ctrv": stats.paired_bootstrap(a["ade"].mean(axis=0), b["ade"].mean(axis=0),
+                                              stats.clusters(a["trace"], a["window"]), profile.bootstrap)}
+    return out
+
+
+def _wheelbase(plan: Plan, cache) -> dict:
+    points = []
+    for (_, _), tasks in _group(plan.wheelbase).items():
+        runs = _runs(tasks, cache, "test")
+        points.append({"wheelbase": tasks[0].entry.config["wheelbase"],
+                       **{m: stats.cell(runs[m]) for m in ("ade", "fde", "iou")}})
+    points.sort(key=lambda p: p["wheelbase"])
+    w = [p["wheelbase"] for p in points]
+    return {"points": points, "r": {m: stats.pearson(w, [p[m]["mean"] for p in points]) for m in ("ade", "fde", "iou")}}
+
+
+def _training(plan: Plan, summary: dict) -> dict:
+    out: dict = {}
+    for t in plan.tasks:
+        r = summary[t.train_key()]
+        if r["learned"]:
+            cell = out.setdefault(t.entry.label, {}).setdefault(t.split, {"seconds": [], "n_parameters": 0})
+            cell["seconds"].append(r["seconds"])
+            cell["n_parameters"] = r["n_parameters"]
+            cell["n_train"] = r["n_train"]
+    return out
+
+
+# --- markdown ----------------------------------------------------------------------------------------------
+
+
+def _ms(c: dict, digits: int = 4) -> str:
+    return f"{c['mean']:.{digits}f} ± {c['std']:.{digits}f}"
+
+
+def _p(values, i: int) -> str:
+    return "" if values is None else f"{values[i]:.4f}"
+
+
+def _table(heads: list[str], rows: list[list[str]]) -> str:
+    lines = ["| " + " | ".join(heads) + " |", "|" + "|".join("---" for _ in heads) + "|"]
+    return "\n".join(lines + ["| " + " | ".join(r) + " |" for r in rows])
+
+
+def _sorted(table: dict) -> list[str]:
+    return sorted(table, key=lambda k: table[k]["ade"]["mean"])
+
+
+def id_table(results: dict, name: str = "id") -> str:
+    table = results["tables"].get(name, {})
+    miss = f"miss rate (FDE > {results['config']['miss_threshold']:g} m)"
+    heads = ["predictor", "ADE m", "FDE m", "IoU", "heading rad", miss, f"paper ADE ({paper.PAPER_TRACK})",
+             "paper FDE", "paper IoU"]
+    rows = []
+    for label in _sorted(table):
+        r = table[label]
+        ref = paper.ID.get(paper.paper_row(label) or "") if name == "id" else None
+        rows.append([f"`{label}`", _ms(r["ade"]), _ms(r["fde"]), _ms(r["iou"], 3), _ms(r["heading"], 4),
+                     _ms(r["miss_rate"], 3), _p(ref, 0), _p(ref, 1), _p(ref, 2)])
+    return _table(heads, rows)
+
+
+def ood_table(results: dict, name: str = "ood") -> str:
+    table = results["tables"].get(name, {})
+    with_paper = name == "ood"
+    heads = ["predictor", "ID ADE", "ID FDE", "ID IoU", "OOD ADE", "OOD FDE", "OOD IoU", "OOD / ID ADE"]
+    if with_paper:
+        heads += [f"paper ID ADE ({paper.PAPER_TRACK})", "paper OOD ADE", "paper OOD / ID"]
+    rows = []
+    for label in _sorted(table):
+        r = table[label]
+        row = [f"`{label}`", _ms(r["id"]["ade"]), _ms(r["id"]["fde"]), _ms(r["id"]["iou"], 3), _ms(r["ade"]),
+               _ms(r["fde"]), _ms(r["iou"], 3), f"{r['ratio_ade']:.2f}"]
+        if with_paper:
+            ref = paper.OOD.get(paper.paper_row(label) or "")
+            row += ["", "", ""] if ref is None else [f"{ref[0][0]:.4f}", f"{ref[1][0]:.4f}",
+                                                     f"{ref[1][0] / ref[0][0]:.2f}"]
+        rows.append(row)
+    return _table(heads, rows)
+
+
+def paired_table(results: dict) -> str:
+    rows = []
+    for name, table in results["tables"].get("paired", {}).items():
+        for label, comparisons in table.items():
+            for kind, c in comparisons.items():
+                verdict = ("better" if c["high"] < 0 else "worse") if c["significant"] else "no clear difference"
+                rows.append([name, f"`{label}`", f"`{c['against']}` (best {kind.removeprefix('vs_best_')})",
+                             f"{c['diff']:+.4f}", f"[{c['low']:+.4f}, {c['high']:+.4f}]", verdict])
+    return _table(["table", "predictor", "against", "ADE difference m", "95% interval", "verdict"], rows)
+
+
+def coverage_table(results: dict) -> str:
+    rows = []
+    for label, kinds in results["tables"].get("coverage", {}).items():
+        for kind, levels in kinds.items():
+            for level, cells in levels.items():
+                what = "single-step" if level == "single" else "trajectory"
+                vals = []
+                for test in ("all_lines", "id", "ood"):
+                    c = cells.get(test)
+                    if c is None:
+                        vals += ["", ""]
+                        continue
+                    if math.isfinite(c["area_m2"]):
+                        vals += [f"{100 * c['coverage']:.2f}", f"{c['area_m2']:.3f}"]
+                    else:
+                        vals += [f"unbounded (n_cal {c['n_cal']})", "∞"]
+                rows.append([f"`{label}`", kind, f"{level} ({what})", *vals])
+    heads = ["predictor", "region", "level (coverage of)", "all lines %", "area m²", "ID lines %", "area m²",
+             "race line (OOD) %", "area m²"]
+    return _table(heads, rows)
+
+
+def aci_table(results: dict) -> str:
+    rows = []
+    for label, kinds in results["tables"].get("aci", {}).items():
+        for kind, c in kinds.items():
+            rows.append([f"`{label}`", kind, f"{100 * c['static_coverage']:.2f}", f"{100 * c['aci_coverage']:.2f}",
+                         f"{100 * c['unbounded_fraction']:.1f}", "yes" if c["within_bound"] else "NO"])
+    return _table(["predictor", "region (joint level)", "static %", "ACI %", "ACI unbounded %",
+                   "within ACI's bound"], rows)
+
+
+def ablation_table(results: dict) -> str:
+    rows = []
+    for label, r in results["tables"].get("ablations", {}).items():
+        c = r.get("vs_pcmp") or r.get("vs_ctrv")
+        ref = "pcmp" if "vs_pcmp" in r else "ctrv"
+        rows.append([label, _ms(r["ade"]), _ms(r["fde"]), _ms(r["iou"], 3),
+                     "" if c is None else f"{c['diff']:+.4f} [{c['low']:+.4f}, {c['high']:+.4f}] vs `{ref}`"])
+    return _table(["variant (same epochs and seeds as its reference)", "ADE m", "FDE m", "IoU",
+                   "ADE difference, 95% interval"], rows)
+
+
+def wheelbase_table(results: dict) -> str:
+    w = results["tables"].get("wheelbase")
+    if not w:
+        return ""
+    rows = [[f"{p['wheelbase']:.4g}", _ms(p["ade"]), _ms(p["fde"]), _ms(p["iou"], 3)] for p in w["points"]]
+    r = w["r"]
+    return _table(["wheelbase m", "ADE m", "FDE m", "IoU"], rows) + (
+        f"\n\nPearson R against the wheelbase: ADE {r['ade']:.2f}, FDE {r['fde']:.2f}, IoU {r['iou']:.2f} "
+        "(paper: ADE 0.95, IoU -0.93).")
+
+
+def render_leaderboard(results: dict, figures: dict[str, str]) -> str:
+    """The whole leaderboard.md of a run."""
+    c = results["config"]
+    m = results["machine"]
+    tables = results["tables"]
+    out = [
+        "# f1race leaderboard",
+        "",
+        f"Generated by `{results['command']}` at commit `{results['commit']}`, profile `{results['profile']}` "
+        f"({c['profile_description']}), on {m['cpus']} CPUs ({m['platform']}), started {results['started']}, "
+        f"{results['duration_s'] / 60:.1f} min. Do not edit by hand: rerun the command.",
+        "",
+        f"Track `{results['track']}`; {c['samples']:,} windows requested ({c['n_samples']:,} generated: 24 traces of "
+        f"{c['duration_s']:g} s = 4 lines x 2 drivers x 3 speed factors); epochs "
+        f"{c['epochs'] if c['epochs'] is not None else 'each predictor’s own'}; {c['train_seeds']} training "
+        f"seed(s) on the paper's tables, {c['noise_seeds']} noise seeds (sigma 0.01 on x, y, theta, v of the "
+        f"inputs). Cells are mean ± std over training seeds x noise seeds of the test-set mean. The paper's "
+        f"columns are its own numbers on {paper.PAPER_TRACK} (350 epochs, 30 noise seeds).",
+    ]
+    if results.get("track_problems"):
+        out += ["", "**Track problems** (`track_problems`): " + "; ".join(results["track_problems"])]
+    sections = [
+        ("## In distribution (the paper's split: window-interleaved 80/10/10 of every trace)", id_table(results)),
+        ("## Out of distribution: trained on center/left/right, tested on the race line", ood_table(results)),
+        ("## In distribution, step-disjoint blocks (no recorded step shared between splits)",
+         id_table(results, "id_blocks") if tables.get("id_blocks") else ""),
+        ("## Speed shift: trained on speed factors 0.75 and 0.85, tested on 1.0",
+         ood_table(results, "ood_speed") if tables.get("ood_speed") else ""),
+        ("## Across tracks: trained on " + ", ".join(c.get("cross_train_tracks", [])) + "; tested on held-out "
+         + ", ".join(c.get("cross_test_tracks", [])), ood_table(results, "tracks") if tables.get("tracks") else ""),
+        ("## Paired comparisons (ADE difference on the same test samples, cluster bootstrap)", paired_table(results)),
+        ("## Conformal regions at 95% (delta = 0.05)", coverage_table(results) if tables.get("coverage") else ""),
+        ("## Adaptive conformal inference on the race-line stream", aci_table(results) if tables.get("aci") else ""),
+        ("## Ablations (in distribution)", ablation_table(results) if tables.get("ablations") else ""),
+        ("## Wheelbase sweep (PCMP, in distribution)", wheelbase_table(results)),
+    ]
+    notes = {
+        "## Paired comparisons": "A negative difference means the predictor's ADE is lower. Clusters of 10 "
+        "consecutive windows of a trace are resampled, since neighbouring windows overlap in time.",
+        "## Conformal regions": "Calibrated on the validation windows (a fitting part of "
+        f"{100 * c['conformal_fit_fraction']:.0f}% and a calibration part sharing no recorded step; for \"multi\" "
+        "the fitting part shrinks so that the calibration part holds the 2,399 windows its union bound needs), "
+        "noise seed 0. "
+        "\"all lines\": the model of the paper's split on its test windows. \"ID lines\" and \"race line\": the "
+        "model trained on center/left/right, calibrated on those lines, evaluated on their test windows and on "
+        "the held-out race line. single = every step (union over x/y), multi = the whole trajectory by a union "
+        "bound over steps and dims, joint = one max-normalised score per trajectory. Paper (rectangle, "
+        "single-step x and y): 94.95%; multi-step: 99.84%.",
+    }
+    for title, body in sections:
+        if not body:
+            continue
+        out += ["", title, ""]
+        for prefix, note in notes.items():
+            if title.startswith(prefix):
+                out += [note, ""]
+        out.append(body)
+    if figures:
+        out += ["", "## Figures", ""]
+        for caption, path in figures.items():
+            out += [f"**{caption}**", "", f"![{caption}]({path})", ""]
+    return "\n".join(out).rstrip() + "\n"
+
+
+def terminal_summary(results: dict) -> str:
+    return "In distribution (the paper's split):\n" + id_table(results)

@@ -1,0 +1,164 @@
+"""The benchmark harness end to end (`python -m benchmarks.run`), in subprocesses as a user runs it: the
+`smoke` profile writes a results.json of the documented shape, a leaderboard and figures; `--jobs 1` and
+`--jobs 2` give identical results; a run killed mid-training resumes to the same results; a plug-in
+predictor defined here is benchmarked like a built-in one; `--help` documents every option."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+import torch
+
+ROOT = Path(__file__).resolve().parents[1]
+PLUGIN = '''
+import numpy as np
+from predictors.ctrv import ConstantVelocity
+
+
+class HalfSpeed(ConstantVelocity):
+    """Constant velocity at half the observed speed: a deliberately poor plug-in."""
+
+    kind = "half_speed"
+
+    def _predict(self, history, context):
+        h = history.copy()
+        h[:, -1, 3] *= 0.5
+        return super()._predict(h, context)
+
+
+def make(**config):
+    return HalfSpeed(**config)
+'''
+
+
+@pytest.fixture(scope="module")
+def env(tmp_path_factory):
+    cache = tmp_path_factory.mktemp("harness-datasets")
+    plugins = tmp_path_factory.mktemp("plugins")
+    (plugins / "harness_plugin.py").write_text(PLUGIN)
+    out = dict(os.environ)
+    out["F1RACE_CACHE_DIR"] = str(cache)
+    out["PYTHONPATH"] = os.pathsep.join([str(plugins), str(ROOT), out.get("PYTHONPATH", "")])
+    return out
+
+
+def run(env, *args, timeout=300):
+    proc = subprocess.run([sys.executable, "-m", "benchmarks.run", "--no-progress", *args], cwd=ROOT, env=env,
+                          capture_output=True, text=True, timeout=timeout)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    return proc
+
+
+def tables(out: Path) -> dict:
+    payload = json.loads((out / "results.json").read_text())
+    return {k: v for k, v in payload["tables"].items() if k != "training"}  # training seconds are wall time
+
+
+@pytest.fixture(scope="module")
+def smoke(env, tmp_path_factory):
+    out = tmp_path_factory.mktemp("smoke")
+    run(env, "--profile", "smoke", "--out", str(out), "--jobs", "2")
+    return out
+
+
+def test_smoke_writes_the_documented_results(smoke):
+    payload = json.loads((smoke / "results.json").read_text())
+    for key in ("profile", "track", "commit", "machine", "started", "duration_s", "config", "tables"):
+        assert key in payload, key
+    assert payload["profile"] == "smoke" and payload["track"] == "speedway"
+    t = payload["tables"]
+    for name in ("id", "ood", "id_blocks", "ood_speed", "tracks", "paired", "coverage", "aci", "ablations",
+                 "wheelbase"):
+        assert t.get(name), name
+    for table in ("id", "ood"):
+        assert set(t[table]) == {"cv", "ctrv", "lstm", "pcmp"}
+        for row in t[table].values():
+            for metric in ("ade", "fde", "iou"):
+                assert set(row[metric]) == {"mean", "std"}
+            assert row["n_samples"] > 0
+            assert 0 <= row["iou"]["mean"] <= 1 and row["ade"]["mean"] > 0
+            assert row["fde"]["mean"] >= row["ade"]["mean"] * 0.5
+    cv = t["ood"]["cv"]
+    assert cv["ratio_ade"] == pytest.approx(cv["ade"]["mean"] / cv["id"]["ade"]["mean"])
+    for label, kinds in t["coverage"].items():
+        assert set(kinds) == {"rectangle", "frenet", "circle"}, label
+        for levels in kinds.values():
+            assert set(levels) == {"single", "multi", "joint"}
+            for cell in levels.values():
+                assert set(cell) >= {"id", "ood", "all_lines"}
+                assert {"coverage", "area_m2"} <= set(cell["id"])
+    # the test sets of a split are disjoint from its training windows (sample counts add up)
+    n = payload["config"]["n_samples"]
+    assert t["id"]["cv"]["n_samples"] < n
+    board = (smoke / "leaderboard.md").read_text()
+    assert "# f1race leaderboard" in board and "In distribution" in board and "Conformal regions" in board
+    assert payload["commit"] in board
+    for caption, rel in payload["figures"].items():
+        assert (smoke / rel).stat().st_size > 10_000, caption
+
+
+def test_rerendering_a_finished_run_is_fast_and_identical(env, smoke):
+    before = tables(smoke)
+    t0 = time.perf_counter()
+    run(env, "--profile", "smoke", "--out", str(smoke), "--no-figures")
+    assert time.perf_counter() - t0 < 60
+    assert tables(smoke) == before
+
+
+SMALL = ("--profile", "smoke", "--predictors", "cv,lstm", "--epochs", "30", "--no-figures")
+
+
+def test_jobs_resume_and_plugins(env, tmp_path):
+    """--jobs 1 and --jobs 2 agree bit for bit; so does a run killed mid-training and then resumed; a plug-in
+    predictor (module:factory) gets its rows like the built-ins."""
+    one, two, killed = tmp_path / "one", tmp_path / "two", tmp_path / "killed"
+    run(env, *SMALL, "--out", str(one), "--jobs", "1")
+    run(env, *SMALL, "--out", str(two), "--jobs", "2")
+    assert tables(one) == tables(two)
+
+    proc = subprocess.Popen([sys.executable, "-m", "benchmarks.run", "--no-progress", *SMALL, "--out", str(killed)],
+                            cwd=ROOT, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                            start_new_session=True)
+    interrupted = None
+    deadline = time.time() + 240
+    while interrupted is None and time.time() < deadline and proc.poll() is None:
+        for last in killed.glob("cache/train/*/checkpoints/last.pt"):
+            if not (last.parent.parent / "done.json").exists():
+                os.killpg(proc.pid, signal.SIGKILL)
+                interrupted = last
+                break
+        time.sleep(0.02)
+    proc.wait()
+    assert interrupted is not None, "the run finished before a training could be interrupted"
+    epoch = torch.load(interrupted, weights_only=True)["epoch"]
+    assert 0 <= epoch < 29
+    run(env, *SMALL, "--out", str(killed), "--jobs", "2")
+    assert tables(killed) == tables(one)
+
+    plug = tmp_path / "plug"
+    run(env, "--profile", "smoke", "--predictors", "cv,harness_plugin:make", "--out", str(plug), "--no-figures")
+    t = tables(plug)
+    assert set(t["id"]) == {"cv", "harness_plugin:make"}
+    assert t["id"]["harness_plugin:make"]["ade"]["mean"] > t["id"]["cv"]["ade"]["mean"]
+
+
+def test_help_documents_every_option(env):
+    text = run(env, "--help").stdout
+    for option in ("--profile", "--track", "--predictors", "--seeds", "--noise-seeds", "--epochs", "--jobs", "--out",
+                   "--import", "--no-figures"):
+        assert option in text, option
+    assert "default: quick" in text and "smoke" in text and "paper" in text
+
+
+def test_bad_input_is_named(env):
+    proc = subprocess.run([sys.executable, "-m", "benchmarks.run", "--predictors", "nonesuch", "--no-progress"],
+                          cwd=ROOT, env=env, capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 2 and "unknown predictor 'nonesuch'" in proc.stderr
+    proc = subprocess.run([sys.executable, "-m", "benchmarks.run", "--track", "no/such/file.csv", "--no-progress"],
+                          cwd=ROOT, env=env, capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 2 and "no/such/file.csv" in proc.stderr

@@ -1,0 +1,164 @@
+"""The harness's parts: statistics (cluster bootstrap against its own coverage, cells, correlation), the splits
+it adds (speed shift, across tracks), the stage cache (damage and stale inputs are never used), dataset sizes
+by target count, and tracks given as F1TENTH racetracks folders."""
+
+import numpy as np
+import pytest
+
+from benchmarks.dataset import DatasetConfig, load_dataset
+from benchmarks.run import stats
+from benchmarks.run.plan import DataSpec, split_indices, track_source
+from benchmarks.run.profiles import PROFILES, Profile
+from benchmarks.run.store import read_arrays, write_arrays
+from f1race_env.io import write_centerline_csv
+from f1race_env.racelines import make_raceline
+from f1race_env.tracks import load_track
+
+
+def test_cell_is_mean_and_std_of_run_means():
+    values = np.array([[1.0, 3.0], [3.0, 5.0], [5.0, 7.0]])  # run means 2, 4, 6
+    assert stats.cell(values) == {"mean": 4.0, "std": 2.0}
+    assert stats.cell(values[:1]) == {"mean": 2.0, "std": 0.0}
+
+
+def test_pearson():
+    x = np.arange(6.0)
+    assert stats.pearson(x, 3 * x + 1) == pytest.approx(1.0)
+    assert stats.pearson(x, -x) == pytest.approx(-1.0)
+    assert np.isnan(stats.pearson([1.0, 2.0], [3.0, 4.0]))
+
+
+def test_clusters_group_consecutive_windows_of_a_trace():
+    trace = np.array([0, 0, 0, 1, 1])
+    window = np.array([0, 9, 10, 0, 25])
+    c = stats.clusters(trace, window, size=10)
+    assert c[0] == c[1] != c[2] and len(set(c.tolist())) == 4
+
+
+def test_paired_bootstrap_constant_difference_and_validation():
+    a = np.linspace(0, 1, 100)
+    r = stats.paired_bootstrap(a + 0.25, a, np.arange(100) // 5, n_boot=300)
+    assert r["diff"] == pytest.approx(0.25) and r["low"] == pytest.approx(0.25) and r["high"] == pytest.approx(0.25)
+    assert r["significant"] and r["n_clusters"] == 20
+    with pytest.raises(ValueError, match="same samples"):
+        stats.paired_bootstrap(a, a[:-1], np.arange(100))
+
+
+def test_paired_bootstrap_interval_covers_the_truth_at_its_level():
+    """Over 300 synthetic data sets with cluster-correlated errors, the 95% interval covers the true mean
+    difference in 95% of them; 300 Bernoulli(0.95) trials have sd 1.3%, and the percentile bootstrap
+    undercovers slightly at 60 clusters, so [0.88, 0.995] is a > 4-sigma band."""
+    rng = np.random.default_rng(7)
+    hits = 0
+    reps = 300
+    for rep in range(reps):
+        n_clusters, size = 60, 8
+        shared = rng.normal(0.0, 1.0, n_clusters).repeat(size)  # correlated within a cluster
+        diff = 0.3 + shared + rng.normal(0.0, 0.5, n_clusters * size)
+        r = stats.paired_bootstrap(diff, np.zeros_like(diff), np.arange(n_clusters).repeat(size), n_boot=400,
+                                   seed=rep)
+        hits += r["low"] <= 0.3 <= r["high"]
+    assert 0.88 <= hits / reps <= 0.995
+
+
+@pytest.fixture(scope="module")
+def small(tmp_path_factory):
+    cache = tmp_path_factory.mktemp("units-datasets")
+    return load_dataset(DatasetConfig(track="hairpin").for_samples(2400), cache_dir=cache)
+
+
+def test_for_samples_gives_the_target_count_on_any_track(tmp_path):
+    for track in ("hairpin", "speedway"):
+        ds = load_dataset(DatasetConfig(track=track).for_samples(1200), cache_dir=tmp_path)
+        assert len(ds) == 1200  # 50 windows per trace, whatever the track's length
+    with pytest.raises(ValueError, match="samples"):
+        DatasetConfig().for_samples(10)
+    with pytest.raises(ValueError, match="duration"):
+        DatasetConfig(duration=-1.0)
+
+
+def test_splits_hold_what_their_names_say(small):
+    ds = small
+    speed = split_indices(ds, "ood_speed")
+    fastest = ds.meta["speed"].max()
+    assert np.all(ds.meta["speed"][speed["test_ood"]] == fastest)
+    for part in ("train", "val", "test_id"):
+        assert np.all(ds.meta["speed"][speed[part]] < fastest)
+    line = split_indices(ds, "ood_line")
+    assert set(ds.meta["line"][line["test_ood"]].tolist()) == {"race"}
+    assert "race" not in set(ds.meta["line"][line["train"]].tolist())
+    for name in ("id", "id_blocks", "ood_line", "ood_speed"):
+        parts = split_indices(ds, name)
+        everything = np.concatenate(list(parts.values()))
+        assert len(np.unique(everything)) == len(everything), name  # disjoint
+    with pytest.raises(ValueError, match="unknown split"):
+        split_indices(ds, "nonesuch")
+
+
+def test_store_rejects_damaged_or_stale_entries(tmp_path):
+    path = tmp_path / "entry.npz"
+    arrays = {"a": np.arange(5.0), "b": np.ones((2, 3), dtype=np.int64)}
+    write_arrays(path, arrays, {"key": "k1"})
+    back = read_arrays(path, {"key": "k1"})
+    assert back is not None and np.array_equal(back["a"], arrays["a"])
+    assert read_arrays(path, {"key": "k2"}) is None  # other inputs
+    raw = path.read_bytes()
+    path.write_bytes(raw[: len(raw) // 2])
+    assert read_arrays(path, {"key": "k1"}) is None  # truncated
+    with open(path, "wb") as fh:
+        np.savez(fh, a=arrays["a"] + 1, b=arrays["b"])
+    assert read_arrays(path, {"key": "k1"}) is None  # other content than the sidecar's hash
+    path.with_suffix(".json").write_text("[1, 2]")
+    assert read_arrays(path, {"key": "k1"}) is None  # a sidecar that is not an object
+
+
+def test_racetracks_folder_with_its_race_line(tmp_path):
+    """`--track DIR` reads <Name>/<Name>_centerline.csv, names the track after the folder and drives
+    <Name>_raceline.csv as the race line."""
+    folder = tmp_path / "Hairpinring"
+    folder.mkdir()
+    track = load_track("hairpin")
+    write_centerline_csv(folder / "Hairpinring_centerline.csv", track)
+    line = make_raceline(track, "left")
+    line.to_csv(folder / "Hairpinring_raceline.csv")
+    source = track_source(str(folder))
+    assert source.name == "Hairpinring" and source.raceline.endswith("Hairpinring_raceline.csv")
+    ds = DataSpec((source,), 480).load()
+    assert ds.tracks == ["Hairpinring"] and len(ds) == 480
+    race = ds.meta["line"] == "race"
+    # the race line is the file's (0.5 m left of the centerline), not the minimum-curvature line
+    assert np.median(ds.history[race][:, :, 4]) == pytest.approx(0.5, abs=0.1)
+    with pytest.raises(ValueError, match="centerline"):
+        (tmp_path / "Empty").mkdir()
+        track_source(str(tmp_path / "Empty"))
+
+
+def test_profiles_are_validated():
+    assert {"smoke", "quick", "paper"} <= set(PROFILES)
+    assert PROFILES["paper"].epochs == 350 and PROFILES["paper"].noise_seeds == 30
+    with pytest.raises(ValueError, match="noise_seeds"):
+        Profile(name="bad", description="", samples=100, epochs=1, train_seeds=1, noise_seeds=0)
+
+
+def test_front_page_numbers_come_from_the_committed_results():
+    """README.md's headline block and leaderboard.md are exactly what `--publish` renders from the committed
+    results JSON: no number on them is typed by hand."""
+    from benchmarks.run import publish, report
+    from benchmarks.run.store import read_json
+
+    files = sorted(publish.RESULTS_DIR.glob("*.json"))
+    if not files:
+        pytest.skip("no published run yet")
+    board = (publish.ROOT / "leaderboard.md").read_text()
+    readme = (publish.ROOT / "README.md").read_text()
+    block = readme.split(publish.HEADLINE_START, 1)[1].split(publish.HEADLINE_END, 1)[0]
+    matches = []
+    for f in files:
+        results = read_json(f)
+        rel = f.relative_to(publish.ROOT).as_posix()
+        if report.render_leaderboard(results, results["figures"]) == board:
+            matches.append(rel)
+            assert publish.HEADLINE_START + block + publish.HEADLINE_END == publish.headline(results, rel)
+            for path in results["figures"].values():
+                assert (publish.ROOT / path).is_file(), path
+    assert len(matches) == 1, f"leaderboard.md matches {matches} of {[f.name for f in files]}"

@@ -45,10 +45,9 @@ def recorded_actions(env: RaceParallelEnv, steps: int, seed: int = 0) -> list[di
     drivers = DriverBatch(specs, vehicle=vehicle)
     env.reset(seed=seed)
     drivers.reset(env.sim.state)
-    scale, offset = core._scale, core._offset
     recorded = []
     for _ in range(steps):
-        normalised = ((drivers.act(env.sim.state) - offset) / scale).astype(np.float32)
+        normalised = core.normalize(drivers.act(env.sim.state)).astype(np.float32)
         actions = {agent: normalised[k] for k, agent in enumerate(env.possible_agents)}
         recorded.append(actions)
         env.step(actions)
@@ -59,7 +58,7 @@ def recorded_actions(env: RaceParallelEnv, steps: int, seed: int = 0) -> list[di
 
 def steps_per_second(n_cars: int, lidar: bool, repeats: int) -> float:
     """Median env steps/s of `repeats` replays of a recorded race."""
-    env = RaceParallelEnv(TRACK, n_cars, observation="state+lidar" if lidar else "state", max_steps=None)
+    env = RaceParallelEnv(track=TRACK, n_cars=n_cars, observation="state+lidar" if lidar else "state", max_steps=None)
     actions = recorded_actions(env, STEPS[lidar])
     rates = []
     for _ in range(repeats):

@@ -97,7 +97,7 @@ def main(argv: list[str] | None = None) -> None:
     ]
     sim = RaceSim(track, n)
     # a grid behind the start line, 4 m apart, every car on its own line
-    grid = track.center.position(-4.0 * np.arange(n))
+    grid = track.position(-4.0 * np.arange(n))
     sim.reset(np.concatenate([
         states_on_path(spec.line.path, spec.line.path.to_frenet(grid[i])[0]) for i, spec in enumerate(specs)
     ]))

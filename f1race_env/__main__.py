@@ -11,16 +11,10 @@ import time
 
 import numpy as np
 
-from f1race_env.controllers import (
-    DRIVER_KINDS,
-    DriverBatch,
-    DriverSpec,
-    follow_speed_limits,
-    line_offsets,
-    merge_speed_limits,
-)
+from f1race_env.controllers import DRIVER_KINDS, DriverSpec, ScriptedCars
 from f1race_env.racelines import RACELINE_KINDS, standard_lines
-from f1race_env.sim import RaceSim, states_on_path
+from f1race_env.sim import RaceSim
+from f1race_env.starts import GridLayout, start_states
 from f1race_env.tracks import get_track, list_tracks
 
 SPEED_FACTORS = (1.0, 0.85, 0.75)
@@ -37,30 +31,15 @@ def race(
     picks = rng.choice(len(combos), size=n_cars, replace=n_cars > len(combos))
     specs = [DriverSpec(lines[combos[k][0]], combos[k][1], combos[k][2]) for k in picks]
     sim = RaceSim(track, n_cars, crash_mode="remove")  # a crashed car leaves the race
-    # staggered grid, one car every 1.5 m behind the line, each car on its own line level with its slot
-    slots = track.position(-1.5 * np.arange(n_cars))
-    starts = [
-        states_on_path(spec.line.path, spec.line.path.to_frenet(slot)[0])
-        for spec, slot in zip(specs, slots, strict=True)
-    ]
-    sim.reset(np.concatenate(starts))
-    drivers = DriverBatch(specs)
-    drivers.reset(sim.state)
+    # one car every 1.5 m behind the line, each on its own line level with its slot; slower behind other cars
+    cars = ScriptedCars(specs, range(n_cars), n_cars, follow=follow)
+    slots = start_states("grid", track, n_cars, rng, layout=GridLayout(column_offset=0.0))
+    sim.reset(cars.on_their_lines(slots))
+    cars.reset(sim.state)
     start = time.perf_counter()
     max_steps = int(laps * track.length / 0.5 / sim.dt)
-    everyone = np.arange(n_cars)
-    kinds = list(RACELINE_KINDS)
-    line_of = np.array([kinds.index(spec.line.name) for spec in specs])
-    offsets = np.stack([line_offsets(lines[kind]) for kind in kinds])
     for _ in range(max_steps):
-        command = drivers.act(sim.state)
-        if follow:  # slow down behind a car ahead, or one about to merge into the line, instead of hitting it
-            cap = np.minimum(
-                follow_speed_limits(sim.state, sim.active, everyone, sim.vehicle.length),
-                merge_speed_limits(sim, everyone, line_of, offsets, sim.vehicle.length),
-            )
-            np.minimum(command[:, 1], cap, out=command[:, 1])
-        sim.step(command)
+        sim.step(cars.act(sim))
         finished_now = sim.active & (sim.laps >= laps)
         if finished_now.any():
             sim.remove(np.flatnonzero(finished_now))  # off to the pits: finishers leave the track

@@ -12,11 +12,14 @@ them to raw inputs (steering rate, acceleration) with the F1TENTH conversion.
 
 The speed command is `speed_factor` times the line's profile speed at the nearest point.
 `follow_speed_limits` adds a simple adaptive cruise: scripted cars slow down behind a car straight ahead
-instead of running into it.
+instead of running into it; `merge_speed_limits` makes them yield to a car about to merge into their line.
+`ScriptedCars` puts it together for some of the cars of a `RaceSim` (the opponents of `F1Race-v0`, every
+car of ``python -m f1race_env``).
 """
 
 from __future__ import annotations
 
+import weakref
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -24,6 +27,8 @@ import numpy as np
 from numba import njit
 
 from f1race_env.path import WARM_START_WALK_M, interp_periodic, project_point_local
+from f1race_env.racelines import RaceLine
+from f1race_env.sim import states_on_path
 from f1race_env.vehicle import VehicleParams, highlevel_to_raw
 
 DRIVER_KINDS = ("pure_pursuit", "stanley")
@@ -58,7 +63,7 @@ class StanleyGains:
 class DriverSpec:
     """What one scripted car does: which line it follows, with which controller, how fast."""
 
-    line: object  # a RaceLine (kept untyped to avoid an import cycle with racelines)
+    line: RaceLine
     kind: str = "pure_pursuit"
     speed_factor: float = 1.0
 
@@ -206,11 +211,20 @@ def follow_speed_limits(states: np.ndarray, active: np.ndarray, rows: np.ndarray
 MERGE_SAMPLE_M = 0.25
 
 
-def line_offsets(line) -> np.ndarray:
-    """Lateral offsets (n,) of a race line from its track's centerline, on the centerline grid `s_grid`."""
-    center = line.track.center
-    s, d = center.to_frenet(line.path.xy_grid)
-    return np.interp(center.s_grid, s, d, period=center.length)
+_OFFSETS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+
+
+def line_offsets(line: RaceLine) -> np.ndarray:
+    """Lateral offsets (n,) of a race line from its track's centerline, on the centerline grid `s_grid`.
+
+    Computed once per line (cached); do not modify the result.
+    """
+    if line in _OFFSETS:
+        return _OFFSETS[line]
+    s, d = line.track.to_frenet(line.path.xy_grid)
+    offsets = np.interp(line.track.s_grid, s, d, period=line.track.length)
+    _OFFSETS[line] = offsets
+    return offsets
 
 
 def merge_speed_limits(sim, rows: np.ndarray, line_of: np.ndarray, offsets: np.ndarray,
@@ -234,10 +248,56 @@ def merge_speed_limits(sim, rows: np.ndarray, line_of: np.ndarray, offsets: np.n
         car_length: bumper-to-bumper correction (m).
     """
     out = np.empty(len(rows))
-    params = np.array([sim.track.center.ds, car_length, FOLLOW_RANGE, FOLLOW_BAND, FOLLOW_GAIN, FOLLOW_GAP,
+    params = np.array([sim.track.ds, car_length, FOLLOW_RANGE, FOLLOW_BAND, FOLLOW_GAIN, FOLLOW_GAP,
                        MERGE_SAMPLE_M])
     _merge_caps(sim.s, sim.d, sim.state, sim.active, sim.crashed, rows, line_of, offsets, params, out)
     return out
+
+
+
+class ScriptedCars:
+    """Scripted drivers of the cars `rows` of a race of `n_cars`, one `DriverSpec` each.
+
+    With `follow`, each caps its speed behind a car straight ahead (`follow_speed_limits`) and behind a car
+    about to merge into its line (`merge_speed_limits`), so that scripted cars do not run into other cars.
+    """
+
+    def __init__(self, specs: Sequence[DriverSpec], rows: Sequence[int], n_cars: int,
+                 vehicle: VehicleParams | None = None, follow: bool = True):
+        self.specs = list(specs)
+        self.rows = np.asarray(rows, dtype=np.int64)
+        if self.rows.shape != (len(self.specs),):
+            raise ValueError(f"one row per DriverSpec: {len(self.specs)} specs, rows {list(rows)}")
+        self.follow = bool(follow)
+        self.drivers = DriverBatch(self.specs, vehicle=vehicle)
+        self._offsets = np.stack([line_offsets(line) for line in self.drivers.lines])
+        self._line_of = np.full(int(n_cars), -1, dtype=np.int64)  # cars without a line: -1
+        self._line_of[self.rows] = self.drivers._line_id
+
+    def on_their_lines(self, states: np.ndarray) -> np.ndarray:
+        """A copy of the states (N, 7) with each scripted car moved onto its line, level with where it is.
+
+        The car then lies on its line (offset 0), faces along it and keeps its speed.
+        """
+        placed = np.array(states, dtype=np.float64)
+        for row, spec in zip(self.rows, self.specs, strict=True):
+            s_line, _ = spec.line.path.to_frenet(placed[row, :2])
+            placed[row] = states_on_path(spec.line.path, s_line, 0.0, placed[row, 3])[0]
+        return placed
+
+    def reset(self, states: np.ndarray) -> None:
+        """Locate every scripted car on its line (call after placing the cars)."""
+        self.drivers.reset(np.asarray(states)[self.rows])
+
+    def act(self, sim) -> np.ndarray:
+        """High-level commands (M, 2) [steering angle, speed] of the scripted cars of `sim` (a `RaceSim`)."""
+        cmd = self.drivers.act(sim.state[self.rows])
+        if self.follow:
+            length = self.drivers.vehicle.length
+            cap = follow_speed_limits(sim.state, sim.active, self.rows, length)
+            np.minimum(cap, merge_speed_limits(sim, self.rows, self._line_of, self._offsets, length), out=cap)
+            np.minimum(cmd[:, 1], cap, out=cmd[:, 1])
+        return cmd
 
 
 @njit(cache=True)

@@ -1,41 +1,31 @@
-"""The race both environments share: simulator, action mapping, observations, rewards, episode end.
+"""The race both environments share: `RaceCore(config)`, then `step(inputs) -> StepResult` and `observe`.
 
 `RaceCore` holds a `RaceSim` of N cars and knows nothing about agents or Gymnasium/PettingZoo: the
 ParallelEnv (`f1race_env.parallel`) maps agents to cars and the single-agent env (`f1race_env.single`)
 drives all cars but one with scripted drivers. Both step the same core, so observations, rewards and
-terminations are computed by the same code.
+terminations are computed by the same code. The actions are described in `f1race_env.config`, the rewards
+in `f1race_env.rewards`, the observations in `f1race_env.observations`.
 
-Actions (per car, float32 Box of shape (2,)):
-
-- ``action_type="highlevel"`` (default): [steering angle, speed]. Normalised actions in [-1, 1] map
-  linearly onto [s_min, s_max] rad and [0, max_speed] m/s ([v_min, max_speed] with `allow_reverse`); the
-  simulator turns them into steering rate and acceleration with the F1TENTH bang-bang / P controllers.
-- ``action_type="raw"``: [steering rate, acceleration], mapped onto [sv_min, sv_max] rad/s and
-  [-a_max, a_max] m/s^2.
-- ``normalize_actions=False``: the Box is the physical range itself and actions pass through unscaled.
-
-Actions outside the Box are clipped into it (as Gymnasium's envs do); a NaN or infinite action raises a
-ValueError.
-
-Drawing is kept apart: `f1race_env.display` turns a `RaceCore` into frames and windows, `f1race_env.render`
-draws them.
+A car races until it finishes (completes `laps` laps), crashes (a crash mode other than ``"ignore"``) or the
+race is truncated (`max_steps`); then it is no longer `live` and its rewards are 0. Drawing is kept apart
+(`f1race_env.display`).
 """
 
 from __future__ import annotations
 
-import inspect
 import weakref
-from collections.abc import Sequence
+from typing import NamedTuple
 
 import numpy as np
 from gymnasium import spaces
 from numba import njit
 
-from f1race_env.observations import DEFAULT_CURVATURE_DISTANCES, Observer
-from f1race_env.racelines import PROFILE_V_MAX, RaceLine, make_raceline
-from f1race_env.rewards import RewardConfig, reward_config, step_outcomes
-from f1race_env.sim import ACTION_TYPES, CRASH_MODES, RaceSim
-from f1race_env.starts import START_KINDS, GridLayout, start_states
+from f1race_env.config import RaceConfig
+from f1race_env.observations import Observer
+from f1race_env.racelines import RaceLine, make_raceline
+from f1race_env.rewards import REWARD_TERMS, Transition
+from f1race_env.sim import RaceSim
+from f1race_env.starts import start_states
 from f1race_env.track import Track
 from f1race_env.tracks import get_track
 from f1race_env.vehicle import STATE_DIM, VehicleParams
@@ -56,112 +46,66 @@ def race_line(track: Track, kind: str, vehicle: VehicleParams) -> RaceLine:
     return per_track[key]
 
 
+class StepResult(NamedTuple):
+    """What one `RaceCore.step` did. Arrays (N,) over all cars; cars that were no longer racing hold 0 / False."""
+
+    reward: np.ndarray
+    """Reward of every car: the sum of `reward_terms`."""
+    reward_terms: dict[str, np.ndarray]
+    """The weighted reward terms by name (those of non-zero weight, or the custom reward's)."""
+    terminated: np.ndarray
+    """The car's race ended on this step: it finished or crashed."""
+    truncated: bool
+    """The race reached `max_steps` (every car's race ends)."""
+    finished: np.ndarray
+    """The car completed the race on this step."""
+    crashed: np.ndarray
+    """The car's race ended by a crash on this step."""
+    n_ended: int
+    """How many cars' races ended on this step (finished or crashed)."""
+
+
 class RaceCore:
-    """N cars on one track with everything an env needs. See the module docstring for the actions.
+    """N cars on one track with everything an env needs, set up by a `RaceConfig`."""
 
-    The keyword arguments are the race options both envs pass through (`RACE_OPTIONS`: all of them but
-    `integrator`); this is where they are documented.
-
-    Args:
-        track: anything `f1race_env.tracks.get_track` takes: built-in name, ``"generated-<seed>"``, `Track`,
-            or path of an F1TENTH centerline CSV.
-        n_cars: number of cars.
-        vehicle: `VehicleParams` of every car (default: F1TENTH).
-        action_type: ``"highlevel"`` (default) or ``"raw"``.
-        normalize_actions: [-1, 1] actions (True, default) or physical units (False).
-        max_speed: top of the speed action range (m/s), in (0, vehicle.v_max] (default
-            `racelines.PROFILE_V_MAX`, 8: the race lines' speed cap).
-        allow_reverse: let the speed action go down to vehicle.v_min instead of 0 (default False).
-        observation, lidar, curvature_distances, observed_opponents, opponent_range: see `Observer`
-            (defaults "state", no LiDAR, (0, 1, 2, 4, 8) m, 3 opponents, 20 m).
-        reward: `RewardConfig` or dict of its fields (default: `RewardConfig()`).
-        laps: laps to finish (default 1; 0: no finish line).
-        crash_mode: ``"stop"`` (default), ``"remove"`` or ``"ignore"`` (see `RaceSim`); the first two end the
-            race of a crashing car.
-        start: one of `START_KINDS` (default ``"grid"``); `grid` sets its geometry (`GridLayout`);
-            `start_line` is the line a ``"random"`` start places the cars on: a race-line kind ("center",
-            "left", "right", "race"), a `RaceLine` or a `ClosedPath` (default: the centerline).
-        dt, steer_delay, integrator: simulator settings (see `RaceSim`; defaults 0.01 s, 2 steps, "rk4").
-    """
-
-    def __init__(
-        self,
-        track,
-        n_cars: int,
-        *,
-        vehicle: VehicleParams | None = None,
-        action_type: str = "highlevel",
-        normalize_actions: bool = True,
-        max_speed: float = PROFILE_V_MAX,
-        allow_reverse: bool = False,
-        observation: str = "state",
-        lidar=None,
-        curvature_distances: Sequence[float] = DEFAULT_CURVATURE_DISTANCES,
-        observed_opponents: int = 3,
-        opponent_range: float = 20.0,
-        reward: RewardConfig | dict | None = None,
-        laps: int = 1,
-        crash_mode: str = "stop",
-        start: str = "grid",
-        grid: GridLayout | None = None,
-        start_line=None,
-        dt: float = 0.01,
-        steer_delay: int = 2,
-        integrator: str = "rk4",
-    ):
-        self.track = get_track(track)
-        self.vehicle = vehicle or VehicleParams()
-        if isinstance(n_cars, bool) or int(n_cars) != n_cars or int(n_cars) < 1:
-            raise ValueError(f"n_cars must be an integer >= 1, got {n_cars!r}")
-        if action_type not in ACTION_TYPES:
-            raise ValueError(f"action_type must be one of {ACTION_TYPES}, got {action_type!r}")
-        if crash_mode not in CRASH_MODES:
-            raise ValueError(f"crash_mode must be one of {CRASH_MODES}, got {crash_mode!r}")
-        if start not in START_KINDS:
-            raise ValueError(f"start must be one of {START_KINDS}, got {start!r}")
-        if isinstance(laps, bool) or int(laps) != laps or int(laps) < 0:
-            raise ValueError(f"laps must be an integer >= 0 (0: no finish), got {laps!r}")
-        if not (np.isfinite(max_speed) and 0 < max_speed <= self.vehicle.v_max):
-            raise ValueError(f"max_speed must be in (0, {self.vehicle.v_max}] m/s, got {max_speed!r}")
-        self.n_cars = int(n_cars)
-        self.action_type = action_type
-        self.normalize_actions = bool(normalize_actions)
-        self.max_speed = float(max_speed)
-        self.allow_reverse = bool(allow_reverse)
-        self.laps = int(laps)
-        self.crash_mode = crash_mode
-        self.start = start
-        self.grid = grid or GridLayout()
-        self.start_line = self._start_path(start_line)
-        self.reward_config = reward_config(reward)
-        self.sim = RaceSim(self.track, self.n_cars, vehicle=self.vehicle, dt=dt, integrator=integrator,
-                           steer_delay=steer_delay, crash_mode=crash_mode)
-        self.observer = Observer(self.track, self.vehicle, observation, lidar, curvature_distances,
-                                 observed_opponents, opponent_range)
-
-        v = self.vehicle
-        if action_type == "highlevel":
-            low = np.array([v.s_min, v.v_min if self.allow_reverse else 0.0])
-            high = np.array([v.s_max, self.max_speed])
+    def __init__(self, config: RaceConfig):
+        self.config = config
+        self.track = get_track(config.track)
+        self.vehicle = v = config.vehicle
+        self.n_cars = n = config.n_cars
+        self.action_type = config.action_type
+        self.start_line = self._start_path(config.start_line)
+        self.sim = RaceSim(self.track, n, vehicle=v, dt=config.dt, integrator=config.integrator,
+                           steer_delay=config.steer_delay, crash_mode=config.crash_mode)
+        self.observer = Observer(self.track, v, config.observation, config.lidar, config.curvature_distances,
+                                 config.observed_opponents, config.opponent_range)
+        if config.action_type == "highlevel":
+            low = np.array([v.s_min, v.v_min if config.allow_reverse else 0.0])
+            high = np.array([v.s_max, config.max_speed])
         else:
             low = np.array([v.sv_min, -v.a_max])
             high = np.array([v.sv_max, v.a_max])
         #: physical range of each action component (low, high)
         self.action_low, self.action_high = low, high
-        if self.normalize_actions:
+        if config.normalize_actions:
             self._box = np.array([[-1.0, -1.0], [1.0, 1.0]])
             self._scale, self._offset = 0.5 * (high - low), 0.5 * (high + low)
         else:
             self._box = np.array([low, high], dtype=np.float32).astype(np.float64)
             self._scale, self._offset = np.ones(2), np.zeros(2)
-        self._weights = self.reward_config.as_array()
-        n = self.n_cars
-        self.inputs = np.zeros((n, 2))
+        #: cars still racing
         self.live = np.ones(n, dtype=np.bool_)
-        self.reward = np.zeros(n)
-        self.finished = np.zeros(n, dtype=np.bool_)
-        self.crashed_now = np.zeros(n, dtype=np.bool_)
-        self._last_progress = np.zeros(n)
+        # buffers of `_end_of_race` (few arguments: numba's call overhead grows with each one)
+        self._progress = np.zeros((2, n))  # progress at the previous step, progress gain of this step
+        self._flags = np.zeros((3, n), dtype=np.bool_)  # racing before the step, finished, crashed now
+        self._racing, self._finished, self._crashed = self._flags
+        self._transition = Transition(self.sim, self._progress[1], self._finished, self._crashed, self._racing)
+        self._n_live = n
+        self._nobody = np.zeros(n, dtype=np.bool_)  # shared by the results of steps on which no race ended
+        self._nobody.flags.writeable = False
+        #: the built-in reward terms of non-zero weight: (name, function, weight)
+        self._terms = [(name, term, w) for name, term in REWARD_TERMS.items() if (w := getattr(config.reward, name))]
+        self._end_on_crash = config.crash_mode != "ignore"
 
     def _start_path(self, line):
         if line is None:
@@ -175,49 +119,80 @@ class RaceCore:
         """A new action space object for one car."""
         return spaces.Box(self._box[0].astype(np.float32), self._box[1].astype(np.float32), dtype=np.float32)
 
-    def set_actions(self, actions: np.ndarray, cars: np.ndarray) -> int:
-        """Write actions (M, 2) of `cars` (M,) into `self.inputs` as physical inputs, clipped to the Box.
+    def map_actions(self, actions: np.ndarray, cars: np.ndarray, inputs: np.ndarray) -> int:
+        """Write the physical inputs of `actions` (M, 2) of `cars` (M,) into those rows of `inputs` (N, 2).
 
-        Returns -1, or the position of the first action that is not finite (nothing is written after it).
+        Actions are clipped into the Box. Returns -1, or the position of the first action that is not
+        finite (nothing is written after it).
         """
-        return _map_actions(actions, cars, self._box, self._scale, self._offset, self.inputs)
+        return _map_actions(actions, cars, self._box, self._scale, self._offset, inputs)
 
-    def to_physical(self, actions: np.ndarray) -> np.ndarray:
-        """Physical inputs (M, 2) of actions (M, 2) in the action Box (clipped)."""
-        a = np.clip(np.asarray(actions, dtype=np.float64), self._box[0], self._box[1])
-        return self._offset + self._scale * a
+    def normalize(self, inputs: np.ndarray) -> np.ndarray:
+        """The actions (M, 2) that map to physical `inputs` (M, 2) (the inverse of `map_actions`, unclipped)."""
+        return (np.asarray(inputs, dtype=np.float64) - self._offset) / self._scale
 
     # --- episode --------------------------------------------------------------------------------
     def reset(self, rng: np.random.Generator, states: np.ndarray | None = None,
-              start: str | None = None) -> None:
-        """Place the cars (explicit `states` (N, 7), else a start of kind `start` or the configured one)."""
+              start: str | None = None) -> np.ndarray:
+        """Place the cars (explicit `states` (N, 7), else a start of kind `start` or the configured one).
+
+        Returns the inputs (N, 2) that hold every car as it is (its steering angle, no acceleration),
+        for the env to fill with actions.
+        """
+        config = self.config
         if states is None:
-            states = start_states(start or self.start, self.track, self.n_cars, rng, self.vehicle, self.grid,
-                                  self.start_line)
+            states = start_states(start or config.start, self.track, self.n_cars, rng, self.vehicle,
+                                  config.grid, self.start_line)
         else:
             states = np.asarray(states, dtype=np.float64)
             if states.shape != (self.n_cars, STATE_DIM):
                 raise ValueError(f"options['states'] must have shape ({self.n_cars}, {STATE_DIM}), "
                                  f"got {states.shape}")
         self.sim.reset(states)
-        self.inputs[:, 0] = self.sim.state[:, 2]
-        self.inputs[:, 1] = 0.0
         self.live[:] = True
-        self._last_progress[:] = 0.0
-        self.reward[:] = 0.0
-        self.finished[:] = False
-        self.crashed_now[:] = False
+        self._n_live = self.n_cars
+        self._progress[0] = 0.0
+        inputs = np.zeros((self.n_cars, 2))
+        if self.action_type == "highlevel":
+            inputs[:, 0] = self.sim.state[:, 2]
+        return inputs
 
-    def step(self) -> int:
-        """Advance the race by one control period with `self.inputs`; fills reward, finished, crashed_now.
-
-        Returns the number of live cars whose race ended on this step.
-        """
+    def step(self, inputs: np.ndarray) -> StepResult:
+        """Advance the race by one control period with physical `inputs` (N, 2), finite (as `map_actions`
+        writes them, in the configured action type); the inputs of cars no longer racing are ignored."""
         sim = self.sim
-        sim.step(self.inputs, self.action_type)
-        return step_outcomes(sim.progress, self._last_progress, sim.laps, sim.collided, sim.off_track,
-                             sim.crashed, self.live, self.laps, self.crash_mode != "ignore", self._weights,
-                             self.reward, self.finished, self.crashed_now)
+        config = self.config
+        if inputs.shape != (self.n_cars, 2):
+            raise ValueError(f"inputs must have shape ({self.n_cars}, 2), got {inputs.shape}")
+        sim.advance(inputs, self.action_type)
+        racing = self._racing
+        n_ended = _end_of_race(sim.progress, sim.laps, sim.crashed, self.live, config.laps, self._end_on_crash,
+                               self._progress, self._flags)
+        t = self._transition
+        if config.reward_fn is None:
+            terms = {name: term(t, weight) for name, term, weight in self._terms}
+        else:
+            terms = config.reward_fn(t)
+        values = tuple(terms.values())
+        if len(values) > 1:
+            reward = values[0] + values[1]
+            for value in values[2:]:
+                reward += value
+        else:
+            reward = np.array(values[0] if values else np.zeros(self.n_cars), dtype=np.float64)
+        if self._n_live < self.n_cars:  # cars that were no longer racing get 0 from every term
+            out = ~racing
+            reward[out] = 0.0
+            terms = {name: np.where(out, 0.0, value) for name, value in terms.items()}
+        self._n_live -= n_ended
+        truncated = config.max_steps is not None and sim.step_count >= config.max_steps
+        if truncated:
+            self.live[:] = False
+            self._n_live = 0
+        if n_ended:
+            finished, crashed = self._finished.copy(), self._crashed.copy()
+            return StepResult(reward, terms, finished | crashed, truncated, finished, crashed, n_ended)
+        return StepResult(reward, terms, self._nobody, truncated, self._nobody, self._nobody, 0)
 
     def retire(self, cars) -> None:
         """Take cars off the track (they finished): no more physics, contacts, laps or visibility."""
@@ -228,34 +203,16 @@ class RaceCore:
         return self.observer.observe(self.sim, rng)
 
 
-#: The `RaceCore` keywords the env constructors accept and pass through ("race options").
-RACE_OPTIONS = tuple(name for name in inspect.signature(RaceCore).parameters
-                    if name not in ("track", "n_cars", "integrator"))
-
-
-def check_race_options(env: str, options: dict) -> None:
-    """Raise a TypeError, worded as Python's own, naming the first of the keyword `options` given to the env
-    class named `env` that is not one of `RACE_OPTIONS`."""
-    for name in options:
-        if name not in RACE_OPTIONS:
-            raise TypeError(f"{env}.__init__() got an unexpected keyword argument {name!r}")
-
-
-def check_max_steps(max_steps) -> int | None:
-    """An env's step limit as an int, or None (never truncate)."""
-    if max_steps is None:
-        return None
-    if isinstance(max_steps, bool) or int(max_steps) != max_steps or max_steps < 1:
-        raise ValueError(f"max_steps must be an integer >= 1 or None, got {max_steps!r}")
-    return int(max_steps)
-
-
 class CoreEnvMixin:
-    """What both envs expose of their `core` (a `RaceCore`): the simulator, the track and the feature names.
-
-    Rendering and overlays come from `f1race_env.display.DisplayMixin`."""
+    """What both envs expose of their `core` (a `RaceCore`): the config, the simulator, the track and the
+    feature names. Rendering and overlays come from `f1race_env.display.DisplayMixin`."""
 
     core: RaceCore
+
+    @property
+    def config(self) -> RaceConfig:
+        """The env's `RaceConfig`."""
+        return self.core.config
 
     @property
     def feature_names(self) -> tuple[str, ...]:
@@ -286,3 +243,23 @@ def _map_actions(actions, cars, box, scale, offset, out):
                 a = box[1, c]
             out[row, c] = offset[c] + scale[c] * a
     return -1
+
+
+@njit(cache=True)
+def _end_of_race(progress, laps, crashed, live, target_laps, end_on_crash, prog, flags):
+    """Progress gains, and which live cars finished or crashed on this step (they are no longer live).
+
+    `prog` rows: progress at the previous step (updated), gain of this step. `flags` rows: live before
+    the step, finished now, crashed now. Returns the number of cars whose race ended.
+    """
+    n_ended = 0
+    for i in range(progress.shape[0]):
+        prog[1, i] = progress[i] - prog[0, i]
+        prog[0, i] = progress[i]
+        flags[0, i] = live[i]
+        flags[1, i] = live[i] and target_laps > 0 and laps[i] >= target_laps
+        flags[2, i] = live[i] and end_on_crash and crashed[i]
+        if flags[1, i] or flags[2, i]:
+            live[i] = False
+            n_ended += 1
+    return n_ended

@@ -7,12 +7,20 @@ the first frame.
 
 from __future__ import annotations
 
+import importlib.util
 import warnings
 from collections.abc import Sequence
 
 import numpy as np
+from gymnasium.error import DependencyNotInstalled
 
 from f1race_env.core import RaceCore, race_line
+from f1race_env.render import HumanWindow, Renderer
+
+#: Whether pygame, which the ``"human"`` window needs (the ``[human]`` extra), is installed.
+HAS_PYGAME = importlib.util.find_spec("pygame") is not None
+#: The render modes of the envs: ``"human"`` only where pygame is installed.
+RENDER_MODES = ["human", "rgb_array"] if HAS_PYGAME else ["rgb_array"]
 
 
 class Display:
@@ -35,6 +43,9 @@ class Display:
 
     def __init__(self, core: RaceCore, render_mode: str | None, render_modes: Sequence[str], fps: int,
                  labels: Sequence[str] | None = None, lines: Sequence = (), size: tuple[int, int] = (800, 800)):
+        if render_mode == "human" and not HAS_PYGAME:
+            raise DependencyNotInstalled("render_mode='human' needs pygame, which is not installed: "
+                                         "pip install pygame (or the f1race[human] extra)")
         if render_mode is not None and render_mode not in render_modes:
             raise ValueError(f"render_mode must be one of {list(render_modes)} or None, got {render_mode!r}")
         self.core = core
@@ -52,8 +63,6 @@ class Display:
     def renderer(self):
         """The `Renderer` of the frames (built, with its race lines, on first use)."""
         if self._renderer is None:
-            from f1race_env.render import Renderer
-
             core = self.core
             lines = [race_line(core.track, line, core.vehicle) if isinstance(line, str) else line
                      for line in self.lines]
@@ -68,8 +77,6 @@ class Display:
 
     def show(self) -> None:
         if self._window is None:
-            from f1race_env.render import HumanWindow
-
             self._window = HumanWindow()
         self._window.show(self.frame(), self.fps)
 

@@ -14,6 +14,7 @@ from collections.abc import Sequence
 import numpy as np
 
 from f1race_env.track import Track
+from f1race_env.validation import check_int
 
 #: Distances (m) ahead of the last input point at which the context samples the centerline curvature.
 #: 5 m covers the 0.6 s horizon at the 8 m/s speed cap.
@@ -47,10 +48,8 @@ class PoseHistory:
         length: int = 10,
         curvature_distances: Sequence[float] = PREDICTION_CURVATURE_DISTANCES,
     ):
-        if int(length) < 2:
-            raise ValueError(f"length must be >= 2 steps, got {length!r}")
         self.track = track
-        self.length = int(length)
+        self.length = check_int("length", length, 2)
         self.curvature_distances = tuple(float(c) for c in curvature_distances)
         self._rows = np.zeros((self.length, int(n_cars), len(HISTORY_FEATURES)))
         self._s = np.zeros(int(n_cars))

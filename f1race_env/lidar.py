@@ -25,6 +25,7 @@ import numpy as np
 from numba import njit, prange
 
 from f1race_env.track import Track
+from f1race_env.validation import check_int
 from f1race_env.vehicle import PSI, STATE_DIM, VehicleParams, X, Y
 
 WALL_TOLERANCE = 5e-4
@@ -111,8 +112,6 @@ class Lidar:
         vehicle: VehicleParams | None = None,
         mount_offset: float = 0.0,
     ):
-        if isinstance(n_beams, bool) or int(n_beams) != n_beams or int(n_beams) < 1:
-            raise ValueError(f"n_beams must be an integer >= 1, got {n_beams!r}")
         if not (math.isfinite(fov) and 0.0 < fov <= _TWO_PI + 1e-12):
             raise ValueError(f"fov must be in (0, 2 pi] radians, got {fov!r}")
         if not (math.isfinite(max_range) and max_range > 0.0):
@@ -122,7 +121,7 @@ class Lidar:
         if not math.isfinite(mount_offset):
             raise ValueError(f"mount_offset must be finite, got {mount_offset!r}")
         self.track = track
-        self.n_beams = int(n_beams)
+        self.n_beams = check_int("n_beams", n_beams, 1)
         self.fov = float(min(fov, _TWO_PI))
         self.max_range = float(max_range)
         self.noise_std = float(noise_std)

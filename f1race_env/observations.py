@@ -44,6 +44,7 @@ import numpy as np
 from gymnasium import spaces
 from numba import njit
 
+from f1race_env.lidar import Lidar
 from f1race_env.path import interp_periodic
 from f1race_env.track import Track
 from f1race_env.vehicle import VehicleParams, wrap_angle
@@ -90,12 +91,13 @@ def lidar_config(value: LidarConfig | dict | bool | None) -> LidarConfig | None:
 class Observer:
     """Builds the observation space of one car and the observations of all cars.
 
+    The settings come validated from a `RaceConfig` (its fields of the same names).
+
     Args:
         track: the track (centerline geometry and widths).
         vehicle: `VehicleParams` (speed and steering bounds, car size for the LiDAR).
         kind: one of `OBSERVATION_TYPES`.
-        lidar: LiDAR settings (`LidarConfig`, dict, True); required by the LiDAR kinds (defaults if None),
-            refused by ``"state"``.
+        lidar: LiDAR settings of the LiDAR kinds (None: `LidarConfig()`); None for ``"state"``.
         curvature_distances: distances ahead (m, >= 0) at which the centerline curvature is observed.
         observed_opponents: K, the number of opponent slots (>= 0).
         opponent_range: R, how far (m) an opponent can be and still fill a slot.
@@ -106,27 +108,14 @@ class Observer:
         track: Track,
         vehicle: VehicleParams,
         kind: str = "state",
-        lidar: LidarConfig | dict | bool | None = None,
+        lidar: LidarConfig | None = None,
         curvature_distances: Sequence[float] = DEFAULT_CURVATURE_DISTANCES,
         observed_opponents: int = 3,
         opponent_range: float = 20.0,
     ):
-        if kind not in OBSERVATION_TYPES:
-            raise ValueError(f"observation type must be one of {OBSERVATION_TYPES}, got {kind!r}")
-        config = lidar_config(lidar)
-        if kind == "state" and config is not None:
-            raise ValueError("LiDAR settings were given but observation='state' has no LiDAR; "
-                             f"use one of {OBSERVATION_TYPES[1:]}")
-        if kind != "state" and config is None:
-            config = LidarConfig()
+        config = None if kind == "state" else lidar or LidarConfig()
         dists = np.asarray(curvature_distances, dtype=np.float64).reshape(-1)
-        if not np.all(np.isfinite(dists) & (dists >= 0)):
-            raise ValueError(f"curvature_distances must be finite and >= 0, got {list(curvature_distances)}")
         k = int(observed_opponents)
-        if k != observed_opponents or k < 0:
-            raise ValueError(f"observed_opponents must be an integer >= 0, got {observed_opponents!r}")
-        if not (np.isfinite(opponent_range) and opponent_range > 0):
-            raise ValueError(f"opponent_range must be finite and > 0, got {opponent_range!r}")
         self.kind = kind
         self.track = track
         self.vehicle = vehicle
@@ -139,14 +128,11 @@ class Observer:
         self.feature_names = tuple(names)
         self.n_features = len(names)
         self._bounds = self._feature_bounds()
-        center = track.center
-        grids = (center.heading_grid, center.curvature_grid, track.width_left_grid, track.width_right_grid)
+        grids = (track.heading_grid, track.curvature_grid, track.width_left_grid, track.width_right_grid)
         self._grids = np.ascontiguousarray(np.stack(grids))
-        self._params = np.array([center.ds, self.opponent_range])
+        self._params = np.array([track.ds, self.opponent_range])
         self.lidar = None
         if config is not None:
-            from f1race_env.lidar import Lidar
-
             self.lidar = Lidar(track, config.n_beams, config.fov, config.max_range, config.noise_std, vehicle)
 
     # --- spaces ---------------------------------------------------------------------------------

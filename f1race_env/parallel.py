@@ -6,12 +6,13 @@ import numpy as np
 from gymnasium.utils import seeding
 from pettingzoo import ParallelEnv
 
-from f1race_env.core import CoreEnvMixin, RaceCore, check_max_steps, check_race_options
-from f1race_env.display import Display, DisplayMixin
+from f1race_env.config import RaceConfig, env_config
+from f1race_env.core import CoreEnvMixin, RaceCore
+from f1race_env.display import RENDER_MODES, Display, DisplayMixin
 from f1race_env.racelines import RACELINE_KINDS
 
-DEFAULT_TRACK = "sweeper"
-DEFAULT_MAX_STEPS = 6000
+#: The ParallelEnv's race when no config is given: `RaceConfig()` (sweeper, 2 cars, grid, 1 lap, 6000 steps).
+DEFAULT_CONFIG = RaceConfig()
 
 
 class RaceParallelEnv(CoreEnvMixin, DisplayMixin, ParallelEnv):
@@ -44,9 +45,11 @@ class RaceParallelEnv(CoreEnvMixin, DisplayMixin, ParallelEnv):
 
     ## Rewards
 
-    Per step: ``progress`` x metres of centerline progress - ``collision`` if touching another car
-    - ``off_track`` if a body corner is off the track - ``step`` + ``finish`` on completing the race
-    (`RewardConfig`, defaults 1, 10, 10, 0, 0).
+    The sum of named terms, each weighted by ``reward`` (`RewardConfig`, see `f1race_env.rewards`):
+    ``progress`` (1) x metres of centerline progress this step, ``collision`` (10) x -1 while touching
+    another car, ``off_track`` (10) x -1 while a body corner is off the track, ``step`` (0) x -1 every step,
+    ``finish`` (0) x +1 on completing the race. ``reward_fn`` replaces them with a custom function
+    ``reward_fn(transition) -> {name: (N,) array}``. ``info["reward_terms"]`` holds each agent's terms.
 
     ## Starting State
 
@@ -68,16 +71,17 @@ class RaceParallelEnv(CoreEnvMixin, DisplayMixin, ParallelEnv):
     ## Info
 
     Per agent: ``lap`` (completed laps), ``progress`` (metres since its start), ``collided`` and
-    ``off_track`` (this step).
+    ``off_track`` (this step); after a step also ``reward_terms`` (the weighted terms, summing to the reward).
 
     ## Arguments
 
-    ``track`` (built-in name, ``"generated-<seed>"`` for `generate_track(seed)`, `Track` or F1TENTH
-    centerline CSV path, as `f1race_env.tracks.get_track` reads it; default "sweeper"), ``n_cars`` (2),
-    ``max_steps`` (6000; None: never truncate), ``render_mode`` ("human" or "rgb_array"), ``render_size``
-    ((800, 800)), and as keywords the race options (`f1race_env.core.RACE_OPTIONS`: ``start``, actions,
-    observations, ``reward``, ``laps``, ``crash_mode``, ``vehicle``, ``dt``, ...), documented with their
-    defaults in `f1race_env.core.RaceCore`. An unknown keyword raises TypeError.
+    ``config``: a `RaceConfig` (default `DEFAULT_CONFIG`: "sweeper", 2 cars, ``max_steps`` 6000), or a track
+    as a shorthand for ``track=``; keyword overrides of its fields (``track``, ``n_cars``, ``start``, the
+    actions, observations, ``reward``, ``laps``, ``crash_mode``, ``max_steps``, ``vehicle``, ``dt``, ...,
+    each documented in `RaceConfig`) replace them; an unknown keyword raises TypeError. ``render_mode``
+    (``"rgb_array"``, or ``"human"`` where pygame is installed: ``metadata["render_modes"]`` lists
+    ``"human"`` only then, and asking for it without pygame raises ``DependencyNotInstalled``) and
+    ``render_size`` ((800, 800)).
 
     ## Rendering
 
@@ -90,24 +94,20 @@ class RaceParallelEnv(CoreEnvMixin, DisplayMixin, ParallelEnv):
 
     metadata = {
         "name": "f1race_v0",
-        "render_modes": ["human", "rgb_array"],
+        "render_modes": RENDER_MODES,
         "render_fps": 50,
         "is_parallelizable": True,
     }
 
     def __init__(
         self,
-        track=DEFAULT_TRACK,
-        n_cars: int = 2,
+        config: RaceConfig | None = None,
         *,
-        max_steps: int | None = DEFAULT_MAX_STEPS,
         render_mode: str | None = None,
         render_size: tuple[int, int] = (800, 800),
-        **race_options,
+        **overrides,
     ):
-        check_race_options(type(self).__name__, race_options)
-        self.max_steps = check_max_steps(max_steps)
-        self.core = RaceCore(track, n_cars, **race_options)
+        self.core = RaceCore(env_config(config, DEFAULT_CONFIG, overrides))
         self.possible_agents = [f"car_{k}" for k in range(self.core.n_cars)]
         self.agents: list[str] = []
         self._index = {a: k for k, a in enumerate(self.possible_agents)}
@@ -121,6 +121,12 @@ class RaceParallelEnv(CoreEnvMixin, DisplayMixin, ParallelEnv):
         self._np_random_seed: int | None = None
         self._live_rows: list[int] = []
         self._live_idx = np.zeros(0, dtype=np.int64)
+        self._inputs = np.zeros((self.core.n_cars, 2))
+
+    @property
+    def max_steps(self) -> int | None:
+        """Steps after which every agent is truncated (None: never)."""
+        return self.core.config.max_steps
 
     # --- spaces and properties ------------------------------------------------------------------
     def observation_space(self, agent: str):
@@ -141,12 +147,9 @@ class RaceParallelEnv(CoreEnvMixin, DisplayMixin, ParallelEnv):
         if seed is not None or self._np_random is None:
             self._np_random, self._np_random_seed = seeding.np_random(seed)
         options = options or {}
-        self.core.reset(self._np_random, states=options.get("states"), start=options.get("start"))
-        self.agents = self.possible_agents[:]
-        self._live_rows = list(range(len(self.agents)))
-        self._live_idx = np.arange(len(self.agents), dtype=np.int64)
-        batch = self.core.observe(self._np_random)
-        observations = self._rows(batch)
+        self._inputs = self.core.reset(self._np_random, states=options.get("states"), start=options.get("start"))
+        self._set_agents()
+        observations = self._rows(self.core.observe(self._np_random))
         infos = self._infos()
         self._display.after_step()
         return observations, infos
@@ -158,6 +161,41 @@ class RaceParallelEnv(CoreEnvMixin, DisplayMixin, ParallelEnv):
                 raise RuntimeError("call reset() before step()")
             return {}, {}, {}, {}, {}  # everyone is done (PettingZoo wrappers may still step once)
         core = self.core
+        bad = core.map_actions(self._stack(actions), self._live_idx, self._inputs)
+        if bad >= 0:
+            agent = agents[bad]
+            raise ValueError(f"action of agent {agent!r} must be finite, got {actions[agent]!r}")
+        result = core.step(self._inputs)
+        if result.n_ended and result.finished.any():
+            core.retire(np.flatnonzero(result.finished))  # finishers leave the track
+        observations = self._rows(core.observe(self._np_random))
+        rewards = dict(zip(agents, self._of_agents(result.reward), strict=True))
+        if result.n_ended:
+            terminations = dict(zip(agents, self._of_agents(result.terminated), strict=True))
+        else:
+            terminations = dict.fromkeys(agents, False)
+        truncations = dict.fromkeys(agents, result.truncated)
+        infos = self._infos(result.reward_terms)
+        if result.n_ended or result.truncated:
+            self._set_agents()
+        self._display.after_step()
+        return observations, rewards, terminations, truncations, infos
+
+    # --- helpers --------------------------------------------------------------------------------
+    def _set_agents(self) -> None:
+        """The agents whose cars are still racing."""
+        rows = np.flatnonzero(self.core.live).tolist()
+        self.agents = [self.possible_agents[k] for k in rows]
+        self._live_rows = rows
+        self._live_idx = np.array(rows, dtype=np.int64)
+
+    def _of_agents(self, values: np.ndarray) -> list:
+        """The entries of the agents (before the step's ends) of a per-car array, as a list."""
+        return (values if len(self._live_rows) == self.core.n_cars else values[self._live_idx]).tolist()
+
+    def _stack(self, actions: dict) -> np.ndarray:
+        """The live agents' actions as one (M, 2) float64 array (ValueError naming a bad one)."""
+        agents = self.agents
         try:
             stacked = np.array([actions[a] for a in agents], dtype=np.float64)
         except KeyError:
@@ -167,41 +205,7 @@ class RaceParallelEnv(CoreEnvMixin, DisplayMixin, ParallelEnv):
             stacked = None
         if stacked is None or stacked.shape != (len(agents), 2):
             self._raise_bad_shape(actions)
-        bad = core.set_actions(stacked, self._live_idx)
-        if bad >= 0:
-            agent = agents[bad]
-            raise ValueError(f"action of agent {agent!r} must be finite, got {actions[agent]!r}")
-        n_done = core.step()
-        if n_done:
-            finished = core.finished
-            if finished.any():
-                core.retire(np.flatnonzero(finished))
-            done = finished | core.crashed_now
-            done_list = (done if len(agents) == core.n_cars else done[self._live_idx]).tolist()
-        batch = core.observe(self._np_random)
-        truncate = self.max_steps is not None and core.sim.step_count >= self.max_steps
-        reward = core.reward
-        reward_list = (reward if len(agents) == core.n_cars else reward[self._live_idx]).tolist()
-        observations = self._rows(batch)
-        rewards = dict(zip(agents, reward_list, strict=True))
-        terminations = dict(zip(agents, done_list, strict=True)) if n_done else dict.fromkeys(agents, False)
-        truncations = dict.fromkeys(agents, truncate)
-        infos = self._infos()
-        if truncate:
-            self._set_live([])
-        elif n_done:
-            self._set_live([a for a, d in zip(agents, done_list, strict=True) if not d])
-        self._display.after_step()
-        return observations, rewards, terminations, truncations, infos
-
-    # --- helpers --------------------------------------------------------------------------------
-    def _set_live(self, agents: list[str]) -> None:
-        self.core.live[:] = False
-        rows = [self._index[a] for a in agents]
-        self.core.live[rows] = True
-        self.agents = agents
-        self._live_rows = rows
-        self._live_idx = np.array(rows, dtype=np.int64)
+        return stacked
 
     def _rows(self, batch) -> dict:
         agents = self.agents
@@ -211,12 +215,20 @@ class RaceParallelEnv(CoreEnvMixin, DisplayMixin, ParallelEnv):
                     for a, k in zip(agents, self._live_rows, strict=True)}
         return {a: batch[k] for a, k in zip(agents, self._live_rows, strict=True)}
 
-    def _infos(self) -> dict:
+    def _infos(self, reward_terms: dict | None = None) -> dict:
         sim = self.core.sim
         laps, progress = sim.laps.tolist(), sim.progress.tolist()
         collided, off_track = sim.collided.tolist(), sim.off_track.tolist()
+        if reward_terms is None:
+            return {
+                a: {"lap": laps[k], "progress": progress[k], "collided": collided[k], "off_track": off_track[k]}
+                for a, k in zip(self.agents, self._live_rows, strict=True)
+            }
+        names = tuple(reward_terms)
+        terms = np.array(tuple(reward_terms.values())).T.tolist() if names else [()] * self.core.n_cars
         return {
-            a: {"lap": laps[k], "progress": progress[k], "collided": collided[k], "off_track": off_track[k]}
+            a: {"lap": laps[k], "progress": progress[k], "collided": collided[k], "off_track": off_track[k],
+                "reward_terms": dict(zip(names, terms[k], strict=True))}
             for a, k in zip(self.agents, self._live_rows, strict=True)
         }
 

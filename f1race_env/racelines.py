@@ -25,7 +25,6 @@ from __future__ import annotations
 import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING
 
 import numpy as np
 from numba import njit
@@ -33,11 +32,11 @@ from scipy import sparse
 from scipy.ndimage import maximum_filter1d, minimum_filter1d, uniform_filter1d
 from scipy.sparse.linalg import splu
 
+from f1race_env.io import read_raceline_csv, write_raceline_csv
 from f1race_env.path import ClosedPath, polyline_self_intersection, repeats_first_point
+from f1race_env.track import Track
+from f1race_env.validation import check_int
 from f1race_env.vehicle import GRAVITY, VehicleParams
-
-if TYPE_CHECKING:
-    from f1race_env.track import Track
 
 RACELINE_KINDS = ("center", "left", "right", "race")
 
@@ -197,8 +196,6 @@ class RaceLine:
 
     def to_csv(self, path: str | Path) -> None:
         """Write the line in the F1TENTH race-line format (s; x; y; psi; kappa; vx; ax) at the dense grid."""
-        from f1race_env.io import write_raceline_csv
-
         p = self.path
         write_raceline_csv(
             path,
@@ -247,12 +244,12 @@ def _eroded_bounds(
     A line through samples spaced `reach` apart then also respects the corridor between them where the
     track narrows abruptly.
     """
-    lower, upper = lateral_bounds(track, track.center.s_grid, vehicle, margin)
-    size = 2 * int(np.ceil(reach / track.center.ds)) + 1
+    lower, upper = lateral_bounds(track, track.s_grid, vehicle, margin)
+    size = 2 * int(np.ceil(reach / track.ds)) + 1
     lower = maximum_filter1d(lower, size=size, mode="wrap")
     upper = minimum_filter1d(upper, size=size, mode="wrap")
-    knots = np.append(track.center.s_grid, track.length)
-    s = track.center.wrap_s(s)
+    knots = np.append(track.s_grid, track.length)
+    s = track.wrap_s(s)
     return np.interp(s, knots, np.append(lower, lower[0])), np.interp(s, knots, np.append(upper, upper[0]))
 
 
@@ -265,7 +262,7 @@ def _line_from_points(
             f"race line {name!r} on track {track.name!r} intersects itself (segments {crossing[0]} and "
             f"{crossing[1]}); use a smaller offset or a larger margin"
         )
-    path = ClosedPath(points, resolution=track.center.ds)
+    path = ClosedPath(points, resolution=track.ds)
     limits = {**profile_limits(vehicle), **profile_kw}
     return RaceLine(name, track, path, velocity_profile(path, **limits))
 
@@ -281,7 +278,7 @@ def _resample_step(track: Track, step: float) -> np.ndarray:
 def centerline(track: Track, vehicle: VehicleParams | None = None, **profile_kw: float) -> RaceLine:
     """The track centerline as a race line; `profile_kw` overrides `velocity_profile` limits."""
     limits = {**profile_limits(vehicle), **profile_kw}
-    path = track.center
+    path = track
     return RaceLine("center", track, path, velocity_profile(path, **limits), np.zeros_like(path.s_grid))
 
 
@@ -302,10 +299,9 @@ def offset_line(
     """
     if not np.isfinite(offset):
         raise ValueError(f"offset must be finite, got {offset!r}")
-    center = track.center
-    s = center.s_grid
+    s = track.s_grid
     lower, upper = lateral_bounds(track, s, vehicle, margin)
-    half = max(1, int(round(0.5 * OFFSET_TRANSITION / center.ds)))
+    half = max(1, int(round(0.5 * OFFSET_TRANSITION / track.ds)))
 
     def eased(excess: np.ndarray) -> np.ndarray:
         if not np.any(excess > 0):
@@ -316,9 +312,9 @@ def offset_line(
 
     d = offset - eased(np.maximum(offset - upper, 0.0)) + eased(np.maximum(lower - offset, 0.0))
     d = np.clip(d, lower, upper)  # guards round-off only: the easing already respects the bounds
-    stride = max(1, int(round(0.25 / center.ds)))
+    stride = max(1, int(round(0.25 / track.ds)))
     keep = np.arange(0, len(s), stride)
-    points = center.to_cartesian(s[keep], d[keep])
+    points = track.to_cartesian(s[keep], d[keep])
     if name is None:
         name = f"offset{offset:+.2f}"
     return _line_from_points(name, track, points, vehicle, profile_kw)
@@ -410,12 +406,11 @@ def min_curvature_offsets(
     (`lateral_bounds`, tightest within one sample spacing) as a sparse QP (`_box_least_squares`), then
     re-linearises at the solution.
     """
-    if iterations < 1:
-        raise ValueError(f"iterations must be >= 1, got {iterations!r}")
+    check_int("iterations", iterations, 1)
     s = _resample_step(track, step)
     lower, upper = _eroded_bounds(track, s, vehicle, margin, reach=step)
-    p = track.center.position(s)
-    nrm = track.center.normal(s)
+    p = track.position(s)
+    nrm = track.normal(s)
     d1_op, d2_op = _periodic_difference_operators(len(s))
     d2_nx = d2_op @ sparse.diags(nrm[:, 0])
     d2_ny = d2_op @ sparse.diags(nrm[:, 1])
@@ -442,29 +437,45 @@ def min_curvature_line(
 ) -> RaceLine:
     """The minimum-curvature race line inside the body-safe corridor (see `min_curvature_offsets`)."""
     s, alpha = min_curvature_offsets(track, vehicle, margin, iterations, step)
-    points = track.center.to_cartesian(s, alpha)
+    points = track.to_cartesian(s, alpha)
     return _line_from_points(name, track, points, vehicle, profile_kw)
 
 
-def make_raceline(track: Track, kind: str, **kw) -> RaceLine:
+#: `velocity_profile` limits, accepted by every kind of `make_raceline`.
+PROFILE_OPTIONS = ("a_lat_max", "a_accel_max", "a_brake_max", "v_max")
+#: The further options of each kind of `make_raceline`.
+KIND_OPTIONS = {
+    "center": (),
+    "left": ("offset", "margin"),
+    "right": ("offset", "margin"),
+    "race": ("margin", "iterations", "step"),
+}
+
+
+def make_raceline(track: Track, kind: str, *, vehicle: VehicleParams | None = None, **options: float) -> RaceLine:
     """One of the standard lines by kind: "center", "left", "right" or "race".
 
-    Keyword arguments go to `centerline`, `offset_line` or `min_curvature_line`; `vehicle`, `margin`,
-    `offset` and the profile limits are accepted for every kind and ignored where they do not apply.
-    For "left" and "right", `offset` is the distance from the centerline (>= 0, default 0.5 m); the kind
-    gives the side.
+    Options of every kind: the profile limits `PROFILE_OPTIONS` (see `velocity_profile`). "left" and
+    "right" also take `offset` (the distance from the centerline, >= 0, default 0.5 m; the kind gives the
+    side) and `margin` (see `offset_line`); "race" takes `margin`, `iterations` and `step` (see
+    `min_curvature_line`). An option the kind does not take raises TypeError.
     """
-    distance = kw.pop("offset", DEFAULT_OFFSET)
+    if kind not in KIND_OPTIONS:
+        raise ValueError(f"unknown race line kind {kind!r}; expected one of {RACELINE_KINDS}")
+    allowed = PROFILE_OPTIONS + KIND_OPTIONS[kind]
+    for name in options:
+        if name not in allowed:
+            raise TypeError(f"make_raceline() option {name!r} does not apply to a {kind!r} line; "
+                            f"its options are {list(allowed)}")
+    own = {name: options.pop(name) for name in KIND_OPTIONS[kind] if name in options}
     if kind == "center":
-        kw.pop("margin", None)
-        return centerline(track, **kw)
-    if kind in ("left", "right"):
-        if not distance >= 0:
-            raise ValueError(f"offset for a {kind!r} line is a distance and must be >= 0, got {distance!r}")
-        return offset_line(track, distance if kind == "left" else -distance, name=kind, **kw)
+        return centerline(track, vehicle, **options)
     if kind == "race":
-        return min_curvature_line(track, **kw)
-    raise ValueError(f"unknown race line kind {kind!r}; expected one of {RACELINE_KINDS}")
+        return min_curvature_line(track, vehicle, **own, **options)
+    distance = own.pop("offset", DEFAULT_OFFSET)
+    if not distance >= 0:
+        raise ValueError(f"offset for a {kind!r} line is a distance and must be >= 0, got {distance!r}")
+    return offset_line(track, distance if kind == "left" else -distance, kind, vehicle, **own, **options)
 
 
 def standard_lines(
@@ -476,8 +487,10 @@ def standard_lines(
 ) -> dict[str, RaceLine]:
     """The four standard lines of a track, keyed by kind in the order of RACELINE_KINDS."""
     return {
-        kind: make_raceline(track, kind, vehicle=vehicle, margin=margin, offset=offset, **profile_kw)
-        for kind in RACELINE_KINDS
+        "center": make_raceline(track, "center", vehicle=vehicle, **profile_kw),
+        "left": make_raceline(track, "left", vehicle=vehicle, offset=offset, margin=margin, **profile_kw),
+        "right": make_raceline(track, "right", vehicle=vehicle, offset=offset, margin=margin, **profile_kw),
+        "race": make_raceline(track, "race", vehicle=vehicle, margin=margin, **profile_kw),
     }
 
 
@@ -487,15 +500,13 @@ def load_raceline(path: str | Path, track: Track, name: str | None = None) -> Ra
     The geometry is re-splined through the file's points; `vx` is interpolated onto the new grid.
     `name` defaults to the file name without its extension.
     """
-    from f1race_env.io import read_raceline_csv
-
     data = read_raceline_csv(path)
     xy = np.stack([np.asarray(data["x"], dtype=np.float64), np.asarray(data["y"], dtype=np.float64)], axis=1)
     vx = np.asarray(data["vx"], dtype=np.float64)
     if repeats_first_point(xy):
         xy, vx = xy[:-1], vx[:-1]
     try:
-        line_path = ClosedPath(xy, resolution=track.center.ds)
+        line_path = ClosedPath(xy, resolution=track.ds)
     except ValueError as err:
         raise ValueError(f"race line file {str(path)!r}: {err}") from err
     if not np.all(np.isfinite(vx) & (vx > 0)):

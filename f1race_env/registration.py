@@ -1,7 +1,7 @@
 """Factories and registrations of the f1race environments.
 
-- `parallel_env(**kwargs)`: the PettingZoo `RaceParallelEnv`; `env(**kwargs)`: its AEC form through
-  `pettingzoo.utils.conversions.parallel_to_aec` (which adds PettingZoo's order-enforcing wrapper).
+- `parallel_env(config, **overrides)`: the PettingZoo `RaceParallelEnv`; `env(config, **overrides)`: its AEC
+  form through `pettingzoo.utils.conversions.parallel_to_aec` (which adds PettingZoo's order-enforcing wrapper).
 - `register_envs()`: registers ``F1Race-v0`` with Gymnasium (entry point `f1race_env.single:F1RaceEnv`,
   ``max_episode_steps=6000``) and ``f1race/F1Race-v0`` in PettingZoo's parallel and AEC registries
   (``pettingzoo.make("parallel", "f1race/F1Race-v0")``; PettingZoo's ``max_cycles`` becomes our
@@ -10,23 +10,26 @@
 
 from __future__ import annotations
 
+import gymnasium
+import pettingzoo
+from pettingzoo.utils.conversions import parallel_to_aec
+
+from f1race_env.config import RaceConfig
+from f1race_env.parallel import RaceParallelEnv
+
 GYM_ID = "F1Race-v0"
 PETTINGZOO_ID = "f1race/F1Race-v0"
 MAX_EPISODE_STEPS = 6000
 
 
-def parallel_env(**kwargs):
-    """A `RaceParallelEnv` (PettingZoo ParallelEnv); keyword arguments as its constructor's."""
-    from f1race_env.parallel import RaceParallelEnv
-
-    return RaceParallelEnv(**kwargs)
+def parallel_env(config: RaceConfig | None = None, **overrides) -> RaceParallelEnv:
+    """A `RaceParallelEnv` (PettingZoo ParallelEnv) of `config` with keyword overrides (see its docstring)."""
+    return RaceParallelEnv(config, **overrides)
 
 
-def env(**kwargs):
-    """The ParallelEnv as a PettingZoo AEC env (`parallel_to_aec`); keyword arguments as `parallel_env`."""
-    from pettingzoo.utils.conversions import parallel_to_aec
-
-    return parallel_to_aec(parallel_env(**kwargs))
+def env(config: RaceConfig | None = None, **overrides):
+    """The ParallelEnv as a PettingZoo AEC env (`parallel_to_aec`); arguments as `parallel_env`."""
+    return parallel_to_aec(parallel_env(config, **overrides))
 
 
 def _with_max_cycles(factory, kwargs: dict):
@@ -48,17 +51,9 @@ def pettingzoo_aec_entry(**kwargs):
 
 def register_envs() -> None:
     """Register F1Race-v0 with Gymnasium and f1race/F1Race-v0 with PettingZoo (idempotent)."""
-    import gymnasium
-
     if GYM_ID not in gymnasium.registry:
         gymnasium.register(GYM_ID, entry_point="f1race_env.single:F1RaceEnv",
                            max_episode_steps=MAX_EPISODE_STEPS)
-    try:
-        import pettingzoo
-    except ImportError:  # pragma: no cover - pettingzoo is a dependency; the registry is a bonus
-        return
-    if not hasattr(pettingzoo, "register"):  # PettingZoo releases before the registry (< 1.27)
-        return
     if PETTINGZOO_ID not in pettingzoo.parallel_registry:
         pettingzoo.register("parallel", PETTINGZOO_ID, entry_point=f"{__name__}:pettingzoo_parallel_entry")
     if PETTINGZOO_ID not in pettingzoo.aec_registry:

@@ -26,6 +26,7 @@ import numpy as np
 from PIL import Image, ImageColor, ImageDraw, ImageFont
 
 from f1race_env.track import Track
+from f1race_env.validation import check_int
 from f1race_env.vehicle import PSI, STATE_DIM, VehicleParams, X, Y
 
 Color = str | tuple[int, int, int] | tuple[int, int, int, int]
@@ -240,8 +241,8 @@ class Renderer:
         title: str | None = None,
         view_m: float | None = None,
     ):
-        if int(width) < 16 or int(height) < 16:
-            raise ValueError(f"frame size must be at least 16 x 16 pixels, got {width} x {height}")
+        check_int("width", width, 16)
+        check_int("height", height, 16)
         if not margin_m >= 0.0:
             raise ValueError(f"margin_m must be >= 0, got {margin_m!r}")
         if view_m is not None and not (np.isfinite(view_m) and view_m > 0.0):
@@ -294,7 +295,7 @@ class Renderer:
             return self._to_pixel(xy, self._world_center, size) * k
 
         # the surface as quads between the boundaries, about two (supersampled) pixels long each
-        step = max(1, int(2.0 / (self.track.center.ds * self.scale * k)))
+        step = max(1, int(2.0 / (self.track.ds * self.scale * k)))
         idx = np.append(np.arange(0, len(left), step), 0)
         lp, rp = px(left[idx]), px(right[idx])
         for i in range(len(idx) - 1):
@@ -344,7 +345,7 @@ class Renderer:
 
     def _start_line(self, draw: ImageDraw.ImageDraw, px) -> None:
         """A chequered strip across the track at s = 0."""
-        c = self.track.center
+        c = self.track
         s0 = 0.0
         t = c.tangent(s0)
         a = c.to_cartesian(s0, float(self.track.width_left(s0)))

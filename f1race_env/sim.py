@@ -21,6 +21,7 @@ from numba import njit
 
 from f1race_env.path import WARM_START_WALK_M, ClosedPath, interp_periodic, project_point_local
 from f1race_env.track import Track
+from f1race_env.validation import check_int
 from f1race_env.vehicle import (
     BETA,
     DELTA,
@@ -36,6 +37,7 @@ from f1race_env.vehicle import (
 
 CRASH_MODES = ("stop", "remove", "ignore")
 ACTION_TYPES = ("highlevel", "raw")
+INTEGRATORS = ("rk4", "euler")
 
 
 def states_on_path(path: ClosedPath, s: np.ndarray, d: np.ndarray | float = 0.0, v: np.ndarray | float = 0.0):
@@ -82,32 +84,26 @@ class RaceSim:
         collisions: bool = True,
         crash_mode: str = "stop",
     ):
-        if int(n_cars) < 1:
-            raise ValueError(f"n_cars must be >= 1, got {n_cars!r}")
-        if not dt > 0:
-            raise ValueError(f"dt must be > 0, got {dt!r}")
-        if int(substeps) < 1:
-            raise ValueError(f"substeps must be >= 1, got {substeps!r}")
-        if integrator not in ("rk4", "euler"):
-            raise ValueError(f"integrator must be 'rk4' or 'euler', got {integrator!r}")
-        if int(steer_delay) < 0:
-            raise ValueError(f"steer_delay must be >= 0 control periods, got {steer_delay!r}")
+        if not (np.isfinite(dt) and dt > 0):
+            raise ValueError(f"dt must be finite and > 0, got {dt!r}")
+        if integrator not in INTEGRATORS:
+            raise ValueError(f"integrator must be one of {INTEGRATORS}, got {integrator!r}")
         if crash_mode not in CRASH_MODES:
             raise ValueError(f"crash_mode must be one of {CRASH_MODES}, got {crash_mode!r}")
         self.track = track
-        self.n_cars = int(n_cars)
+        self.n_cars = check_int("n_cars", n_cars, 1)
         self.vehicle = vehicle or VehicleParams()
         self.dt = float(dt)
-        self.substeps = int(substeps)
+        self.substeps = check_int("substeps", substeps, 1)
         self.integrator = integrator
-        self.steer_delay = int(steer_delay)
+        self.steer_delay = check_int("steer_delay", steer_delay, 0)
         self.collisions = bool(collisions)
         self.crash_mode = crash_mode
-        self._grid = np.ascontiguousarray(track.center.xy_grid)
+        self._grid = np.ascontiguousarray(track.xy_grid)
         self._wl = np.ascontiguousarray(track.width_left_grid)
         self._wr = np.ascontiguousarray(track.width_right_grid)
-        self._max_walk = int(np.ceil(WARM_START_WALK_M / track.center.ds))
-        self.reset(states_on_path(track.center, -np.arange(self.n_cars) * 2.0 * self.vehicle.length))
+        self._max_walk = int(np.ceil(WARM_START_WALK_M / track.ds))
+        self.reset(states_on_path(track, -np.arange(self.n_cars) * 2.0 * self.vehicle.length))
 
     # --- state ----------------------------------------------------------------------------------
     def reset(self, states: np.ndarray) -> None:
@@ -171,6 +167,10 @@ class RaceSim:
             raise ValueError(f"actions must be finite, got {actions[~np.isfinite(actions).all(axis=1)]}")
         if action_type not in ACTION_TYPES:
             raise ValueError(f"action_type must be one of {ACTION_TYPES}, got {action_type!r}")
+        self.advance(actions, action_type)
+
+    def advance(self, actions: np.ndarray, action_type: str) -> None:
+        """`step` without checking its arguments: `actions` (N, 2) float64, finite, of a known action type."""
         steer = self._delayed_steer(actions[:, 0], action_type)
         self._prev[:] = self.state
         if action_type == "highlevel":
@@ -217,7 +217,7 @@ class RaceSim:
             self._lap_fraction,
             self.off_track,
             self._grid,
-            self.track.center.ds,
+            self.track.ds,
             self._wl,
             self._wr,
             0.5 * v.length,
@@ -242,11 +242,6 @@ class RaceSim:
                 self.state[np.ix_(hit, [V, PSI_DOT, BETA])] = 0.0
                 if self.crash_mode == "remove":
                     self.active[hit] = False
-
-    # --- convenience ----------------------------------------------------------------------------
-    @property
-    def steering(self) -> np.ndarray:
-        return self.state[:, DELTA].copy()
 
 
 @njit(cache=True)

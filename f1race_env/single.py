@@ -7,27 +7,25 @@ from collections.abc import Sequence
 import gymnasium as gym
 import numpy as np
 
-from f1race_env.controllers import (
-    DRIVER_KINDS,
-    DriverBatch,
-    DriverSpec,
-    follow_speed_limits,
-    line_offsets,
-    merge_speed_limits,
-)
-from f1race_env.core import CoreEnvMixin, RaceCore, check_max_steps, check_race_options, race_line
-from f1race_env.display import Display, DisplayMixin
+from f1race_env.config import RaceConfig, env_config
+from f1race_env.controllers import DRIVER_KINDS, DriverSpec, ScriptedCars
+from f1race_env.core import CoreEnvMixin, RaceCore, race_line
+from f1race_env.display import RENDER_MODES, Display, DisplayMixin
 from f1race_env.racelines import RACELINE_KINDS
-from f1race_env.sim import states_on_path
+from f1race_env.validation import check_int
 from f1race_env.vehicle import highlevel_to_raw
 
-DEFAULT_TRACK = "sweeper"
+#: The race of F1Race-v0 when no config is given: 3 opponents on a shuffled grid, no step limit of its own
+#: (``gym.make`` adds a ``TimeLimit`` of 6000 steps).
+DEFAULT_CONFIG = RaceConfig(n_cars=4, start="shuffled_grid", max_steps=None)
 #: Race lines the opponents pick from by default: all four standard lines (`RACELINE_KINDS`), the
 #: minimum-curvature "race" line included (built once per track and vehicle, in about 0.1 s, then cached).
 DEFAULT_OPPONENT_LINES = RACELINE_KINDS
 DEFAULT_SPEED_FACTORS = (0.75, 0.85, 1.0)
 
 _EGO = np.zeros(1, dtype=np.int64)
+
+
 class F1RaceEnv(CoreEnvMixin, DisplayMixin, gym.Env):
     """One learning ("ego") F1TENTH car racing scripted opponents (Gymnasium API, id ``F1Race-v0``).
 
@@ -37,7 +35,7 @@ class F1RaceEnv(CoreEnvMixin, DisplayMixin, gym.Env):
     opponent caps its speed behind a car straight ahead (`follow_speed_limits`: a simple adaptive cruise
     control) and behind a car about to merge into its line (`merge_speed_limits`: where two lines cross,
     the car behind yields), so that scripted cars do not run into each other or the ego car; they never
-    overtake where their lines come close.
+    overtake where their lines come close (`f1race_env.controllers.ScriptedCars`).
     Observation, reward and episode-end code is the ParallelEnv's (`f1race_env.core.RaceCore`).
 
     ## Action Space
@@ -56,8 +54,11 @@ class F1RaceEnv(CoreEnvMixin, DisplayMixin, gym.Env):
 
     ## Rewards
 
-    Metres of centerline progress per step (x ``progress``) minus ``collision`` / ``off_track`` penalties
-    (10 each) on steps with contact, minus ``step``, plus ``finish`` on completing the race.
+    As the ParallelEnv's, the sum of named terms weighted by ``reward`` (`RewardConfig`): ``progress`` (1)
+    x metres of centerline progress this step, ``collision`` (10) x -1 while touching another car,
+    ``off_track`` (10) x -1 while a body corner is off the track, ``step`` (0) x -1 every step, ``finish``
+    (0) x +1 on completing the race; ``reward_fn`` replaces them (see `f1race_env.rewards`).
+    ``info["reward_terms"]`` holds the ego car's terms of the step.
 
     ## Starting State
 
@@ -79,17 +80,18 @@ class F1RaceEnv(CoreEnvMixin, DisplayMixin, gym.Env):
     ``lap``, ``progress`` (m), ``lap_times`` (s), ``collided``, ``off_track``, ``crashed``, ``time`` (s) of
     the ego car; ``ego_state`` (7,), ``opponent_states`` (M, 7) ``[x, y, delta, v, psi, psi_dot, beta]``,
     ``opponent_poses`` (M, 4) ``[x, y, theta, v]``, ``opponent_active`` (M,), ``opponent_progress`` (M,):
-    new arrays every step, so a predictor can keep them.
+    new arrays every step, so a predictor can keep them; after a step also ``reward_terms``.
 
     ## Arguments
 
-    ``track`` ("sweeper"; a built-in name, ``"generated-<seed>"``, a `Track` or a centerline CSV path, as
-    `f1race_env.tracks.get_track` reads it), ``n_opponents`` (3), ``opponent_drivers`` (pure_pursuit,
-    stanley), ``opponent_lines`` (center, left, right, race), ``opponent_speed_factors`` (0.75, 0.85, 1.0),
-    ``opponent_follow`` (True), ``start`` ("shuffled_grid"), ``max_steps`` (None), ``render_mode``,
-    ``render_size`` ((800, 800)), and as keywords the race options the ParallelEnv takes too
-    (`f1race_env.core.RACE_OPTIONS`), documented with their defaults in `f1race_env.core.RaceCore`.
-    An unknown keyword raises TypeError.
+    ``config``: a `RaceConfig` (default `DEFAULT_CONFIG`: "sweeper", 4 cars, ``start="shuffled_grid"``,
+    ``max_steps=None``), or a track as a shorthand for ``track=``; keyword overrides of its fields
+    (documented in `RaceConfig`) replace them, and an unknown keyword raises TypeError. ``n_opponents``
+    (default: the config's cars but one; sets ``n_cars = n_opponents + 1``), ``opponent_drivers``
+    (pure_pursuit, stanley), ``opponent_lines`` (center, left, right, race), ``opponent_speed_factors``
+    (0.75, 0.85, 1.0), ``opponent_follow`` (True), ``render_mode`` (``"rgb_array"``, or ``"human"`` where
+    pygame is installed; ``metadata["render_modes"]`` lists it only then, so that Gymnasium's
+    ``check_env`` passes without pygame) and ``render_size`` ((800, 800)).
 
     ## Rendering
 
@@ -100,26 +102,25 @@ class F1RaceEnv(CoreEnvMixin, DisplayMixin, gym.Env):
     objects with ``draw(canvas)`` to every frame.
     """
 
-    metadata = {"render_modes": ["human", "rgb_array"], "render_fps": 50}
+    metadata = {"render_modes": RENDER_MODES, "render_fps": 50}
 
     def __init__(
         self,
-        track=DEFAULT_TRACK,
-        n_opponents: int = 3,
+        config: RaceConfig | None = None,
         *,
+        n_opponents: int | None = None,
         opponent_drivers: Sequence[str] = DRIVER_KINDS,
         opponent_lines: Sequence[str] = DEFAULT_OPPONENT_LINES,
         opponent_speed_factors: Sequence[float] = DEFAULT_SPEED_FACTORS,
         opponent_follow: bool = True,
-        start: str = "shuffled_grid",
-        max_steps: int | None = None,
         render_mode: str | None = None,
         render_size: tuple[int, int] = (800, 800),
-        **race_options,
+        **overrides,
     ):
-        check_race_options(type(self).__name__, race_options)
-        if isinstance(n_opponents, bool) or int(n_opponents) != n_opponents or n_opponents < 0:
-            raise ValueError(f"n_opponents must be an integer >= 0, got {n_opponents!r}")
+        if n_opponents is not None:
+            if "n_cars" in overrides:
+                raise TypeError("give n_opponents or n_cars (= n_opponents + 1), not both")
+            overrides["n_cars"] = check_int("n_opponents", n_opponents, 0) + 1
         for label, values, allowed in (("opponent_drivers", opponent_drivers, DRIVER_KINDS),
                                        ("opponent_lines", opponent_lines, RACELINE_KINDS)):
             bad = [v for v in values if v not in allowed]
@@ -128,15 +129,12 @@ class F1RaceEnv(CoreEnvMixin, DisplayMixin, gym.Env):
         factors = [float(f) for f in opponent_speed_factors]
         if not factors or not all(0.0 < f <= 2.0 for f in factors):
             raise ValueError(f"opponent_speed_factors must be non-empty and in (0, 2], got {factors}")
-        max_steps = check_max_steps(max_steps)
-        self.core = RaceCore(track, int(n_opponents) + 1, start=start, **race_options)
-        self.n_opponents = int(n_opponents)
+        self.core = RaceCore(env_config(config, DEFAULT_CONFIG, overrides))
+        self.n_opponents = self.core.n_cars - 1
         self.opponent_drivers = tuple(opponent_drivers)
         self.opponent_lines = tuple(opponent_lines)
         self.opponent_speed_factors = tuple(factors)
         self.opponent_follow = bool(opponent_follow)
-        self._opponent_rows = np.arange(1, self.n_opponents + 1)
-        self.max_steps = max_steps
         self.observation_space = self.core.observer.make_space()
         self.action_space = self.core.make_action_space()
         self.render_mode = render_mode
@@ -144,11 +142,16 @@ class F1RaceEnv(CoreEnvMixin, DisplayMixin, gym.Env):
         drawn = [kind for kind in RACELINE_KINDS if kind in self.opponent_lines]
         self._display = Display(self.core, render_mode, self.metadata["render_modes"],
                                 self.metadata["render_fps"], labels=labels, lines=drawn, size=render_size)
-        self.drivers: DriverBatch | None = None
         self.opponent_specs: list[DriverSpec] = []
-        self._offsets: dict[str, np.ndarray] = {}  # line_offsets of the lines used so far, by name
-        self._line_offsets = np.zeros((0, 0))
-        self._line_of = np.full(self.n_opponents + 1, -1, dtype=np.int64)  # the ego car has no line
+        #: the scripted opponents (cars 1..M) of the current episode (None without opponents)
+        self.opponents: ScriptedCars | None = None
+        #: physical inputs (M + 1, 2) of the last step, the ego car's first
+        self.inputs = np.zeros((self.core.n_cars, 2))
+
+    @property
+    def max_steps(self) -> int | None:
+        """Steps after which the episode is truncated by the env itself (None: never)."""
+        return self.core.config.max_steps
 
     # --- API ------------------------------------------------------------------------------------
     def reset(self, *, seed: int | None = None, options: dict | None = None):
@@ -164,24 +167,14 @@ class F1RaceEnv(CoreEnvMixin, DisplayMixin, gym.Env):
             specs.append(DriverSpec(race_line(core.track, line, core.vehicle), kind, factor))
         self.opponent_specs = specs
         states = options.get("states")
-        core.reset(rng, states=states, start=options.get("start"))
-        if states is None and specs:
-            # each opponent starts on its own line, level with its slot, so no one swerves at the start
-            placed = core.sim.state.copy()
-            for k, spec in enumerate(specs, start=1):
-                s_line, _ = spec.line.path.to_frenet(placed[k, :2])
-                placed[k] = states_on_path(spec.line.path, s_line, 0.0, placed[k, 3])[0]
-            core.reset(rng, states=placed)
+        self.inputs = core.reset(rng, states=states, start=options.get("start"))
+        self.opponents = None
         if specs:
-            self.drivers = DriverBatch(specs, vehicle=core.vehicle)
-            self.drivers.reset(core.sim.state[1:])
-            lines = list({id(spec.line): spec.line for spec in specs}.values())
-            for line in lines:
-                if line.name not in self._offsets:
-                    self._offsets[line.name] = line_offsets(line)
-            self._line_offsets = np.stack([self._offsets[line.name] for line in lines])
-            self._line_of[1:] = [next(k for k, line in enumerate(lines) if line is spec.line) for spec in specs]
-
+            self.opponents = ScriptedCars(specs, range(1, core.n_cars), core.n_cars, core.vehicle,
+                                          self.opponent_follow)
+            if states is None:  # each opponent starts on its own line, level with its slot: no one swerves
+                self.inputs = core.reset(rng, states=self.opponents.on_their_lines(core.sim.state))
+            self.opponents.reset(core.sim.state)
         observation = core.observer.row(core.observe(rng), 0)
         info = self._info()
         self._display.after_step()
@@ -192,32 +185,24 @@ class F1RaceEnv(CoreEnvMixin, DisplayMixin, gym.Env):
         a = np.asarray(action, dtype=np.float64)
         if a.shape != (2,):
             raise ValueError(f"action must have shape (2,), got shape {a.shape}: {action!r}")
-        if core.set_actions(a.reshape(1, 2), _EGO) >= 0:
+        inputs = self.inputs
+        if core.map_actions(a.reshape(1, 2), _EGO, inputs) >= 0:
             raise ValueError(f"action of the ego car must be finite, got {action!r}")
-        if self.n_opponents:
-            core.inputs[1:] = self._opponent_inputs()
-        core.step()
+        if self.opponents is not None:
+            inputs[1:] = self._opponent_inputs()
+        result = core.step(inputs)
         observation = core.observer.row(core.observe(self.np_random), 0)
-        reward = float(core.reward[0])
-        terminated = bool(core.finished[0] or core.crashed_now[0])
-        truncated = self.max_steps is not None and core.sim.step_count >= self.max_steps
         info = self._info()
+        info["reward_terms"] = {name: float(value[0]) for name, value in result.reward_terms.items()}
         self._display.after_step()
-        return observation, reward, terminated, truncated, info
+        return observation, float(result.reward[0]), bool(result.terminated[0]), result.truncated, info
 
     def _opponent_inputs(self) -> np.ndarray:
         """The scripted opponents' inputs (M, 2) in the env's action type."""
         sim = self.core.sim
-        others = sim.state[1:]
-        cmd = self.drivers.act(others)
-        if self.opponent_follow:
-            length = self.core.vehicle.length
-            cap = follow_speed_limits(sim.state, sim.active, self._opponent_rows, length)
-            np.minimum(cmd[:, 1], cap, out=cmd[:, 1])
-            cap = merge_speed_limits(sim, self._opponent_rows, self._line_of, self._line_offsets, length)
-            np.minimum(cmd[:, 1], cap, out=cmd[:, 1])
+        cmd = self.opponents.act(sim)
         if self.core.action_type == "raw":
-            return highlevel_to_raw(others, cmd[:, 0], cmd[:, 1], self.core.vehicle)
+            return highlevel_to_raw(sim.state[1:], cmd[:, 0], cmd[:, 1], self.core.vehicle)
         return cmd
 
     def _info(self) -> dict:

@@ -64,7 +64,7 @@ def grid_slots(track: Track, n_cars: int, layout: GridLayout,
                vehicle: VehicleParams) -> tuple[np.ndarray, np.ndarray]:
     """Centerline (s, d) of the first `n_cars` grid slots."""
     k = np.arange(n_cars)
-    s = track.center.wrap_s(layout.front_s - layout.row_spacing * k)
+    s = track.wrap_s(layout.front_s - layout.row_spacing * k)
     clearance = 0.5 * vehicle.width + GRID_MARGIN
     left = np.minimum(layout.column_offset, np.maximum(track.width_left(s) - clearance, 0.0))
     right = np.minimum(layout.column_offset, np.maximum(track.width_right(s) - clearance, 0.0))
@@ -106,9 +106,9 @@ def start_states(
         if kind == "shuffled_grid":
             order = rng.permutation(n_cars)
             s, d = s[order], d[order]
-        return states_on_path(track.center, s, d, layout.v0)
+        return states_on_path(track, s, d, layout.v0)
     if kind == "random":
-        path = track.center if line is None else line
+        path = track if line is None else line
         s = random_arc_lengths(path.length, n_cars, layout.min_gap, rng)
         return states_on_path(path, s, 0.0, layout.v0)
     raise ValueError(f"unknown start kind {kind!r}; expected one of {START_KINDS}")

@@ -1,7 +1,8 @@
-"""Closed race tracks: a centerline with left and right widths, and Frenet coordinates on it.
+"""Closed race tracks: a centerline path with left and right widths.
 
-`d` is positive to the left of the direction of travel; the track surface is
-`-width_right(s) <= d <= width_left(s)`.
+A `Track` is its centerline: a `ClosedPath` (arc length `s`, Frenet coordinates, dense grids) that also knows
+how wide the track is on either side. `d` is positive to the left of the direction of travel; the track
+surface is `-width_right(s) <= d <= width_left(s)`.
 """
 
 from __future__ import annotations
@@ -15,8 +16,11 @@ class TrackError(ValueError):
     """A track definition that cannot be used (bad widths, self-intersection, too few points)."""
 
 
-class Track:
-    """A closed track from centerline points (M, 2) and per-point widths (M,), in metres.
+class Track(ClosedPath):
+    """A closed track: the centerline through points (M, 2), with per-point widths (M,), in metres.
+
+    Every `ClosedPath` method and grid is the centerline's (`track.position(s)`, `track.to_frenet(xy)`,
+    `track.ds`, `track.s_grid`, ...).
 
     Args:
         centerline: (M, 2) points in driving order (a repeated closing point is dropped).
@@ -49,7 +53,7 @@ class Track:
         if crossing is not None:
             raise TrackError(f"centerline intersects itself: segment {crossing[0]} crosses segment {crossing[1]}")
         try:
-            self.center = ClosedPath(pts, resolution=resolution)
+            super().__init__(pts, resolution=resolution)
         except ValueError as err:
             raise TrackError(str(err)) from err
 
@@ -57,37 +61,28 @@ class Track:
         self.points = pts
         self.point_width_right = wr
         self.point_width_left = wl
-        knots = np.concatenate([self.center.vertex_s, [self.length]])
-        self.width_right_grid = np.interp(self.center.s_grid, knots, np.append(wr, wr[0]))
-        self.width_left_grid = np.interp(self.center.s_grid, knots, np.append(wl, wl[0]))
+        knots = np.concatenate([self.vertex_s, [self.length]])
+        self.width_right_grid = np.interp(self.s_grid, knots, np.append(wr, wr[0]))
+        self.width_left_grid = np.interp(self.s_grid, knots, np.append(wl, wl[0]))
         self._knots = knots
 
     def __repr__(self) -> str:
         return f"Track({self.name!r}, length={self.length:.1f} m, {len(self.points)} points)"
 
-    # --- geometry along s -----------------------------------------------------------------------
     @property
-    def length(self) -> float:
-        """Centerline length in metres."""
-        return self.center.length
+    def center(self) -> ClosedPath:
+        """The centerline: the track itself (kept for callers written when a track held its centerline)."""
+        return self
 
-    def position(self, s: np.ndarray | float) -> np.ndarray:
-        return self.center.position(s)
-
-    def heading(self, s: np.ndarray | float) -> np.ndarray:
-        return self.center.heading(s)
-
-    def curvature(self, s: np.ndarray | float) -> np.ndarray:
-        return self.center.curvature(s)
-
+    # --- widths along s -------------------------------------------------------------------------
     def width_left(self, s: np.ndarray | float) -> np.ndarray:
         """Distance from the centerline to the left boundary at s (linear between points)."""
-        return np.interp(self.center.wrap_s(s), self._knots, np.append(self.point_width_left, self.point_width_left[0]))
+        return np.interp(self.wrap_s(s), self._knots, np.append(self.point_width_left, self.point_width_left[0]))
 
     def width_right(self, s: np.ndarray | float) -> np.ndarray:
         """Distance from the centerline to the right boundary at s (linear between points)."""
         return np.interp(
-            self.center.wrap_s(s), self._knots, np.append(self.point_width_right, self.point_width_right[0])
+            self.wrap_s(s), self._knots, np.append(self.point_width_right, self.point_width_right[0])
         )
 
     def curvature_ahead(self, s: np.ndarray | float, distances: np.ndarray) -> np.ndarray:
@@ -95,30 +90,16 @@ class Track:
         s = np.asarray(s, dtype=np.float64)
         return self.curvature(s[..., None] + np.asarray(distances, dtype=np.float64))
 
-    # --- Frenet ---------------------------------------------------------------------------------
-    def to_frenet(self, xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(s, d) of points (..., 2); exact (Newton on the spline)."""
-        return self.center.to_frenet(xy)
-
-    def to_cartesian(self, s: np.ndarray | float, d: np.ndarray | float) -> np.ndarray:
-        """Points (..., 2) from Frenet (s, d)."""
-        return self.center.to_cartesian(s, d)
-
-    def on_track(self, xy: np.ndarray) -> np.ndarray:
-        """Whether points (..., 2) lie on the track surface."""
-        s, d = self.to_frenet(xy)
-        return (d <= self.width_left(s)) & (d >= -self.width_right(s))
-
     # --- boundaries -----------------------------------------------------------------------------
     @property
     def left_boundary(self) -> np.ndarray:
         """(K, 2) left boundary on the dense grid."""
-        return self.center.to_cartesian(self.center.s_grid, self.width_left_grid)
+        return self.to_cartesian(self.s_grid, self.width_left_grid)
 
     @property
     def right_boundary(self) -> np.ndarray:
         """(K, 2) right boundary on the dense grid."""
-        return self.center.to_cartesian(self.center.s_grid, -self.width_right_grid)
+        return self.to_cartesian(self.s_grid, -self.width_right_grid)
 
     @classmethod
     def circle(cls, radius: float = 20.0, width: float = 2.2, n_points: int = 400, name: str = "circle") -> Track:

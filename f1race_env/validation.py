@@ -21,3 +21,18 @@ def coerce_finite_fields(instance) -> None:
         if not math.isfinite(value):
             raise ValueError(f"{cls}.{f.name} must be finite, got {value!r}")
         object.__setattr__(instance, f.name, float(value))
+
+
+def check_int(name: str, value, minimum: int, *, allow_none: bool = False) -> int | None:
+    """`value` as an int, if it is a whole number (int, numpy integer or integral float, not a bool) >= `minimum`.
+
+    Raises ValueError naming `name`, the value and what was expected; None passes through with `allow_none`.
+    """
+    if value is None and allow_none:
+        return None
+    whole = not isinstance(value, bool) and isinstance(value, int | float | np.integer | np.floating) and (
+        math.isfinite(value) and int(value) == value)
+    if not whole or value < minimum:
+        expected = f"an integer >= {minimum}" + (" or None" if allow_none else "")
+        raise ValueError(f"{name} must be {expected}, got {value!r}")
+    return int(value)

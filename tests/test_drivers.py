@@ -20,7 +20,7 @@ def test_driver_converges_onto_its_line_from_an_offset(kind):
     line = make_raceline(track, "center")
     drivers = DriverBatch([DriverSpec(line, kind, 0.8)])
     sim = RaceSim(track, 1, crash_mode="ignore", collisions=False)
-    sim.reset(states_on_path(track.center, np.array([0.0]), 0.6, 2.0))
+    sim.reset(states_on_path(track, np.array([0.0]), 0.6, 2.0))
     drivers.reset(sim.state)
     offsets = []
     for _ in range(1500):
@@ -37,7 +37,7 @@ def test_speed_command_is_the_scaled_profile_and_steering_is_bounded():
     track = Track.circle(25.0)
     line = make_raceline(track, "center")
     drivers = DriverBatch([DriverSpec(line, "pure_pursuit", 0.75), DriverSpec(line, "stanley", 0.5)])
-    states = states_on_path(track.center, np.array([0.0, 50.0]), np.array([0.0, 1.0]), 1.0)
+    states = states_on_path(track, np.array([0.0, 50.0]), np.array([0.0, 1.0]), 1.0)
     states[1, PSI] += 1.5  # badly misaligned: the command saturates
     drivers.reset(states)
     cmd = drivers.act(states)

@@ -36,7 +36,7 @@ def test_a_predictor_runs_on_live_cars():
     line = make_raceline(CIRCLE, "center")
     drivers = DriverBatch([DriverSpec(line, "pure_pursuit", 0.6), DriverSpec(line, "stanley", 0.6)])
     sim = RaceSim(CIRCLE, 2)
-    sim.reset(states_on_path(CIRCLE.center, np.array([0.0, 30.0]), 0.0, 3.0))
+    sim.reset(states_on_path(CIRCLE, np.array([0.0, 30.0]), 0.0, 3.0))
     drivers.reset(sim.state)
     live = PoseHistory(CIRCLE, n_cars=2)
     predictor = predictors.make("ctrv")

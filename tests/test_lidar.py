@@ -207,7 +207,7 @@ def _random_states(track, rng, n):
     s = rng.uniform(0.0, track.length, n)
     s[: n // 2] = s[0] + rng.uniform(0.0, 6.0, n // 2)  # a pack of cars that see each other
     d = rng.uniform(-0.8, 0.8, n)
-    states = states_on_path(track.center, s, d)
+    states = states_on_path(track, s, d)
     states[:, PSI] += rng.normal(0.0, 0.6, n)
     return states
 

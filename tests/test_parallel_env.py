@@ -23,7 +23,7 @@ STEPS = 500
 def scripted_actions(env, drivers, jitter=None):
     """Normalised action dict for every live agent from scripted drivers (plus optional jitter)."""
     core = env.core
-    cmd = (drivers.act(env.sim.state) - core._offset) / core._scale
+    cmd = core.normalize(drivers.act(env.sim.state))
     if jitter is not None:
         cmd = cmd + jitter.normal(0.0, 0.05, cmd.shape)
     cmd = cmd.astype(np.float32)
@@ -158,7 +158,7 @@ def test_shuffled_grid_uses_the_seed():
 
 def _wall_scenario(crash_mode):
     env = RaceParallelEnv(n_cars=2, crash_mode=crash_mode, max_steps=None)
-    states = states_on_path(env.track.center, np.array([5.0, 12.0]), np.array([0.0, 0.7]))
+    states = states_on_path(env.track, np.array([5.0, 12.0]), np.array([0.0, 0.7]))
     states[1, PSI] += 0.5  # car_1 points at the left wall
     env.reset(seed=0, options={"states": states})
     return env

@@ -6,6 +6,7 @@ from scipy import sparse
 from scipy.optimize import lsq_linear
 
 from f1race_env import racelines as rl
+from f1race_env.path import ClosedPath
 from f1race_env.racelines import (
     RACELINE_KINDS,
     RaceLine,
@@ -58,7 +59,7 @@ def pinched_track() -> Track:
     The width changes abruptly (over 1 m): a line that merely followed its bound would jerk sideways.
     """
     base = wobbly_circle()
-    s = base.center.vertex_s
+    s = base.vertex_s
     left = 1.1 - 0.5 * np.clip(12.5 - np.abs(s - 100.0), 0.0, 1.0)
     return Track(base.points, 1.1, left, name="pinched")
 
@@ -92,7 +93,7 @@ def test_min_curvature_line_is_straighter_faster_and_inside(make_track):
     assert race.lap_time() < center.lap_time()
     assert_inside_corridor(race, margin)
     # it uses the corridor: somewhere it touches each edge
-    assert race.offset_grid.max() > 0.9 * lateral_bounds(track, track.center.s_grid, VEHICLE, margin)[1].max()
+    assert race.offset_grid.max() > 0.9 * lateral_bounds(track, track.s_grid, VEHICLE, margin)[1].max()
     assert race.offset_grid.min() < -0.9 * (1.1 - VEHICLE.width / 2 - margin)
 
 
@@ -138,7 +139,7 @@ def test_box_least_squares_matches_scipy():
 
 
 def test_profile_on_a_circle_is_constant_and_capped():
-    path = Track.circle(radius=20.0).center
+    path = Track.circle(radius=20.0)
     below_cap = velocity_profile(path, a_lat_max=2.0, a_accel_max=3.0, a_brake_max=3.0, v_max=8.0)
     np.testing.assert_allclose(below_cap, np.sqrt(2.0 * 20.0), rtol=1e-4)  # spline curvature of a polygon
     capped = velocity_profile(path, a_lat_max=6.0, a_accel_max=3.0, a_brake_max=3.0, v_max=8.0)
@@ -147,7 +148,7 @@ def test_profile_on_a_circle_is_constant_and_capped():
 
 @pytest.mark.parametrize("make_track", SYNTHETIC.values(), ids=SYNTHETIC.keys())
 def test_profile_respects_its_limits_around_the_whole_loop(make_track):
-    path = make_track().center
+    path = make_track()
     v = velocity_profile(path, **SLOW)
     kappa = np.abs(path.curvature_grid)
     assert np.all(v <= SLOW["v_max"] + 1e-12)
@@ -170,9 +171,9 @@ def test_profile_respects_its_limits_around_the_whole_loop(make_track):
 def test_profile_closes_the_loop_whatever_the_start():
     """The profile of a path does not depend on where the path starts."""
     track = rounded_rectangle()
-    path = track.center
+    path = track
     k = len(track.points) // 3
-    rolled = type(path)(np.roll(track.points, -k, axis=0), resolution=path.ds)  # starts at point k
+    rolled = ClosedPath(np.roll(track.points, -k, axis=0), resolution=path.ds)  # starts at point k
     v = velocity_profile(path, **LIMITS)
     v_rolled = velocity_profile(rolled, **LIMITS)
     s_rolled = np.mod(path.vertex_s[k] + rolled.s_grid, path.length)  # the same places on the first path
@@ -181,7 +182,7 @@ def test_profile_closes_the_loop_whatever_the_start():
 
 
 def test_bad_profile_limits_are_rejected():
-    path = Track.circle().center
+    path = Track.circle()
     with pytest.raises(ValueError, match="a_brake_max"):
         velocity_profile(path, a_lat_max=5.0, a_accel_max=3.0, a_brake_max=0.0)
     with pytest.raises(ValueError, match="v_max"):
@@ -226,7 +227,7 @@ def test_offset_line_eases_smoothly_through_a_narrow_stretch():
     line = offset_line(track, 0.5, vehicle=VEHICLE, margin=margin)
     assert_inside_corridor(line, margin, tol=2e-3)
     s, d = track.to_frenet(line.path.xy_grid)
-    far = np.abs(track.center.distance_ahead(100.0, s)) > 12.5 + 2 * rl.OFFSET_TRANSITION + 0.5
+    far = np.abs(track.distance_ahead(100.0, s)) > 12.5 + 2 * rl.OFFSET_TRANSITION + 0.5
     np.testing.assert_allclose(d[far], 0.5, atol=1e-4)
     assert d.min() < 0.3  # pulled in at the pinch (bound there 0.6 - 0.155 - 0.2 = 0.245)
     order = np.argsort(s)
@@ -236,8 +237,8 @@ def test_offset_line_eases_smoothly_through_a_narrow_stretch():
 
 def test_offset_stays_regular_in_a_tight_bend():
     track = Track.circle(radius=0.8, width=2.2, n_points=120)
-    lower, upper = lateral_bounds(track, track.center.s_grid, VEHICLE, 0.1)
-    assert np.all(upper * np.abs(track.center.curvature_grid) <= rl.MAX_CURVATURE_OFFSET + 1e-9)
+    lower, upper = lateral_bounds(track, track.s_grid, VEHICLE, 0.1)
+    assert np.all(upper * np.abs(track.curvature_grid) <= rl.MAX_CURVATURE_OFFSET + 1e-9)
     line = offset_line(track, 1.0, vehicle=VEHICLE, margin=0.1)
     s, d = track.to_frenet(line.path.xy_grid)
     assert np.all(np.abs(d * track.curvature(s)) < rl.MAX_CURVATURE_OFFSET + 0.01)

@@ -40,7 +40,7 @@ def _pixel(frame, renderer, xy):
 
 
 def _states(track, s, d=0.0):
-    return states_on_path(track.center, np.asarray(s, dtype=np.float64), d)
+    return states_on_path(track, np.asarray(s, dtype=np.float64), d)
 
 
 def test_shape_dtype_and_world_to_pixel(track, renderer):
@@ -68,7 +68,7 @@ def test_cars_drawn_where_they_are(track, renderer):
     # off the track: background; on the track away from cars: asphalt
     assert _pixel(frame, renderer, [0.0, 0.0]) == BACKGROUND
     assert _pixel(frame, renderer, [23.0, 0.0]) == BACKGROUND
-    assert _pixel(frame, renderer, track.center.position(100.0)) == TRACK_SURFACE
+    assert _pixel(frame, renderer, track.position(100.0)) == TRACK_SURFACE
 
 
 def test_heading_mark_points_forward(track, renderer):
@@ -139,7 +139,7 @@ def test_labels_and_lines(track):
     states = _states(track, [5.0])
     with_label = r.render(states, labels=["car 0"])
     assert not np.array_equal(with_label, r.render(states))
-    assert _pixel(r.render(states), r, track.center.position(60.0)) != TRACK_SURFACE  # the centre line
+    assert _pixel(r.render(states), r, track.position(60.0)) != TRACK_SURFACE  # the centre line
     # a mapping of lines (as standard_lines returns) works the same as a sequence
     as_dict = Renderer(track, lines={"center": lines[0]}, width=400, height=400)
     np.testing.assert_array_equal(as_dict.render(states), r.render(states))
@@ -164,7 +164,7 @@ def test_camera_view_follows_the_cars(track):
     assert _pixel(frame, r, states[2, :2]) == car_color(2)
     assert np.all(r.world_to_pixel(states[0, :2]) < 0) or np.any(r.world_to_pixel(states[0, :2]) > 320)
     # the static layers move with the camera: asphalt under the lane, background in the infield
-    assert _pixel(frame, r, track.center.position(58.0)) == TRACK_SURFACE
+    assert _pixel(frame, r, track.position(58.0)) == TRACK_SURFACE
     inward = states[2, :2] * (1.0 - 3.0 / np.linalg.norm(states[2, :2]))
     assert _pixel(frame, r, inward) == BACKGROUND
     # a camera beyond the edge of the drawn world still gives a full frame, background-filled

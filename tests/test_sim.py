@@ -66,7 +66,7 @@ def test_separating_axis_matches_polygon_clipping():
 
 def _placed(track, s_list, d_list, v=0.0, **kw):
     sim = RaceSim(track, n_cars=len(s_list), **kw)
-    sim.reset(states_on_path(track.center, np.array(s_list), np.array(d_list), v))
+    sim.reset(states_on_path(track, np.array(s_list), np.array(d_list), v))
     return sim
 
 

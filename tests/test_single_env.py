@@ -130,7 +130,7 @@ def test_merge_speed_limits_make_the_car_behind_yield():
     lines = {k: race_line(track, k, vehicle) for k in ("race", "left", "right")}
     offsets = np.stack([line_offsets(lines[k]) for k in ("race", "left", "right")])
     # the race line runs 1 m right of the left line at s = 45 m and crosses it at s = 52.7 m
-    assert abs(np.interp(45.0, track.center.s_grid, offsets[0] - offsets[1])) > 0.9
+    assert abs(np.interp(45.0, track.s_grid, offsets[0] - offsets[1])) > 0.9
     sim = RaceSim(track, 3, vehicle=vehicle)
     rows = np.array([1, 2])
 
@@ -138,8 +138,8 @@ def test_merge_speed_limits_make_the_car_behind_yield():
         """Cars (centerline s, line name or None for a line-less car at d = 0, speed); caps of cars 1, 2."""
         states = []
         for s_center, name, v in placed:
-            path = track.center if name is None else lines[name].path
-            s_on = path.to_frenet(track.center.position(s_center))[0]
+            path = track if name is None else lines[name].path
+            s_on = path.to_frenet(track.position(s_center))[0]
             states.append(states_on_path(path, np.array([s_on]), 0.0, v)[0])
         sim.reset(np.array(states))
         return merge_speed_limits(sim, rows, np.array(line_of), offsets, vehicle.length)
@@ -189,7 +189,7 @@ def test_without_following_scripted_opponents_do_crash():
 
 def test_ego_crash_terminates_with_penalty():
     env = F1RaceEnv(n_opponents=1)
-    states = states_on_path(env.track.center, np.array([12.0, 2.0]), np.array([0.7, 0.0]))
+    states = states_on_path(env.track, np.array([12.0, 2.0]), np.array([0.7, 0.0]))
     states[0, PSI] += 0.5
     env.reset(seed=0, options={"states": states})
     for _ in range(300):
@@ -208,7 +208,7 @@ def test_observation_matches_the_parallel_env_core():
     for _ in range(50):
         action = np.array([0.1, 0.3], np.float32)
         obs_single, reward_single, *_ = single.step(action)
-        opponent = (single.core.inputs[1] - single.core._offset) / single.core._scale
+        opponent = single.core.normalize(single.inputs[1])
         obs_par, reward_par, *_ = par.step({"car_0": action, "car_1": opponent})
     assert reward_single == reward_par["car_0"]
     np.testing.assert_array_equal(obs_single, obs_par["car_0"])

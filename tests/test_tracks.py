@@ -57,7 +57,7 @@ def test_frenet_round_trip(any_track: Track):
     d = rng.uniform(0.0, 1.0, 3000) * np.where(left, any_track.width_left(s), -any_track.width_right(s))
     xy = any_track.to_cartesian(s, d)
     s2, d2 = any_track.to_frenet(xy)
-    assert np.abs(any_track.center.distance_ahead(s, s2)).max() < 1e-6
+    assert np.abs(any_track.distance_ahead(s, s2)).max() < 1e-6
     assert np.abs(d2 - d).max() < 1e-6
     assert np.linalg.norm(any_track.to_cartesian(s2, d2) - xy, axis=1).max() < 1e-6
 
@@ -97,12 +97,12 @@ def test_builtin_track_is_raceable(name: str):
     track = load_track(name)
     assert track.name == name
     assert 250.0 <= track.length <= 550.0
-    spacing = np.diff(track.center.vertex_s)
+    spacing = np.diff(track.vertex_s)
     assert 0.35 < spacing.min() and spacing.max() < 0.45
     np.testing.assert_array_equal(track.point_width_left, HALF_WIDTH)
     np.testing.assert_array_equal(track.point_width_right, HALF_WIDTH)
-    assert np.abs(track.center.curvature_grid).max() <= 1 / 2.0
-    assert np.abs(track.center.curvature_grid).max() * HALF_WIDTH < 0.6
+    assert np.abs(track.curvature_grid).max() <= 1 / 2.0
+    assert np.abs(track.curvature_grid).max() * HALF_WIDTH < 0.6
     assert track_problems(track, min_radius=2.0) == []
     assert polyline_self_intersection(track.points) is None
 
@@ -148,7 +148,7 @@ def test_generator_twenty_seeds_valid():
         track = generate_track(seed, min_radius=3.0)
         assert 250.0 <= track.length <= 550.0, seed
         assert track_problems(track, min_radius=3.0) == [], seed
-        assert np.abs(track.center.curvature_grid).max() <= 1 / 3.0
+        assert np.abs(track.curvature_grid).max() <= 1 / 3.0
         assert polyline_self_intersection(track.points) is None, seed
 
 

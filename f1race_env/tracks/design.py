@@ -236,7 +236,7 @@ def main(argv: list[str] | None = None) -> int:
             write_centerline_csv(out, track)
             target = TRACK_DIR / f"{name}.csv"
             same = target.exists() and filecmp.cmp(out, target, shallow=False)
-            radius = 1.0 / np.abs(track.center.curvature_grid).max()
+            radius = 1.0 / np.abs(track.curvature_grid).max()
             status = "unchanged" if same else "CHANGED"
             print(f"{name:10s} {track.length:6.1f} m  min radius {radius:5.2f} m  {status}")
             if not same:

@@ -24,7 +24,7 @@ def track_problems(track: Track, min_radius: float = 2.0, margin: float = 0.5) -
         margin: required gap (metres) between the surfaces of non-neighbouring parts of the track.
     """
     problems = []
-    s, kappa = track.center.s_grid, track.center.curvature_grid
+    s, kappa = track.s_grid, track.curvature_grid
     worst = int(np.argmax(np.abs(kappa)))
     if abs(kappa[worst]) * min_radius > 1.0:
         problems.append(
@@ -65,10 +65,9 @@ def closest_approach(
     (their widths + `margin`) apart in the plane. Returns (distance, s_a, s_b, required distance) of the
     pair with the smallest distance / required ratio.
     """
-    center = track.center
-    step = max(1, int(spacing / center.ds))
-    idx = np.arange(0, len(center.s_grid), step)
-    xy, s = center.xy_grid[idx], center.s_grid[idx]
+    step = max(1, int(spacing / track.ds))
+    idx = np.arange(0, len(track.s_grid), step)
+    xy, s = track.xy_grid[idx], track.s_grid[idx]
     half = np.maximum(track.width_left_grid, track.width_right_grid)[idx]
     radius = 2.0 * float(half.max()) + margin
     pairs = cKDTree(xy).query_pairs(radius, output_type="ndarray")
@@ -76,7 +75,7 @@ def closest_approach(
         return None
     a, b = pairs[:, 0], pairs[:, 1]
     along = np.abs(s[a] - s[b])
-    along = np.minimum(along, center.length - along)
+    along = np.minimum(along, track.length - along)
     far = along > 2.0 * radius
     a, b = a[far], b[far]
     dist = np.linalg.norm(xy[a] - xy[b], axis=1)

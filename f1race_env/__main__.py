@@ -11,13 +11,11 @@ import time
 
 import numpy as np
 
-from f1race_env.controllers import DRIVER_KINDS, DriverSpec, ScriptedCars
+from f1race_env.controllers import DRIVER_KINDS, SPEED_FACTORS, DriverSpec, ScriptedCars
 from f1race_env.racelines import RACELINE_KINDS, standard_lines
 from f1race_env.sim import RaceSim
 from f1race_env.starts import GridLayout, start_states
 from f1race_env.tracks import get_track, list_tracks
-
-SPEED_FACTORS = (1.0, 0.85, 0.75)
 
 
 def race(

@@ -32,6 +32,8 @@ from f1race_env.sim import states_on_path
 from f1race_env.vehicle import VehicleParams, highlevel_to_raw
 
 DRIVER_KINDS = ("pure_pursuit", "stanley")
+#: The speed factors of the PCMP paper's scripted drivers (fractions of a line's speed profile).
+SPEED_FACTORS = (0.75, 0.85, 1.0)
 
 
 @dataclass(frozen=True)

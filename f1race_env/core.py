@@ -95,17 +95,21 @@ class RaceCore:
             self._scale, self._offset = np.ones(2), np.zeros(2)
         #: cars still racing
         self.live = np.ones(n, dtype=np.bool_)
-        # buffers of `_end_of_race` (few arguments: numba's call overhead grows with each one)
-        self._progress = np.zeros((2, n))  # progress at the previous step, progress gain of this step
-        self._flags = np.zeros((3, n), dtype=np.bool_)  # racing before the step, finished, crashed now
-        self._racing, self._finished, self._crashed = self._flags
-        self._transition = Transition(self.sim, self._progress[1], self._finished, self._crashed, self._racing)
         self._n_live = n
+        self._flags = np.zeros((2, n), dtype=np.bool_)  # finished, crashed on this step (`_end_of_race`)
+        self._flags_set = False
         self._nobody = np.zeros(n, dtype=np.bool_)  # shared by the results of steps on which no race ended
         self._nobody.flags.writeable = False
+        self._zero = np.zeros(n)  # what a term returns when it is 0 for every car
+        self._zero.flags.writeable = False
+        self._transition = self._new_transition()
         #: the built-in reward terms of non-zero weight: (name, function, weight)
         self._terms = [(name, term, w) for name, term in REWARD_TERMS.items() if (w := getattr(config.reward, name))]
         self._end_on_crash = config.crash_mode != "ignore"
+
+    def _new_transition(self) -> Transition:
+        sim = self.sim
+        return Transition(sim, sim.progress_gain, self._flags[0], self._flags[1], self.live, self._zero)
 
     def _start_path(self, line):
         if line is None:
@@ -151,7 +155,9 @@ class RaceCore:
         self.sim.reset(states)
         self.live[:] = True
         self._n_live = self.n_cars
-        self._progress[0] = 0.0
+        self._flags[:] = False
+        self._flags_set = False
+        self._transition = self._new_transition()  # the simulator's arrays are new
         inputs = np.zeros((self.n_cars, 2))
         if self.action_type == "highlevel":
             inputs[:, 0] = self.sim.state[:, 2]
@@ -165,33 +171,34 @@ class RaceCore:
         if inputs.shape != (self.n_cars, 2):
             raise ValueError(f"inputs must have shape ({self.n_cars}, 2), got {inputs.shape}")
         sim.advance(inputs, self.action_type)
-        racing = self._racing
-        n_ended = _end_of_race(sim.progress, sim.laps, sim.crashed, self.live, config.laps, self._end_on_crash,
-                               self._progress, self._flags)
+        n_ended = 0
+        if sim.n_laps_completed or sim.n_crashed_now or self._flags_set:  # a race can only end on such a step
+            n_ended = _end_of_race(sim.laps, sim.crashed, self.live, config.laps, self._end_on_crash, self._flags)
+            self._flags_set = n_ended > 0
         t = self._transition
         if config.reward_fn is None:
             terms = {name: term(t, weight) for name, term, weight in self._terms}
         else:
             terms = config.reward_fn(t)
-        values = tuple(terms.values())
-        if len(values) > 1:
-            reward = values[0] + values[1]
-            for value in values[2:]:
-                reward += value
-        else:
-            reward = np.array(values[0] if values else np.zeros(self.n_cars), dtype=np.float64)
+        zero = self._zero
+        values = [value for value in terms.values() if value is not zero]
+        reward = np.array(values[0], dtype=np.float64) if values else np.zeros(self.n_cars)
+        for value in values[1:]:
+            reward += value
         if self._n_live < self.n_cars:  # cars that were no longer racing get 0 from every term
-            out = ~racing
+            out = ~self.live
             reward[out] = 0.0
-            terms = {name: np.where(out, 0.0, value) for name, value in terms.items()}
-        self._n_live -= n_ended
+            terms = {name: value if value is zero else np.where(out, 0.0, value) for name, value in terms.items()}
         truncated = config.max_steps is not None and sim.step_count >= config.max_steps
         if truncated:
             self.live[:] = False
             self._n_live = 0
         if n_ended:
-            finished, crashed = self._finished.copy(), self._crashed.copy()
-            return StepResult(reward, terms, finished | crashed, truncated, finished, crashed, n_ended)
+            finished, crashed = self._flags.copy()
+            ended = finished | crashed
+            self.live[ended] = False
+            self._n_live = int(np.count_nonzero(self.live))
+            return StepResult(reward, terms, ended, truncated, finished, crashed, n_ended)
         return StepResult(reward, terms, self._nobody, truncated, self._nobody, self._nobody, 0)
 
     def retire(self, cars) -> None:
@@ -246,20 +253,12 @@ def _map_actions(actions, cars, box, scale, offset, out):
 
 
 @njit(cache=True)
-def _end_of_race(progress, laps, crashed, live, target_laps, end_on_crash, prog, flags):
-    """Progress gains, and which live cars finished or crashed on this step (they are no longer live).
-
-    `prog` rows: progress at the previous step (updated), gain of this step. `flags` rows: live before
-    the step, finished now, crashed now. Returns the number of cars whose race ended.
-    """
+def _end_of_race(laps, crashed, live, target_laps, end_on_crash, flags):
+    """Which live cars finished (`flags[0]`) or crashed (`flags[1]`) on this step; returns how many."""
     n_ended = 0
-    for i in range(progress.shape[0]):
-        prog[1, i] = progress[i] - prog[0, i]
-        prog[0, i] = progress[i]
-        flags[0, i] = live[i]
-        flags[1, i] = live[i] and target_laps > 0 and laps[i] >= target_laps
-        flags[2, i] = live[i] and end_on_crash and crashed[i]
-        if flags[1, i] or flags[2, i]:
-            live[i] = False
+    for i in range(laps.shape[0]):
+        flags[0, i] = live[i] and target_laps > 0 and laps[i] >= target_laps
+        flags[1, i] = live[i] and end_on_crash and crashed[i]
+        if flags[0, i] or flags[1, i]:
             n_ended += 1
     return n_ended

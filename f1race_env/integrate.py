@@ -1,8 +1,10 @@
-"""Generic explicit integrators over any batched derivative function (numpy reference path).
+"""Generic explicit integrators over any batched derivative function: the one home of `euler_step` and `rk4_step`.
 
 `deriv(x, u) -> dx` maps states (N, n) and inputs (N, m) to derivatives (N, n); the input is held constant
-over a step. These are readable reference implementations; `vehicle.step_single_track` is the fast fused
-numba path for the single-track model and is tested to agree with them.
+over a step. The steps use only `+` and `*`, so they integrate numpy arrays and torch tensors alike (the
+predictors' differentiable reference rollout can use them). These are readable reference implementations;
+`vehicle.step_single_track` is the fast fused numba path for the single-track model and is tested to agree
+with them.
 """
 
 from __future__ import annotations

@@ -225,10 +225,10 @@ class RaceParallelEnv(CoreEnvMixin, DisplayMixin, ParallelEnv):
                 for a, k in zip(self.agents, self._live_rows, strict=True)
             }
         names = tuple(reward_terms)
-        terms = np.array(tuple(reward_terms.values())).T.tolist() if names else [()] * self.core.n_cars
+        terms = list(zip(*(value.tolist() for value in reward_terms.values()), strict=True)) if names else None
         return {
             a: {"lap": laps[k], "progress": progress[k], "collided": collided[k], "off_track": off_track[k],
-                "reward_terms": dict(zip(names, terms[k], strict=True))}
+                "reward_terms": dict(zip(names, terms[k], strict=True)) if names else {}}
             for a, k in zip(self.agents, self._live_rows, strict=True)
         }
 

@@ -62,7 +62,7 @@ def _rgb(color: Color) -> tuple[int, ...]:
 def _font(size: int) -> ImageFont.ImageFont | ImageFont.FreeTypeFont:
     try:
         return ImageFont.load_default(size=size)
-    except (TypeError, OSError):  # old Pillow or no FreeType: the fixed bitmap font
+    except OSError:  # a Pillow built without FreeType: the fixed bitmap font
         return ImageFont.load_default()
 
 

@@ -43,6 +43,8 @@ class Transition:
     """Race ended by a crash on this step."""
     live: np.ndarray
     """Still racing before this step (the terms of the other cars are set to 0)."""
+    zero: np.ndarray
+    """Zeros (read only): what a term may return when it is 0 for every car (the sum then skips it)."""
 
 
 def progress(t: Transition, weight: float) -> np.ndarray:
@@ -52,12 +54,12 @@ def progress(t: Transition, weight: float) -> np.ndarray:
 
 def collision(t: Transition, weight: float) -> np.ndarray:
     """-`weight` where the car touches another car."""
-    return np.where(t.sim.collided, -weight, 0.0)
+    return np.where(t.sim.collided, -weight, 0.0) if t.sim.n_collided else t.zero
 
 
 def off_track(t: Transition, weight: float) -> np.ndarray:
     """-`weight` where a body corner is off the track."""
-    return np.where(t.sim.off_track, -weight, 0.0)
+    return np.where(t.sim.off_track, -weight, 0.0) if t.sim.n_off_track else t.zero
 
 
 def step(t: Transition, weight: float) -> np.ndarray:

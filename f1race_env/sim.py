@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import numpy as np
 from numba import njit
+from scipy.ndimage import minimum_filter1d
 
 from f1race_env.path import WARM_START_WALK_M, ClosedPath, interp_periodic, project_point_local
 from f1race_env.track import Track
@@ -35,6 +36,8 @@ from f1race_env.vehicle import (
     wrap_angle,
 )
 
+#: Slack (m) of the shortcut of the off-track test (`_inner_widths`) against round-off in the projections.
+INNER_MARGIN = 0.05
 CRASH_MODES = ("stop", "remove", "ignore")
 ACTION_TYPES = ("highlevel", "raw")
 INTEGRATORS = ("rk4", "euler")
@@ -49,6 +52,26 @@ def states_on_path(path: ClosedPath, s: np.ndarray, d: np.ndarray | float = 0.0,
     states[:, PSI] = path.heading(s)
     states[:, V] = np.broadcast_to(np.asarray(v, dtype=np.float64), s.shape)
     return states
+
+
+def _inner_widths(track: Track, vehicle: VehicleParams) -> np.ndarray:
+    """Per centerline grid point, a distance within which a car's CoG keeps its whole body on the track.
+
+    A car with |d| + half diagonal + INNER_MARGIN below the value at its nearest grid point has every body
+    corner nearer the centerline than the nearer edge anywhere its corners can project to: the corners lie
+    within the half diagonal r of the CoG, so their |d| is at most |d| + r, and their arc lengths within
+    r / (1 - kappa_max w_max) of the CoG's (the projection onto a curve of curvature <= kappa_max is that
+    Lipschitz at distances <= w_max). The off-track test then skips their projections. Where the bound does
+    not hold (kappa_max w_max >= 0.9) the values are -1 (never skip).
+    """
+    widest = max(float(track.width_left_grid.max()), float(track.width_right_grid.max()))
+    bend = float(np.abs(track.curvature_grid).max()) * widest
+    if bend >= 0.9:
+        return np.full(len(track.s_grid), -1.0)
+    r = np.hypot(0.5 * vehicle.length, 0.5 * vehicle.width) + INNER_MARGIN
+    half = int(np.ceil(r / (1.0 - bend) / track.ds)) + 2
+    narrow = np.minimum(track.width_left_grid, track.width_right_grid)
+    return np.ascontiguousarray(minimum_filter1d(narrow, size=2 * half + 1, mode="wrap"))
 
 
 class RaceSim:
@@ -68,8 +91,9 @@ class RaceSim:
         crash_mode: ``"stop"``, ``"remove"`` or ``"ignore"`` (see module docstring).
 
     Readable after `reset` / `step`: `state` (N, 7), `s`, `d` (Frenet on the centerline of the CoG),
-    `progress` (m since the car's start), `laps`, `lap_times` (list per car), `collided`, `off_track`
-    (this step), `crashed` (sticky), `active`, `time`, `step_count`.
+    `progress` (m since the car's start), `progress_gain` (m on the last step), `laps`, `lap_times` (list
+    per car), `collided`, `off_track` (this step), `crashed` (sticky), `active`, `time`, `step_count`, and
+    the counts of the last step `n_collided`, `n_off_track`, `n_laps_completed`, `n_crashed_now`.
     """
 
     def __init__(
@@ -103,6 +127,7 @@ class RaceSim:
         self._wl = np.ascontiguousarray(track.width_left_grid)
         self._wr = np.ascontiguousarray(track.width_right_grid)
         self._max_walk = int(np.ceil(WARM_START_WALK_M / track.ds))
+        self._inner = _inner_widths(track, self.vehicle)
         self.reset(states_on_path(track, -np.arange(self.n_cars) * 2.0 * self.vehicle.length))
 
     # --- state ----------------------------------------------------------------------------------
@@ -119,6 +144,7 @@ class RaceSim:
         self.s = np.atleast_1d(self.s).copy()
         self.d = np.atleast_1d(self.d).copy()
         self.progress = np.zeros(n)
+        self.progress_gain = np.zeros(n)
         self.laps = np.zeros(n, dtype=np.int64)
         self.lap_times: list[list[float]] = [[] for _ in range(n)]
         self._lap_start = np.zeros(n)
@@ -204,7 +230,7 @@ class RaceSim:
 
     def _update_status(self, first: bool) -> None:
         v = self.vehicle
-        n_laps = _track_status(
+        n_laps, n_off = _track_status(
             self.state,
             self._prev,
             self.moving,
@@ -212,6 +238,7 @@ class RaceSim:
             self.s,
             self.d,
             self.progress,
+            self.progress_gain,
             self.laps,
             self._lap_events,
             self._lap_fraction,
@@ -220,23 +247,27 @@ class RaceSim:
             self.track.ds,
             self._wl,
             self._wr,
+            self._inner,
             0.5 * v.length,
             0.5 * v.width,
             self._max_walk,
             first,
         )
         if self.collisions:
-            _car_collisions(self.state, self.active, 0.5 * v.length, 0.5 * v.width, self.collided)
+            n_collided = _car_collisions(self.state, self.active, 0.5 * v.length, 0.5 * v.width, self.collided)
         else:
             self.collided[:] = False
+            n_collided = 0
+        self.n_collided, self.n_off_track, self.n_laps_completed, self.n_crashed_now = n_collided, n_off, n_laps, 0
         if n_laps:
             for i in np.flatnonzero(self._lap_events):
                 crossing_time = self.time - (1.0 - self._lap_fraction[i]) * self.dt
                 self.lap_times[i].append(float(crossing_time - self._lap_start[i]))
                 self._lap_start[i] = crossing_time
-        if self.crash_mode != "ignore" and not first:
+        if (n_collided or n_off) and self.crash_mode != "ignore" and not first:
             hit = self.moving & (self.collided | self.off_track)  # newly crashed this step
-            if hit.any():
+            self.n_crashed_now = int(np.count_nonzero(hit))
+            if self.n_crashed_now:
                 self.crashed |= hit
                 self.moving[hit] = False
                 self.state[np.ix_(hit, [V, PSI_DOT, BETA])] = 0.0
@@ -253,6 +284,7 @@ def _track_status(
     s,
     d,
     progress,
+    gain,
     laps,
     lap_events,
     lap_fraction,
@@ -261,17 +293,24 @@ def _track_status(
     ds,
     width_left,
     width_right,
+    inner,
     half_length,
     half_width,
     max_walk,
     first,
 ):
-    """Frenet update, progress and laps, off-track test of the body corners. Returns the number of laps."""
+    """Frenet update, progress (and its gain) and laps, off-track test of the body corners.
+
+    Returns the number of laps completed and the number of cars off the track.
+    """
     n_grid = grid.shape[0]
     length = n_grid * ds
+    reach = np.sqrt(half_length * half_length + half_width * half_width) + INNER_MARGIN
     count = 0
+    n_off = 0
     for i in range(state.shape[0]):
         lap_events[i] = False
+        gain[i] = 0.0
         if not moving[i]:
             for k in range(state.shape[1]):
                 state[i, k] = prev[i, k]
@@ -284,6 +323,7 @@ def _track_status(
             delta = (s_new - s[i] + 0.5 * length) % length - 0.5 * length
             before = progress[i]
             progress[i] = before + delta
+            gain[i] = progress[i] - before
             lap = int(np.floor(progress[i] / length))
             if lap > laps[i] and delta > 0.0:
                 laps[i] = lap
@@ -292,8 +332,11 @@ def _track_status(
                 count += 1
         s[i] = s_new
         d[i] = d_new
-        c, sn = np.cos(psi), np.sin(psi)
         outside = False
+        if abs(d_new) + reach <= inner[int(s_new / ds + 0.5) % n_grid]:
+            off_track[i] = False  # every body corner is nearer the centerline than either edge is
+            continue
+        c, sn = np.cos(psi), np.sin(psi)
         for corner in range(4):
             a = half_length if corner < 2 else -half_length
             b = half_width if corner % 2 == 0 else -half_width
@@ -303,7 +346,9 @@ def _track_status(
             if dc > interp_periodic(width_left, ds, sc) or -dc > interp_periodic(width_right, ds, sc):
                 outside = True
         off_track[i] = outside
-    return count
+        if outside:
+            n_off += 1
+    return count, n_off
 
 
 @njit(cache=True)
@@ -322,6 +367,7 @@ def boxes_overlap(ax, ay, apsi, bx, by, bpsi, half_length, half_width):
 
 @njit(cache=True)
 def _car_collisions(state, active, half_length, half_width, collided):
+    """Mark the cars whose bodies overlap another active car's; returns how many."""
     n = state.shape[0]
     reach = 4.0 * (half_length * half_length + half_width * half_width)  # (2 * half diagonal)^2
     for i in range(n):
@@ -340,3 +386,8 @@ def _car_collisions(state, active, half_length, half_width, collided):
             ):
                 collided[i] = True
                 collided[j] = True
+    count = 0
+    for i in range(n):
+        if collided[i]:
+            count += 1
+    return count

@@ -8,7 +8,7 @@ import gymnasium as gym
 import numpy as np
 
 from f1race_env.config import RaceConfig, env_config
-from f1race_env.controllers import DRIVER_KINDS, DriverSpec, ScriptedCars
+from f1race_env.controllers import DRIVER_KINDS, SPEED_FACTORS, DriverSpec, ScriptedCars
 from f1race_env.core import CoreEnvMixin, RaceCore, race_line
 from f1race_env.display import RENDER_MODES, Display, DisplayMixin
 from f1race_env.racelines import RACELINE_KINDS
@@ -21,7 +21,7 @@ DEFAULT_CONFIG = RaceConfig(n_cars=4, start="shuffled_grid", max_steps=None)
 #: Race lines the opponents pick from by default: all four standard lines (`RACELINE_KINDS`), the
 #: minimum-curvature "race" line included (built once per track and vehicle, in about 0.1 s, then cached).
 DEFAULT_OPPONENT_LINES = RACELINE_KINDS
-DEFAULT_SPEED_FACTORS = (0.75, 0.85, 1.0)
+DEFAULT_SPEED_FACTORS = SPEED_FACTORS
 
 _EGO = np.zeros(1, dtype=np.int64)
 

@@ -4,14 +4,12 @@ two clean laps on every built-in track in one batched simulation per track."""
 import numpy as np
 import pytest
 
-from f1race_env.controllers import DRIVER_KINDS, DriverBatch, DriverSpec
+from f1race_env.controllers import DRIVER_KINDS, SPEED_FACTORS, DriverBatch, DriverSpec
 from f1race_env.racelines import RACELINE_KINDS, make_raceline, standard_lines
 from f1race_env.sim import RaceSim, states_on_path
 from f1race_env.track import Track
 from f1race_env.tracks import generate_track, list_tracks, load_track
 from f1race_env.vehicle import PSI
-
-SPEED_FACTORS = (0.75, 0.85, 1.0)
 
 
 @pytest.mark.parametrize("kind", DRIVER_KINDS)

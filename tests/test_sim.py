@@ -217,3 +217,27 @@ def test_states_on_path_face_along_the_path():
     st = states_on_path(path, np.array([0.0, path.length / 4]), 0.0, 2.0)
     np.testing.assert_allclose(st[:, PSI], [np.pi / 2, np.pi], atol=1e-6)
     np.testing.assert_allclose(st[:, V], 2.0)
+
+
+@pytest.mark.parametrize("spec", ["sweeper", "hairpin", "chicane", "generated-3"])
+def test_off_track_is_any_body_corner_beyond_an_edge(spec):
+    """Against the exact Frenet projection of the four corners (the simulator skips them deep inside)."""
+    from f1race_env.tracks import get_track
+
+    track = get_track(spec)
+    vehicle = VehicleParams()
+    rng = np.random.default_rng(0)
+    n = 400
+    s = rng.uniform(0.0, track.length, n)
+    d = rng.uniform(-1.0, 1.0, n) * np.maximum(track.width_left(s), track.width_right(s))
+    states = states_on_path(track, s, d)
+    states[:, PSI] += rng.uniform(-0.8, 0.8, n)
+    sim = RaceSim(track, n, vehicle=vehicle, collisions=False, crash_mode="ignore")
+    sim.reset(states)
+    corners = np.stack([_box(x, y, psi) for x, y, psi in states[:, [0, 1, PSI]]])  # (n, 4, 2)
+    sc, dc = track.to_frenet(corners.reshape(-1, 2))
+    beyond = np.maximum(dc - track.width_left(sc), -dc - track.width_right(sc)).reshape(n, 4).max(axis=1)
+    clear = np.abs(beyond) > 0.01  # leave out cars with a corner within 1 cm of an edge
+    assert (beyond > 0.01).any() and (beyond < -0.01).any()
+    np.testing.assert_array_equal(sim.off_track[clear], beyond[clear] > 0)
+    assert sim.n_off_track == int(sim.off_track.sum())

@@ -2,9 +2,11 @@
 
 An entry is `<cache dir>/<track>-<key>.npz` (uncompressed, loaded without pickle) with a JSON sidecar
 (config, key, content hash, counts, versions); both are written atomically (temp file + os.replace), the
-archive first. `read_cache` returns an entry only if the sidecar matches the requested config and key, the
-archive reads, holds exactly `STORED_ARRAYS` and hashes to the sidecar's `content_sha256`; otherwise it
-says why, and the caller rebuilds (see "Cache" in `benchmarks.dataset`).
+archive first. `entry_lock` (an fcntl lock on `<stem>.lock` next to the entry) lets one process build an
+entry while the others wait for it and then read it. `read_cache` returns an entry only if the sidecar
+is a JSON object matching the requested config and key, the archive reads, holds exactly `STORED_ARRAYS`
+and hashes to the sidecar's `content_sha256`; otherwise it says why, and the caller rebuilds (see "Cache"
+in `benchmarks.dataset`).
 """
 
 from __future__ import annotations
@@ -19,7 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from benchmarks.windows import STORED_ARRAYS
-from f1race_env.storage import atomic_write, content_hash
+from f1race_env.storage import atomic_write, content_hash, lock_held, locked
 
 FORMAT_VERSION = 1
 CACHE_ENV = "F1RACE_CACHE_DIR"
@@ -49,6 +51,16 @@ def cache_files(key: str, track_name: str, cache_dir: str | os.PathLike | None =
     return folder / f"{stem}.npz", folder / f"{stem}.json"
 
 
+def entry_lock(npz: Path):
+    """Exclusive lock of one cache entry (`<stem>.lock` next to its archive), held while it is read, built
+    and written, so that two processes never build the same entry: the second waits, then reads the
+    first's. Where the lock file cannot be created (a read-only cache) the entry is used unlocked."""
+    return locked(npz.with_suffix(".lock"), required=False)
+
+
+def entry_locked(npz: Path) -> bool:
+    """Whether this thread holds `entry_lock(npz)`."""
+    return lock_held(npz.with_suffix(".lock"))
 
 
 def _versions() -> dict:
@@ -94,10 +106,12 @@ def read_cache(npz: Path, sidecar: Path, generation: dict, key: str) -> tuple[di
         info = json.loads(sidecar.read_text())
     except (OSError, ValueError) as err:
         return None, f"sidecar {sidecar} unreadable ({err.__class__.__name__}: {err})"
+    if not isinstance(info, dict):
+        return None, f"sidecar {sidecar} holds a JSON {type(info).__name__}, expected an object"
     if info.get("key") != key or info.get("config") != generation:
         return None, f"sidecar {sidecar} does not match the requested config (key {info.get('key')} != {key})"
     try:
-        with np.load(npz, allow_pickle=False) as z:
+        with open(npz, "rb") as fh, np.load(fh, allow_pickle=False) as z:  # fh: closed even if np.load fails
             arrays = {name: z[name] for name in z.files}
     except Exception as err:  # noqa: BLE001 - any failure to read means a corrupt archive
         return None, f"archive {npz} unreadable ({err.__class__.__name__}: {err})"

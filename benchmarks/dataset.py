@@ -63,8 +63,10 @@ config: track identity (spec, name and a hash of the centerline data), grid, lap
 distances, and a fingerprint of the simulator and dataset sources (an edited simulator rebuilds the data).
 A sidecar that does not match the key, or an archive that cannot be read or whose content hash (sha256 of
 every array, stored in the sidecar) differs, is reported with a `DatasetCacheWarning` (and on stderr) and
-rebuilt, never used. The cache dir is `$F1RACE_CACHE_DIR/datasets` if that variable is set, else
-`~/.cache/f1race/datasets`; `cache_dir=` (CLI `--out`) overrides both.
+rebuilt, never used. Two processes that need the same entry do not both build it: the entry is built
+under a file lock (`benchmarks.cache.entry_lock`), so the second waits and reads it. The cache dir is
+`$F1RACE_CACHE_DIR/datasets` if that variable is set, else `~/.cache/f1race/datasets`; `cache_dir=` (CLI
+`--out`) overrides both.
 
 Modules: this one holds the config, the `RacingDataset`, loading and the CLI; `benchmarks.windows` cuts
 traces into samples, `benchmarks.noise` draws the sensor noise, `benchmarks.splits` assigns samples to
@@ -95,6 +97,8 @@ from benchmarks.cache import (  # noqa: F401 (re-exported)
     config_key,
     content_hash,
     default_cache_dir,
+    entry_lock,
+    entry_locked,
     read_cache,
     write_cache,
 )
@@ -427,6 +431,10 @@ def load_dataset(
     generation = config.generation_dict(track)
     key = config_key(generation)
     npz, sidecar = cache_files(key, track.name, cache_dir)
+    if use_cache and not entry_locked(npz):  # one process builds an entry; another waits, then reads it
+        with entry_lock(npz):
+            return load_dataset(config, cache_dir=cache_dir, rebuild=rebuild, progress=progress, dtype=dtype,
+                                timings=timings)
     if use_cache and not rebuild:
         arrays, problem = read_cache(npz, sidecar, generation, key)
         if arrays is not None:
@@ -436,7 +444,7 @@ def load_dataset(
                                  source="cache", key=key, cache_path=npz)
         if problem is not None:
             message = f"dataset cache entry unusable, rebuilding: {problem}"
-            warnings.warn(message, DatasetCacheWarning, stacklevel=2)
+            warnings.warn(message, DatasetCacheWarning, stacklevel=3)  # the caller of the locked call
             print(message, file=sys.stderr)
     if progress:
         n_traces = len(config.lines) * len(config.drivers) * len(config.speeds)

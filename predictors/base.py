@@ -9,15 +9,18 @@ after the last history step. Predictors take and return world-frame numpy arrays
 
 from __future__ import annotations
 
+import contextlib
+import hashlib
 import json
 import os
+import shutil
 from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 from typing import Any, ClassVar, Protocol, runtime_checkable
 
 import numpy as np
 
-from f1race_env.storage import atomic_write_text
+from f1race_env.storage import atomic_write_text, fsync_dir, locked
 
 HISTORY_LEN = 10
 HORIZON = 60
@@ -27,10 +30,23 @@ POSE_NAMES = ("x", "y", "theta", "v")
 CONFIG_FILE = "config.json"
 WEIGHTS_FILE = "weights.pt"
 FORMAT_VERSION = 1
+#: Inside a saved predictor's folder while `save` runs: the new files, and the previous ones kept until the
+#: new ones are in place (`BasePredictor.save`). Both are gone after a completed save.
+STAGING_DIR, PREVIOUS_DIR, SWAP_FILE = ".saving", ".previous", ".swap.json"
 
 
 class CheckpointMismatchError(ValueError):
     """A saved predictor whose kind or configuration differs from the predictor asked to load it."""
+
+
+class CheckpointFileError(ValueError):
+    """A saved predictor or training checkpoint file that cannot be used: empty, truncated, not valid JSON,
+    not a torch weights file, or not the file its `config.json` was saved with."""
+
+
+class CheckpointExistsError(FileExistsError):
+    """`save` into a folder that holds another predictor (another kind or configuration) without
+    `overwrite=True`."""
 
 
 @dataclass
@@ -167,7 +183,8 @@ class Predictor(Protocol):
     - `fit(train, val, **kw) -> TrainLog`: learn from samples (non-learned predictors return an empty log).
     - `predict(history, context) -> (B, n, 4)`: world-frame poses of the next n steps; numpy in and out,
       batched; a single sample (l, F) with context (C,) gives (n, 4).
-    - `save(path)` / `load(path)`: a directory with `config.json` (+ `weights.pt` for learned predictors).
+    - `save(path, overwrite=False)` / `load(path)`: a directory with `config.json` (+ `weights.pt` for
+      learned predictors).
     - `config`: the JSON-able configuration that rebuilds the predictor with `predictors.make`.
     """
 
@@ -180,7 +197,7 @@ class Predictor(Protocol):
 
     def predict(self, history: np.ndarray, context: np.ndarray | None = None) -> np.ndarray: ...
 
-    def save(self, path: str | os.PathLike) -> None: ...
+    def save(self, path: str | os.PathLike, *, overwrite: bool = False) -> None: ...
 
     def load(self, path: str | os.PathLike) -> Predictor: ...
 
@@ -275,38 +292,87 @@ class BasePredictor:
         return TrainLog()
 
     # --- persistence ------------------------------------------------------------------------------
-    def save(self, path: str | os.PathLike) -> None:
-        """Write `path/config.json` (kind, registry name, config) and, for learned predictors, the weights."""
+    def save(self, path: str | os.PathLike, *, overwrite: bool = False) -> None:
+        """Write `path/config.json` (kind, registry name, config, sha256 of the weights) and, for learned
+        predictors, `path/weights.pt`.
+
+        A folder that holds another predictor (another kind or configuration, or a `config.json` that cannot
+        be read) is refused with `CheckpointExistsError` unless `overwrite=True`; the same predictor (same
+        kind and configuration, e.g. after more training) is replaced. Never half a save: the new files are
+        written in full to `path/.saving/`, the old ones kept in `path/.previous/`, then the new ones are
+        renamed into place, `config.json` last. An interrupted save leaves the previous predictor (or, after
+        that last rename, the new one), restored or completed by the next `save` or `load` of the folder.
+        Saves and loads of one folder take a lock on it (`f1race_env.storage.locked`).
+        """
         folder = Path(path)
         folder.mkdir(parents=True, exist_ok=True)
-        self._save_weights(folder / WEIGHTS_FILE)
-        payload = {"format": FORMAT_VERSION, "kind": self.kind, "name": self.name, "config": self.config}
-        atomic_write_text(folder / CONFIG_FILE, json.dumps(payload, indent=2, sort_keys=True) + "\n")
+        with locked(folder):
+            _recover(folder)
+            if not overwrite:
+                self._check_save_target(folder)
+            staging = folder / STAGING_DIR
+            try:
+                staging.mkdir()
+                self._save_weights(staging / WEIGHTS_FILE)
+                payload = {"format": FORMAT_VERSION, "kind": self.kind, "name": self.name, "config": self.config}
+                if (staging / WEIGHTS_FILE).is_file():
+                    payload["weights_sha256"] = _file_sha256(staging / WEIGHTS_FILE)
+                atomic_write_text(staging / CONFIG_FILE, json.dumps(payload, indent=2, sort_keys=True) + "\n")
+                _swap_in(folder)
+            except BaseException:
+                _recover(folder)
+                raise
+
+    def _check_save_target(self, folder: Path) -> None:
+        """Raise `CheckpointExistsError` if `folder` holds another predictor than this one."""
+        if not (folder / CONFIG_FILE).exists():
+            return
+        try:
+            saved = _read_config(folder)
+        except (OSError, ValueError) as err:
+            raise CheckpointExistsError(f"{folder} holds a {CONFIG_FILE} that cannot be read ({err}); pass "
+                                        "overwrite=True to replace it, or save elsewhere") from None
+        if saved["kind"] != self.kind:
+            what = f"a {saved['kind']!r} predictor (saved as {saved.get('name', saved['kind'])!r})"
+        elif saved["config"] != self.config:
+            what = f"a {self.kind!r} predictor of another configuration ({_config_diffs(saved['config'], self.config)})"
+        else:
+            return
+        raise CheckpointExistsError(f"{folder} already holds {what}; pass overwrite=True to replace it, or save "
+                                    "elsewhere")
 
     def load(self, path: str | os.PathLike) -> BasePredictor:
         """Load a saved predictor of the same kind and configuration into this one (returns self).
 
         Config entries left as None here (e.g. feature counts inferred at fit time) and `runtime_keys` take
-        the saved values; every other difference raises `CheckpointMismatchError` naming the keys.
+        the saved values; every other difference raises `CheckpointMismatchError` naming the keys. A damaged
+        `config.json` or `weights.pt` raises `CheckpointFileError` naming the file.
         """
         folder = Path(path)
-        payload = read_config(folder)
-        if payload["kind"] != self.kind:
-            raise CheckpointMismatchError(f"{folder} holds a {payload['kind']!r} predictor, not a "
-                                          f"{self.kind!r} predictor")
-        saved = payload["config"]
-        mine = self.config
-        adopt = {k for k in saved if k in self.runtime_keys or (k in mine and mine[k] is None)}
-        diffs = [f"{key}: saved {saved.get(key, '<missing>')!r} != predictor {mine.get(key, '<missing>')!r}"
-                 for key in sorted(set(saved) | set(mine))
-                 if key not in adopt and saved.get(key, "<missing>") != mine.get(key, "<missing>")]
-        if diffs:
-            raise CheckpointMismatchError(f"checkpoint {folder} does not match this {self.kind!r} predictor's "
-                                          f"config; mismatching keys: " + "; ".join(diffs))
-        if adopt and hasattr(self, "config_cls"):
-            merged = {**mine, **{k: saved[k] for k in adopt}}
-            self.cfg = config_from_kwargs(self.config_cls, self.kind, merged)
-        self._load_weights(folder / WEIGHTS_FILE)
+        _require_folder(folder)
+        with locked(folder):
+            _recover(folder)
+            payload = _read_config(folder)
+            if payload["kind"] != self.kind:
+                raise CheckpointMismatchError(f"{folder} holds a {payload['kind']!r} predictor, not a "
+                                              f"{self.kind!r} predictor")
+            saved = payload["config"]
+            mine = self.config
+            adopt = {k for k in saved if k in self.runtime_keys or (k in mine and mine[k] is None)}
+            diffs = _config_diffs(saved, mine, skip=adopt)
+            if diffs:
+                raise CheckpointMismatchError(f"checkpoint {folder} does not match this {self.kind!r} predictor's "
+                                              f"config; mismatching keys: " + diffs)
+            weights = folder / WEIGHTS_FILE
+            expected = payload.get("weights_sha256")
+            if expected is not None and weights.is_file() and _file_sha256(weights) != expected:
+                raise CheckpointFileError(f"{weights} is not the file saved with {folder / CONFIG_FILE}: its sha256 "
+                                          "differs (truncated, altered or from another save); save the predictor "
+                                          "again")
+            if adopt and hasattr(self, "config_cls"):
+                merged = {**mine, **{k: saved[k] for k in adopt}}
+                self.cfg = config_from_kwargs(self.config_cls, self.kind, merged)
+            self._load_weights(weights)
         return self
 
     def _save_weights(self, path: Path) -> None:
@@ -317,12 +383,114 @@ class BasePredictor:
 
 
 def read_config(folder: str | os.PathLike) -> dict[str, Any]:
-    """The payload of `folder/config.json` of a saved predictor, checked for its required keys."""
-    file = Path(folder) / CONFIG_FILE
+    """The payload of `folder/config.json` of a saved predictor, checked for its required keys.
+
+    Raises FileNotFoundError without a saved predictor, `CheckpointFileError` naming the file if it is not
+    valid JSON (truncated, empty, not UTF-8) or not an object.
+    """
+    folder = Path(folder)
+    _require_folder(folder)
+    with locked(folder):
+        _recover(folder)
+        return _read_config(folder)
+
+
+def _require_folder(folder: Path) -> None:
+    if not folder.is_dir():
+        raise FileNotFoundError(f"no saved predictor at {folder}: {folder / CONFIG_FILE} does not exist")
+
+
+def _read_config(folder: Path) -> dict[str, Any]:
+    file = folder / CONFIG_FILE
     if not file.is_file():
         raise FileNotFoundError(f"no saved predictor at {folder}: {file} does not exist")
-    payload = json.loads(file.read_text())
+    try:
+        payload = json.loads(file.read_bytes().decode("utf-8"))
+    except ValueError as err:  # JSONDecodeError, UnicodeDecodeError
+        raise CheckpointFileError(f"{file} is not valid JSON ({err.__class__.__name__}: {err}): the saved "
+                                  "predictor's config is damaged (truncated or overwritten); save it again") from None
+    if not isinstance(payload, dict):
+        raise CheckpointFileError(f"{file} holds a JSON {type(payload).__name__}, expected the object written by "
+                                  "predictor.save")
     missing = [k for k in ("kind", "config") if k not in payload]
     if missing:
         raise CheckpointMismatchError(f"{file} is not a predictor config (missing {missing})")
     return payload
+
+
+def _config_diffs(saved: dict, mine: dict, skip=()) -> str:
+    """'key: saved a != predictor b; ...' over the keys that differ (empty if none)."""
+    return "; ".join(f"{key}: saved {saved.get(key, '<missing>')!r} != predictor {mine.get(key, '<missing>')!r}"
+                     for key in sorted(set(saved) | set(mine))
+                     if key not in skip and saved.get(key, "<missing>") != mine.get(key, "<missing>"))
+
+
+def _file_sha256(path: Path) -> str:
+    digest = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for block in iter(lambda: fh.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()
+
+
+# --- the swap of `save` -----------------------------------------------------------------------------------
+# 1. the new files are complete in .saving/ (config.json written last);
+# 2. .previous/ gets a link (or copy) of every old file the save replaces, then .previous/.swap.json lists
+#    them (written atomically: the marker that the backup is complete);
+# 3. the new files are renamed into the folder, config.json last (the commit point), and the old files that
+#    the new save lacks (weights.pt of a predictor that has none now) removed;
+# 4. .previous/ and .saving/ are removed.
+# `_recover` (at the start of every save and load) rolls an interrupted swap back before step 3's commit
+# point and completes it after.
+
+
+def _swap_in(folder: Path) -> None:
+    staging, previous = folder / STAGING_DIR, folder / PREVIOUS_DIR
+    new = sorted((p.name for p in staging.iterdir()), key=lambda name: name == CONFIG_FILE)  # config.json last
+    managed = sorted({CONFIG_FILE, WEIGHTS_FILE, *new})
+    previous.mkdir()
+    for name in managed:
+        if (folder / name).is_file():
+            try:
+                os.link(folder / name, previous / name)
+            except OSError:  # no hard links on this file system
+                shutil.copy2(folder / name, previous / name)
+    fsync_dir(previous)
+    atomic_write_text(previous / SWAP_FILE, json.dumps({"new": new, "managed": managed}))
+    for name in new:
+        os.replace(staging / name, folder / name)
+    fsync_dir(folder)
+    _finish_swap(folder, new, managed)
+
+
+def _finish_swap(folder: Path, new: list[str], managed: list[str]) -> None:
+    for name in set(managed) - set(new):
+        with contextlib.suppress(FileNotFoundError):
+            os.unlink(folder / name)
+    shutil.rmtree(folder / PREVIOUS_DIR, ignore_errors=True)
+    shutil.rmtree(folder / STAGING_DIR, ignore_errors=True)
+    fsync_dir(folder)
+
+
+def _recover(folder: Path) -> None:
+    """Roll back (before its commit point) or complete (after it) a `save` of `folder` that was interrupted."""
+    staging, previous = folder / STAGING_DIR, folder / PREVIOUS_DIR
+    if not staging.exists() and not previous.exists():
+        return
+    try:
+        swap = json.loads((previous / SWAP_FILE).read_text())
+    except (OSError, ValueError):  # no complete backup: the folder still holds the previous files untouched
+        swap = None
+    if swap is not None and not (staging / CONFIG_FILE).exists():  # config.json is in place: complete the save
+        _finish_swap(folder, swap["new"], swap["managed"])
+        return
+    if swap is not None:  # roll back: the previous files return, the new ones already moved in leave
+        for name in swap["managed"]:
+            if (previous / name).exists():
+                os.replace(previous / name, folder / name)
+            else:
+                with contextlib.suppress(FileNotFoundError):
+                    os.unlink(folder / name)
+    shutil.rmtree(previous, ignore_errors=True)
+    shutil.rmtree(staging, ignore_errors=True)
+    fsync_dir(folder)

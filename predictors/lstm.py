@@ -51,6 +51,7 @@ from predictors.base import (
     HORIZON,
     POSE_DIM,
     BasePredictor,
+    CheckpointFileError,
     Samples,
     TrainLog,
     config_from_kwargs,
@@ -341,8 +342,9 @@ class NeuralPredictor(BasePredictor):
         histories: the training loop adds the sensor noise itself, afresh for every batch. Keyword
         arguments override `TrainConfig` fields (epochs, lr, seed, curriculum, ...). With a
         `checkpoint_dir`, the last and best checkpoints are written there every epoch and an interrupted
-        run with the same configuration and data resumes where it stopped. The predictor ends with the
-        best (by validation loss) or last weights, as `keep` says.
+        run with the same configuration and data resumes where it stopped; `resume=False` starts over and
+        moves an earlier run's files to `checkpoint_dir/previous-<n>/` (with an `EarlierRunMovedWarning`).
+        The predictor ends with the best (by validation loss) or last weights, as `keep` says.
         """
         from predictors.train import fit_module
 
@@ -432,7 +434,11 @@ class NeuralPredictor(BasePredictor):
     def _load_weights(self, path: Path) -> None:
         if not path.is_file():
             raise FileNotFoundError(f"{path} is missing: the saved {self.kind} predictor has no weights")
-        payload = torch.load(path, weights_only=True, map_location="cpu")
+        from predictors.train import load_torch_file
+
+        payload = load_torch_file(path, "saved predictor weights")
+        if not isinstance(payload.get("state_dict"), dict):
+            raise CheckpointFileError(f"{path} holds no 'state_dict': not the weights file of a saved predictor")
         module = self._build()
         missing, unexpected = module.load_state_dict(payload["state_dict"], strict=False)
         if missing or unexpected:

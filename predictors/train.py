@@ -34,6 +34,9 @@ epoch, log, best loss and a fingerprint of the model config, training config and
 `torch.load(weights_only=True)`; `train_config.json` records the run. A run interrupted at any point
 resumes from the last completed epoch and ends bit-identical to an uninterrupted one. `epochs` is not part
 of the fingerprint, so a finished run can be extended (with "cosine" the schedule then stretches).
+`resume=False` starts over without destroying an earlier run: its files (`last.pt`, `best.pt`,
+`train_config.json`) are moved to `<checkpoint_dir>/previous-<n>/` (the first free n) with an
+`EarlierRunMovedWarning` naming that folder. A damaged checkpoint raises `CheckpointFileError` naming it.
 """
 
 from __future__ import annotations
@@ -42,7 +45,9 @@ import copy
 import hashlib
 import json
 import math
+import os
 import time
+import warnings
 from collections.abc import Callable
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -54,7 +59,7 @@ from torch import Tensor, nn
 from tqdm.auto import tqdm
 
 from f1race_env.storage import atomic_write, atomic_write_text
-from predictors.base import POSE_DIM, Samples, TrainLog
+from predictors.base import POSE_DIM, CheckpointFileError, Samples, TrainLog
 from predictors.tensor_ops import tiled
 
 OPTIMIZERS = ("adam", "sgd")
@@ -62,6 +67,7 @@ SCHEDULES = ("constant", "cosine")
 KEEP = ("best", "last")
 LAST_FILE, BEST_FILE, RUN_FILE = "last.pt", "best.pt", "train_config.json"
 _EVAL_BATCH = 8192
+_CHECKPOINT_KEYS = ("model", "optimizer", "generator", "epoch", "log", "best_loss", "fingerprint")
 
 
 @dataclass
@@ -123,6 +129,43 @@ class TrainConfig:
         if self.lr_schedule == "cosine":
             return self.lr * 0.5 * (1.0 + math.cos(math.pi * epoch / max(self.epochs, 1)))
         return self.lr
+
+
+class EarlierRunMovedWarning(UserWarning):
+    """`fit(..., resume=False)` found an earlier run in `checkpoint_dir` and moved it to `previous-<n>/`."""
+
+
+def load_torch_file(path: str | Path, what: str) -> dict:
+    """`torch.load(path, weights_only=True)` of a dict, with `CheckpointFileError` naming the file (and `what`
+    it should be) for an empty, truncated or foreign file (including a pickle that is not plain weights)."""
+    try:
+        payload = torch.load(path, weights_only=True, map_location="cpu")
+    except FileNotFoundError:
+        raise
+    except Exception as err:  # noqa: BLE001 - RuntimeError, EOFError, OSError, UnpicklingError, ...
+        first = str(err).strip().splitlines()[0] if str(err).strip() else ""
+        reason = f"{err.__class__.__name__}: {first}" if first else err.__class__.__name__
+        raise CheckpointFileError(f"cannot read {what} {path} ({reason}): an empty, truncated or foreign file "
+                                  "(it is read with torch.load(weights_only=True))") from err
+    if not isinstance(payload, dict):
+        raise CheckpointFileError(f"{path} holds a {type(payload).__name__}, expected the dict of {what}")
+    return payload
+
+
+def move_run_aside(folder: Path) -> Path | None:
+    """Move the run files of `folder` (last.pt, best.pt, train_config.json) into `folder/previous-<n>/`, the
+    first free n; returns that folder, or None if there was no run."""
+    files = [folder / name for name in (LAST_FILE, BEST_FILE, RUN_FILE) if (folder / name).exists()]
+    if not files:
+        return None
+    n = 1
+    while (folder / f"previous-{n}").exists():
+        n += 1
+    target = folder / f"previous-{n}"
+    target.mkdir()
+    for file in files:
+        os.replace(file, target / file.name)
+    return target
 
 
 def atomic_torch_save(obj, path: str | Path) -> None:
@@ -262,18 +305,32 @@ def _run(module, train, val, cfg, horizon, model_config, name, checkpoint_dir, r
     if folder is not None:
         folder.mkdir(parents=True, exist_ok=True)
         last_file = folder / LAST_FILE
-        if resume and last_file.is_file():
-            state = torch.load(last_file, weights_only=True, map_location="cpu")
+        if not resume:
+            moved = move_run_aside(folder)
+            if moved is not None:
+                warnings.warn(f"resume=False: the earlier run in {folder} was moved to {moved} (delete it if it is "
+                              "not needed)", EarlierRunMovedWarning, stacklevel=4)
+        elif last_file.is_file():
+            state = load_torch_file(last_file, "training checkpoint")
+            missing = sorted(set(_CHECKPOINT_KEYS) - set(state))
+            if missing:
+                raise CheckpointFileError(f"{last_file} is not a training checkpoint of predictors.train (missing "
+                                          f"{missing}); pass resume=False to start over (it is moved aside)")
             if state.get("fingerprint") != fingerprint:
                 raise ValueError(f"{last_file} was written by a run with another model config, training config "
-                                 f"or data; pass resume=False to start over or use another checkpoint_dir")
+                                 f"or data; pass resume=False to start over (the earlier run is moved to "
+                                 f"{folder / 'previous-<n>'}) or use another checkpoint_dir")
             module.load_state_dict(state["model"])
             optimizer.load_state_dict(state["optimizer"])
             generator.set_state(state["generator"])
             log = TrainLog.from_dict(state["log"])
             best_loss, start = float(state["best_loss"]), int(state["epoch"]) + 1
             if (folder / BEST_FILE).is_file():
-                best_state = torch.load(folder / BEST_FILE, weights_only=True, map_location="cpu")["model"]
+                best = load_torch_file(folder / BEST_FILE, "best-epoch checkpoint")
+                if not isinstance(best.get("model"), dict):
+                    raise CheckpointFileError(f"{folder / BEST_FILE} holds no 'model' weights; pass resume=False "
+                                              "to start over (the run is moved aside)")
+                best_state = best["model"]
         atomic_write_text(folder / RUN_FILE, json.dumps({"name": name, "model": model_config, "train": asdict(cfg),
                                                           "fingerprint": fingerprint}, indent=2, default=str))
     val_noise = None

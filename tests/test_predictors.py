@@ -507,8 +507,10 @@ def test_resume_after_an_interruption_equals_an_uninterrupted_run(data, tmp_path
     # another configuration must not silently continue this run
     with pytest.raises(ValueError, match="another model config, training config or data"):
         predictors.make("pcmp_curriculum").fit(train, val, checkpoint_dir=tmp_path / "run", lr=0.1, **kw)
-    predictors.make("pcmp_curriculum").fit(train, val, checkpoint_dir=tmp_path / "run", resume=False, lr=0.1,
-                                           epochs=1, **FAST)
+    with pytest.warns(UserWarning, match="earlier run .* was moved to .*previous-1"):  # starting over keeps it
+        predictors.make("pcmp_curriculum").fit(train, val, checkpoint_dir=tmp_path / "run", resume=False, lr=0.1,
+                                               epochs=1, **FAST)
+    assert (tmp_path / "run" / "previous-1" / "last.pt").is_file()
 
 
 @pytest.mark.parametrize("keep", ["best", "last"])

@@ -36,6 +36,7 @@ regions lose efficiency.
 
 from __future__ import annotations
 
+import hashlib
 import json
 import math
 import os
@@ -56,7 +57,8 @@ from predictors.conformal.regions import Region
 from predictors.conformal.scores import DIMS, ONE_SIDED, as_pose, as_xy, check_kind, signed_errors, track_fingerprint
 
 LEVELS = ("single", "multi", "paper", "joint")
-FORMAT_VERSION = 1
+#: 2: the sidecar's sha256 covers the description (kind, level, delta, divisor, track, ...) and the arrays.
+FORMAT_VERSION = 2
 _ARRAYS = ("q_low", "q_high", "scale", "residuals")
 
 
@@ -65,7 +67,7 @@ class UnboundedRegionWarning(UserWarning):
 
 
 class CalibrationFileError(ValueError):
-    """A saved calibration that cannot be used (missing, corrupt, another format, another track)."""
+    """A saved calibration that cannot be used (missing, corrupt, altered, another format, another track)."""
 
 
 def check_level(level: str) -> str:
@@ -116,6 +118,7 @@ class ConformalRegions:
         self.delta = float(self.delta)
         if not 0.0 < self.delta < 1.0:
             raise ValueError(f"delta must lie in (0, 1), got {self.delta!r}")
+        self.track = as_track(self.track)
         if self.kind == "frenet" and self.track is None:
             raise ValueError("Frenet regions need the track (track=...)")
         self.q_low = np.asarray(self.q_low, dtype=np.float64)
@@ -209,6 +212,8 @@ class ConformalRegions:
                 fitting part (about `fit_fraction` of it) and a calibration part sharing no recorded step.
             fit_data: a separate fitting set (disjoint from `data`), e.g. the training set to follow the paper.
             kind: "rectangle", "frenet" (needs `track`) or "circle".
+            track: a `Track`, or a spec `f1race_env.tracks.get_track` reads (a built-in name such as
+                "hairpin", "generated-<seed>", a centerline CSV path).
             delta: overall miscoverage (0.05 for 95% regions).
             level: "single", "multi", "paper" or "joint" (module docstring).
             fit_fraction: share of `data` that fits the quantiles when `fit_data` is None.
@@ -226,6 +231,7 @@ class ConformalRegions:
         """
         check_kind(kind)
         check_level(level)
+        track = as_track(track)
         base = as_trajectories(predictor, data, batch_size)
         if fit_data is None:
             labels = base.split_labels(fit_fraction, seed)
@@ -259,6 +265,7 @@ class ConformalRegions:
         """Calibrate from signed errors (N, T, D) of the kind's score (`scores.signed_errors`)."""
         check_kind(kind)
         check_level(level)
+        track = as_track(track)
         fit_errors = np.asarray(fit_errors, dtype=np.float64)
         cal_errors = np.asarray(cal_errors, dtype=np.float64)
         d = len(DIMS[kind])
@@ -398,40 +405,61 @@ class ConformalRegions:
         }
 
     def save(self, path: str | os.PathLike) -> tuple[Path, Path]:
-        """Write `<path>.npz` (arrays, no pickle) and `<path>.json` (description + content hash), atomically."""
+        """Write `<path>.npz` (arrays, no pickle) and `<path>.json` (description + sha256), atomically.
+
+        The sha256 covers the whole description (kind, level, delta, divisor, horizon, track fingerprint,
+        counts, bounds, info) and the arrays, so `load` refuses a file in which any of them was changed.
+        """
         npz, sidecar = _files(path)
         arrays = self._arrays()
-        meta = self.to_dict() | {"content_sha256": content_hash(arrays),
-                                 "created": time.strftime("%Y-%m-%dT%H:%M:%S")}
+        description = self.to_dict()
+        meta = description | {"sha256": _calibration_hash(description, arrays),
+                              "created": time.strftime("%Y-%m-%dT%H:%M:%S")}
         atomic_write(npz, lambda fh: np.savez(fh, **arrays))
         atomic_write(sidecar, lambda fh: fh.write((json.dumps(meta, indent=2) + "\n").encode()))
         return npz, sidecar
 
     @classmethod
     def load(cls, path: str | os.PathLike, track=None) -> ConformalRegions:
-        """Read a calibration written by `save`. Frenet regions need their track: `track`, or the built-in
-        track of the saved name; its fingerprint must match the saved one."""
+        """Read a calibration written by `save`. Frenet regions need their track: `track` (a `Track` or a
+        spec such as "hairpin"), or the track of the saved name; its fingerprint must match the saved one.
+
+        Raises `CalibrationFileError` naming the file for a missing, unreadable or altered file (any change
+        to the description or the arrays), another format version or another track.
+        """
         npz, sidecar = _files(path)
         try:
-            meta = json.loads(sidecar.read_text())
+            meta = json.loads(sidecar.read_text(encoding="utf-8"))
         except (OSError, ValueError) as err:
             raise CalibrationFileError(f"cannot read calibration description {sidecar}: {err}") from err
+        if not isinstance(meta, dict):
+            raise CalibrationFileError(f"{sidecar} holds a JSON {type(meta).__name__}, expected the object "
+                                       "written by ConformalRegions.save")
         if meta.get("format") != FORMAT_VERSION:
-            raise CalibrationFileError(f"{sidecar} has format {meta.get('format')!r}, expected {FORMAT_VERSION}")
+            raise CalibrationFileError(f"{sidecar} has format {meta.get('format')!r}, expected {FORMAT_VERSION} "
+                                       "(calibrate again and save)")
         try:
-            with np.load(npz, allow_pickle=False) as z:
+            with open(npz, "rb") as fh, np.load(fh, allow_pickle=False) as z:  # fh: closed even if np.load fails
                 arrays = {name: z[name] for name in z.files}
         except Exception as err:  # noqa: BLE001 - any failure to read is a corrupt archive
             raise CalibrationFileError(f"cannot read calibration arrays {npz}: {err}") from err
-        if sorted(arrays) != sorted(_ARRAYS) or content_hash(arrays) != meta.get("content_sha256"):
-            raise CalibrationFileError(f"{npz} does not match its description {sidecar} (altered or truncated)")
+        description = {k: v for k, v in meta.items() if k not in ("sha256", "created")}
+        if sorted(arrays) != sorted(_ARRAYS) or _calibration_hash(description, arrays) != meta.get("sha256"):
+            raise CalibrationFileError(f"{sidecar} and {npz} do not match the sha256 recorded at save: the "
+                                       "description (kind, level, delta, divisor, track, ...) or the arrays were "
+                                       "altered or truncated, so the calibration cannot be trusted (calibrate "
+                                       "again)")
         saved_track = meta.get("track")
+        track = as_track(track)
         if meta["kind"] == "frenet" or (track is not None and saved_track is not None):
             track = _resolve_track(track, saved_track, sidecar)
         scale = arrays["scale"] if meta["level"] == "joint" else None
-        return cls(kind=meta["kind"], level=meta["level"], delta=meta["delta"], q_low=arrays["q_low"],
-                   q_high=arrays["q_high"], scale=scale, residuals=arrays["residuals"], n_fit=int(meta["n_fit"]),
-                   track=track, info=meta.get("info", {}))
+        try:
+            return cls(kind=meta["kind"], level=meta["level"], delta=meta["delta"], q_low=arrays["q_low"],
+                       q_high=arrays["q_high"], scale=scale, residuals=arrays["residuals"],
+                       n_fit=int(meta["n_fit"]), track=track, info=meta.get("info", {}))
+        except (KeyError, TypeError, ValueError) as err:
+            raise CalibrationFileError(f"{sidecar} does not describe a usable calibration: {err}") from err
 
 
 # --- helpers -----------------------------------------------------------------------------------------
@@ -448,6 +476,23 @@ def _files(path: str | os.PathLike) -> tuple[Path, Path]:
     return p.with_name(p.name + ".npz"), p.with_name(p.name + ".json")
 
 
+def _calibration_hash(description: dict, arrays: dict[str, np.ndarray]) -> str:
+    """sha256 over the canonical JSON of a calibration's description and the content hash of its arrays."""
+    text = json.dumps(description, sort_keys=True, separators=(",", ":"))
+    return hashlib.sha256(f"{text}|{content_hash(arrays)}".encode()).hexdigest()
+
+
+def as_track(track):
+    """`track` itself if it is None or track-like (has `to_frenet`), else the `Track` of a spec that
+    `f1race_env.tracks.get_track` reads (a built-in name, "generated-<seed>", a centerline file)."""
+    if track is None or hasattr(track, "to_frenet"):
+        return track
+    if not isinstance(track, str | os.PathLike):
+        raise TypeError(f"track must be a Track or a track spec (a built-in name such as 'hairpin', "
+                        f"'generated-<seed>' or a centerline CSV path), got {track!r}")
+    from f1race_env.tracks import get_track
+
+    return get_track(track)
 
 
 def _advice(regions: ConformalRegions, data: Trajectories, split: bool, fit_fraction: float, seed: int) -> str:
@@ -482,13 +527,13 @@ def _resolve_track(track, saved: dict | None, sidecar: Path):
     if saved is None:
         return track
     if track is None:
-        from f1race_env.tracks import UnknownTrackError, load_track
+        from f1race_env.tracks import get_track
 
         try:
-            track = load_track(saved["name"])
-        except UnknownTrackError as err:
-            raise CalibrationFileError(f"{sidecar} was calibrated on track {saved['name']!r}, which is not built "
-                                       "in: pass track=...") from err
+            track = get_track(saved["name"])
+        except (OSError, ValueError) as err:
+            raise CalibrationFileError(f"{sidecar} was calibrated on track {saved['name']!r}, which cannot be "
+                                       f"loaded by name ({err}): pass track=...") from err
     if track_fingerprint(track)["sha256"] != saved["sha256"]:
         raise CalibrationFileError(f"{sidecar} was calibrated on another track ({saved['name']!r}, "
                                    f"{saved['length']:.1f} m) than {getattr(track, 'name', track)!r}")

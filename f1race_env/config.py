@@ -57,11 +57,11 @@ class RaceConfig:
     n_cars: int = 2
     """Number of cars (>= 1)."""
     vehicle: VehicleParams = DEFAULT_PARAMS
-    """Parameters of every car (size, limits, dynamics)."""
+    """Parameters of every car (size, limits, dynamics); None: the F1TENTH defaults."""
     start: str = "grid"
     """Where the cars start: one of `START_KINDS` (see `f1race_env.starts`)."""
     grid: GridLayout = GridLayout()
-    """Geometry of the grid, and the spacing and speed of a ``"random"`` start."""
+    """Geometry of the grid, and the spacing and speed of a ``"random"`` start (None: the defaults)."""
     start_line: str | RaceLine | ClosedPath | None = None
     """The line a ``"random"`` start places the cars on: a race-line kind, a `RaceLine`, a path (None: centerline)."""
     action_type: str = "highlevel"
@@ -83,7 +83,7 @@ class RaceConfig:
     opponent_range: float = 20.0
     """How far (m) an opponent can be and still fill a slot."""
     reward: RewardConfig = RewardConfig()
-    """Weights of the reward terms (a dict of its fields also does)."""
+    """Weights of the reward terms (a dict of its fields also does; None: the defaults)."""
     reward_fn: Callable | None = None
     """Custom reward replacing the weighted terms: ``reward_fn(transition) -> {name: (N,) array}`` (`rewards`)."""
     laps: int = 1
@@ -104,9 +104,13 @@ class RaceConfig:
         if not isinstance(self.track, str | Track) and not hasattr(self.track, "__fspath__"):
             raise TypeError(f"track must be a track name, a Track or a CSV path, got {self.track!r}")
         put(self, "n_cars", check_int("n_cars", self.n_cars, 1))
+        if self.vehicle is None:
+            put(self, "vehicle", DEFAULT_PARAMS)
         if not isinstance(self.vehicle, VehicleParams):
             raise TypeError(f"vehicle must be a VehicleParams, got {type(self.vehicle).__name__}")
         _one_of("start", self.start, START_KINDS)
+        if self.grid is None:
+            put(self, "grid", GridLayout())
         if not isinstance(self.grid, GridLayout):
             raise TypeError(f"grid must be a GridLayout, got {type(self.grid).__name__}")
         line = self.start_line

@@ -106,6 +106,8 @@ class RaceCore:
         #: the built-in reward terms of non-zero weight: (name, function, weight)
         self._terms = [(name, term, w) for name, term in REWARD_TERMS.items() if (w := getattr(config.reward, name))]
         self._end_on_crash = config.crash_mode != "ignore"
+        # compiled (or loaded from numba's cache) now rather than at the first lap: no car has a lap or crash yet
+        _end_of_race(self.sim.laps, self.sim.crashed, self.live, config.laps, self._end_on_crash, self._flags)
 
     def _new_transition(self) -> Transition:
         sim = self.sim

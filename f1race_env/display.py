@@ -103,7 +103,7 @@ class Display:
 
 
 class DisplayMixin:
-    """What both envs expose of their `_display` (a `Display`): ``render``, ``close`` and the overlays."""
+    """What both envs expose of their `_display` (a `Display`): ``render``, ``close``, the renderer and the overlays."""
 
     _display: Display
 
@@ -128,3 +128,8 @@ class DisplayMixin:
     @property
     def overlays(self) -> list:
         return self._display.overlays
+
+    @property
+    def renderer(self):
+        """The `Renderer` of the frames (built, with its race lines, on first use)."""
+        return self._display.renderer

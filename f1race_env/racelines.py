@@ -334,7 +334,7 @@ def _longest_step(v: np.ndarray, dv: np.ndarray) -> float:
     return min(1.0, float(np.min(-v[shrinking] / dv[shrinking]))) if np.any(shrinking) else 1.0
 
 
-def _box_least_squares(
+def box_least_squares(
     a: sparse.csr_matrix, b: np.ndarray, lower: np.ndarray, upper: np.ndarray, max_iter: int = 80
 ) -> np.ndarray:
     """argmin ||a x - b||^2 subject to lower <= x <= upper, for sparse `a` (a bounded least-squares QP).
@@ -403,7 +403,7 @@ def min_curvature_offsets(
     r' frozen at the current line, the curvature kappa = (x' y'' - y' x'') / |r'|^3 is affine in alpha,
     kappa = kappa_0 + E (alpha - alpha_0), where r'' comes from a periodic second-difference operator.
     Each iteration solves the bounded least-squares problem min ||kappa||^2 over the corridor
-    (`lateral_bounds`, tightest within one sample spacing) as a sparse QP (`_box_least_squares`), then
+    (`lateral_bounds`, tightest within one sample spacing) as a sparse QP (`box_least_squares`), then
     re-linearises at the solution.
     """
     check_int("iterations", iterations, 1)
@@ -422,7 +422,7 @@ def min_curvature_offsets(
         kappa0 = (r1[:, 0] * r2[:, 1] - r1[:, 1] * r2[:, 0]) / speed3
         jac = (sparse.diags(r1[:, 0] / speed3) @ d2_ny - sparse.diags(r1[:, 1] / speed3) @ d2_nx).tocsr()
         target = jac @ alpha - kappa0
-        alpha = np.clip(_box_least_squares(jac, target, lower, upper), lower, upper)
+        alpha = np.clip(box_least_squares(jac, target, lower, upper), lower, upper)
     return s, alpha
 
 

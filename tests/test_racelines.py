@@ -128,7 +128,7 @@ def test_box_least_squares_matches_scipy():
     lower = -rng.uniform(0.1, 1.0, n)
     upper = rng.uniform(0.1, 1.0, n)
     lower[5] = upper[5] = 0.3  # a pinned variable
-    ours = rl._box_least_squares(a, b, lower, upper)
+    ours = rl.box_least_squares(a, b, lower, upper)
     ref = lsq_linear(a.toarray(), b, bounds=(lower - 1e-12 * (lower == upper), upper), tol=1e-14).x
     assert np.sum(ours <= lower + 1e-9) + np.sum(ours >= upper - 1e-9) > 5  # bounds are active
     assert ours[5] == 0.3

@@ -227,7 +227,7 @@ def test_parallel_env_frames_show_the_standard_race_lines():
     env = RaceParallelEnv(render_mode="rgb_array")
     env.reset(seed=0)
     frame = env.render()
-    renderer = env._display.renderer
+    renderer = env.renderer
     assert [line.name for line in renderer.lines] == ["center", "left", "right", "race"]
     bare = Renderer(env.track, width=renderer.width, height=renderer.height).render(env.sim.state, env.sim.active)
     for n, line in enumerate(renderer.lines):
@@ -244,7 +244,7 @@ def test_f1race_frames_show_the_opponents_lines():
     env.reset(seed=0)
     frame = env.render()
     unwrapped = env.unwrapped
-    renderer = unwrapped._display.renderer
+    renderer = unwrapped.renderer
     for spec in unwrapped.opponent_specs:  # standard lines take their colour by name
         assert _share_on_line(frame, renderer, spec.line, renderer.line_color(spec.line, 0)) > 0.5, spec.line.name
     env.close()

@@ -190,7 +190,11 @@ class RaceCore:
         if self._n_live < self.n_cars:  # cars that were no longer racing get 0 from every term
             out = ~self.live
             reward[out] = 0.0
-            terms = {name: value if value is zero else np.where(out, 0.0, value) for name, value in terms.items()}
+            if config.reward_fn is None:  # the built-in terms are new arrays (or `zero`): zero them in place
+                for value in values:
+                    value[out] = 0.0
+            else:
+                terms = {name: value if value is zero else np.where(out, 0.0, value) for name, value in terms.items()}
         truncated = config.max_steps is not None and sim.step_count >= config.max_steps
         if truncated:
             self.live[:] = False

@@ -278,8 +278,7 @@ def _resample_step(track: Track, step: float) -> np.ndarray:
 def centerline(track: Track, vehicle: VehicleParams | None = None, **profile_kw: float) -> RaceLine:
     """The track centerline as a race line; `profile_kw` overrides `velocity_profile` limits."""
     limits = {**profile_limits(vehicle), **profile_kw}
-    path = track
-    return RaceLine("center", track, path, velocity_profile(path, **limits), np.zeros_like(path.s_grid))
+    return RaceLine("center", track, track, velocity_profile(track, **limits), np.zeros_like(track.s_grid))
 
 
 def offset_line(

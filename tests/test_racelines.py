@@ -170,10 +170,9 @@ def test_profile_respects_its_limits_around_the_whole_loop(make_track):
 
 def test_profile_closes_the_loop_whatever_the_start():
     """The profile of a path does not depend on where the path starts."""
-    track = rounded_rectangle()
-    path = track
-    k = len(track.points) // 3
-    rolled = ClosedPath(np.roll(track.points, -k, axis=0), resolution=path.ds)  # starts at point k
+    path = rounded_rectangle()  # a track is its centerline path
+    k = len(path.points) // 3
+    rolled = ClosedPath(np.roll(path.points, -k, axis=0), resolution=path.ds)  # starts at point k
     v = velocity_profile(path, **LIMITS)
     v_rolled = velocity_profile(rolled, **LIMITS)
     s_rolled = np.mod(path.vertex_s[k] + rolled.s_grid, path.length)  # the same places on the first path

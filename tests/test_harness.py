@@ -121,15 +121,16 @@ def test_jobs_resume_and_plugins(env, tmp_path):
     run(env, *SMALL, "--out", str(two), "--jobs", "2")
     assert tables(one) == tables(two)
 
-    proc = subprocess.Popen([sys.executable, "-m", "benchmarks.run", "--no-progress", *SMALL, "--out", str(killed)],
-                            cwd=ROOT, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
-                            start_new_session=True)
+    marker = f"f1race-harness-test-{os.getpid()}-{time.time_ns()}"
+    proc = subprocess.Popen([sys.executable, "-m", "benchmarks.run", "--no-progress", *SMALL, "--out", str(killed),
+                             "--jobs", "2"], cwd=ROOT, env={**env, "F1RACE_TEST_MARKER": marker},
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
     interrupted = None
     deadline = time.time() + 240
     while interrupted is None and time.time() < deadline and proc.poll() is None:
         for last in killed.glob("cache/train/*/checkpoints/last.pt"):
             if not (last.parent.parent / "done.json").exists():
-                os.killpg(proc.pid, signal.SIGKILL)
+                os.kill(proc.pid, signal.SIGKILL)  # the run only: its workers must notice and stop
                 interrupted = last
                 break
         time.sleep(0.02)
@@ -137,6 +138,13 @@ def test_jobs_resume_and_plugins(env, tmp_path):
     assert interrupted is not None, "the run finished before a training could be interrupted"
     epoch = torch.load(interrupted, weights_only=True)["epoch"]
     assert 0 <= epoch < 29
+    deadline = time.time() + 20
+    while _processes_with(marker) and time.time() < deadline:
+        time.sleep(0.2)
+    orphans = _processes_with(marker)
+    for pid in orphans:
+        os.kill(pid, signal.SIGKILL)
+    assert not orphans, "worker processes outlived the killed run"
     run(env, *SMALL, "--out", str(killed), "--jobs", "2")
     assert tables(killed) == tables(one)
 
@@ -145,6 +153,18 @@ def test_jobs_resume_and_plugins(env, tmp_path):
     t = tables(plug)
     assert set(t["id"]) == {"cv", "harness_plugin:make"}
     assert t["id"]["harness_plugin:make"]["ade"]["mean"] > t["id"]["cv"]["ade"]["mean"]
+
+
+def _processes_with(marker: str) -> list[int]:
+    """Processes whose environment holds `marker` (Linux /proc)."""
+    found = []
+    for environ in Path("/proc").glob("[0-9]*/environ"):
+        try:
+            if marker.encode() in environ.read_bytes():
+                found.append(int(environ.parent.name))
+        except OSError:
+            pass
+    return found
 
 
 def test_help_documents_every_option(env):

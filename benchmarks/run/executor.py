@@ -10,6 +10,9 @@ from __future__ import annotations
 
 import importlib
 import multiprocessing
+import os
+import threading
+import time
 from collections.abc import Callable, Sequence
 from concurrent.futures import FIRST_EXCEPTION, ProcessPoolExecutor, wait
 from pathlib import Path
@@ -21,11 +24,20 @@ _position = None  # this worker's progress-bar row
 
 def _init_worker(imports: Sequence[str], counter) -> None:
     global _position
+    threading.Thread(target=_exit_with_parent, args=(os.getppid(),), daemon=True).start()
     for name in imports:
         importlib.import_module(name)
     with counter.get_lock():
         counter.value += 1
         _position = counter.value
+
+
+def _exit_with_parent(parent: int) -> None:
+    """End this worker when the run that started it is gone (killed, not only interrupted): a training
+    must not go on, orphaned, for minutes. What the worker finished stays cached."""
+    while os.getppid() == parent:
+        time.sleep(1.0)
+    os._exit(1)
 
 
 def _call(fn: Callable, task, cache: Path):

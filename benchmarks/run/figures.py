@@ -134,4 +134,6 @@ def training(logs: dict, path: Path) -> str:
     ax.legend(fontsize=7)
     ax.grid(alpha=0.3)
     _save(fig, path)
-    return "Training (thin) and validation (thick) loss per epoch of every learned predictor (paper's split, seed 0)"
+    return ("Training (thin) and validation (thick) loss per epoch of every learned predictor (paper's split, seed 0); "
+            "a curriculum's training loss covers only its current horizon, and the *_paper presets weight the loss "
+            "as the authors' code (0.5, 0.5, 4 on x, y, theta), so compare curves of one predictor")

@@ -314,6 +314,13 @@ def render_leaderboard(results: dict, figures: dict[str, str]) -> str:
         f"inputs). Cells are mean ± std over training seeds x noise seeds of the test-set mean. The paper's "
         f"columns are its own numbers on {paper.PAPER_TRACK} (350 epochs, 30 noise seeds).",
     ]
+    if results["profile"] != "paper":
+        out += ["", f"**Scale.** This is the `{results['profile']}` profile, not the paper's scale: "
+                f"{c['epochs'] if c['epochs'] is not None else 'default'} epochs where the paper trains 350, "
+                f"{c['train_seeds']} training seed(s) and {c['noise_seeds']} noise seeds where it uses 30. The "
+                "`*_paper` presets (the authors' SGD or Adam at lr 1e-3 on raw world-frame inputs) converge far more "
+                "slowly than the project's defaults, so at this budget their rows say little about the paper's "
+                "method; `python -m benchmarks.run --profile paper` measures them at full length."]
     if results.get("track_problems"):
         out += ["", "**Track problems** (`track_problems`): " + "; ".join(results["track_problems"])]
     sections = [

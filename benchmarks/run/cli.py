@@ -29,6 +29,7 @@ from benchmarks.run.tasks import ConformalTask, conformal, examples_path, load_e
 from f1race_env.storage import atomic_write_text
 
 DEFAULT_TRACK = "speedway"
+DEFAULT_JOBS = max(1, os.cpu_count() or 1)
 RESULTS_FILE, LEADERBOARD_FILE = "results.json", "leaderboard.md"
 
 
@@ -42,7 +43,7 @@ class RunOptions:
     """Built-in name, generated-<seed>, F1TENTH centerline CSV, or a racetracks-collection folder."""
     predictors: tuple[str, ...] | None = None
     """Registered names or package.module:factory plug-ins; None for the profile's (all registered)."""
-    jobs: int = 1
+    jobs: int = DEFAULT_JOBS
     """Worker processes for independent tasks (each on one torch thread; results do not depend on it)."""
     out: Path | None = None
     """Output folder (default runs/<profile>-<track>)."""
@@ -192,10 +193,12 @@ def _log(options: RunOptions, message: str) -> None:
 def parser() -> argparse.ArgumentParser:
     profiles = "; ".join(f"{p.name}: {p.description}" for p in PROFILES.values())
     p = argparse.ArgumentParser(prog="python -m benchmarks.run", description=__doc__.splitlines()[0],
-                                epilog=f"Profiles: {profiles}.", formatter_class=argparse.ArgumentDefaultsHelpFormatter)
-    p.add_argument("--profile", choices=sorted(PROFILES), default=DEFAULT_PROFILE, help="scale of the run")
+                                epilog=f"Profiles: {profiles}.")
+    p.add_argument("--profile", choices=sorted(PROFILES), default=DEFAULT_PROFILE,
+                   help=f"scale of the run (default: {DEFAULT_PROFILE})")
     p.add_argument("--track", default=DEFAULT_TRACK, help="built-in name, generated-<seed>, an F1TENTH centerline "
-                   "CSV, or a racetracks folder <Name>/<Name>_centerline.csv (+ <Name>_raceline.csv as the race line)")
+                   "CSV, or a racetracks folder <Name>/<Name>_centerline.csv (+ <Name>_raceline.csv as the race "
+                   f"line) (default: {DEFAULT_TRACK})")
     p.add_argument("--predictors", default=None, help="comma-separated registered names or package.module:factory "
                    "plug-ins (default: the profile's, i.e. every registered predictor for quick and paper)")
     p.add_argument("--seeds", type=int, default=None, help="training seeds of the paper's tables (default: the "
@@ -204,10 +207,12 @@ def parser() -> argparse.ArgumentParser:
                    "profile's)")
     p.add_argument("--epochs", type=int, default=None, help="training epochs of every learned predictor "
                    "(default: the profile's)")
-    p.add_argument("--jobs", type=int, default=1, help="parallel worker processes (one torch thread each)")
+    p.add_argument("--jobs", type=int, default=DEFAULT_JOBS, help="parallel worker processes, one torch thread "
+                   f"each; the results do not depend on it (default: the number of CPUs, {DEFAULT_JOBS} here)")
     p.add_argument("--out", type=Path, default=None, help="output folder (default runs/<profile>-<track>)")
     p.add_argument("--import", dest="imports", action="append", default=[], metavar="MODULE",
-                   help="import MODULE first (e.g. one that calls predictors.register); repeatable")
+                   help="import MODULE first, in every worker too (e.g. one that calls predictors.register); "
+                   "repeatable (default: none)")
     p.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
     p.add_argument("--publish", action="store_true", help="make this run the repository's leaderboard: write "

@@ -42,6 +42,7 @@ from scipy import stats
 
 import predictors
 from benchmarks.dataset import load_dataset
+from f1race_env.layout import SAMPLE_LAYOUT
 from f1race_env.storage import atomic_write_text
 from f1race_env.tracks import get_track
 from predictors.conformal import (
@@ -59,7 +60,7 @@ from predictors.conformal.scores import KINDS, frenet_of
 DELTA = 0.05
 NOISE_SEED = 0
 FIT_FRACTION = 0.5
-ACI_DELAY = 6  # windows: 60 steps at stride 10
+ACI_DELAY = SAMPLE_LAYOUT.horizon // SAMPLE_LAYOUT.stride  # windows: a horizon of steps (60 at stride 10: 6)
 ACI_GAMMAS = (0.005, 0.02)
 ACI_WINDOW = 2000  # residuals of the sliding calibration set
 #: (label, level, fit): "val half" = the default split of the validation windows, "train" = fit_data=train.

@@ -13,9 +13,10 @@
 generates (or loads) a dataset, shows progress and prints its card.
 
 Samples (PCMP paper, "Dataset"): every trace of the scenario grid (`benchmarks.scenarios`) is cut into input
-windows of `history` = 10 steps taken with `stride` = 10 (non-overlapping); the target is the next `horizon`
-= 60 steps. Window k of a trace covers input steps [10 k, 10 k + 10) and target steps [10 k + 10, 10 k + 70);
-a trace of T states gives floor((T - 70) / 10) + 1 windows.
+windows of `history` = l steps, one every `stride` steps; the target is the next `horizon` = n steps. Window k
+of a trace covers input steps [stride k, stride k + l) and target steps [stride k + l, stride k + l + n); a
+trace of T states gives floor((T - l - n) / stride) + 1 windows. The defaults (l = 10, stride = 10, so the
+inputs do not overlap, n = 60, dt = 0.01 s, the curvature distances) are `f1race_env.layout.SAMPLE_LAYOUT`.
 
 Defaults: 4 lines x 2 controllers x 3 speed factors on the built-in "speedway" (430 m), 2.8 laps per trace:
 about 43,270 samples against the paper's 43,358 (its per-combination counts run from 1,431 to 2,149; ours
@@ -27,9 +28,9 @@ Arrays (float32 by default, `dtype=np.float64` on request; all C-contiguous):
 - `history` (N, l, 5): x, y (m), theta (rad, continuous along the trace, never wrapped), v (m/s), d (lateral
   offset from the track centerline, m, positive left) of each input step.
 - `future` (N, n, 4): x, y, theta, v of the next n steps.
-- `context` (N, K + 1): track centerline curvature (1/m, + left) at `curvature_distances` = 0.5, 1, 2, 3
-  and 5 m of centerline arc length ahead of the last input point (up to the distance a car covers in the
-  0.6 s horizon at the profiles' 8 m/s cap, 4.8 m), then the Frenet s (m) of that point.
+- `context` (N, K + 1): track centerline curvature (1/m, + left) at `curvature_distances` (m of centerline
+  arc length) ahead of the last input point, then the Frenet s (m) of that point
+  (`f1race_env.history.prediction_context`).
 - `meta`: dict of (N,) arrays: "track", "line", "driver" (str), "speed" (float64 speed factor), "trace"
   (int64 trace number in this dataset), "start" (int64 index of the first input step in its trace),
   "window" (int64 window number k in its trace), "sample_id" (int64 position in the dataset first loaded,
@@ -124,14 +125,15 @@ from benchmarks.windows import (  # noqa: F401 (re-exported)
     window_starts,
 )
 from f1race_env.controllers import DRIVER_KINDS
-from f1race_env.history import PREDICTION_CURVATURE_DISTANCES
+from f1race_env.layout import SAMPLE_LAYOUT
 from f1race_env.racelines import DEFAULT_OFFSET, RACELINE_KINDS, load_raceline
 from f1race_env.track import Track
+from f1race_env.validation import check_int
 
 #: Default track and laps: chosen so the default grid has about the paper's 43,358 samples (see the card).
 DEFAULT_TRACK = "speedway"
 DEFAULT_LAPS = 2.8
-DEFAULT_CURVATURE_DISTANCES = PREDICTION_CURVATURE_DISTANCES
+DEFAULT_CURVATURE_DISTANCES = SAMPLE_LAYOUT.curvature_distances
 
 _generations = 0
 
@@ -169,11 +171,11 @@ class DatasetConfig:
     lines: tuple[str, ...] = RACELINE_KINDS
     drivers: tuple[str, ...] = DRIVER_KINDS
     speeds: tuple[float, ...] = SPEED_FACTORS
-    history: int = 10
-    horizon: int = 60
-    stride: int = 10
+    history: int = SAMPLE_LAYOUT.history
+    horizon: int = SAMPLE_LAYOUT.horizon
+    stride: int = SAMPLE_LAYOUT.stride
     curvature_distances: tuple[float, ...] = DEFAULT_CURVATURE_DISTANCES
-    dt: float = 0.01
+    dt: float = SAMPLE_LAYOUT.dt
     integrator: str = "rk4"
     offset: float = DEFAULT_OFFSET
     noise_sigma: float = 0.01
@@ -191,10 +193,7 @@ class DatasetConfig:
             object.__setattr__(self, name, tuple(float(v) for v in getattr(self, name)))
         scenario_grid(self.lines, self.drivers, self.speeds)  # validates the grid
         for name in ("history", "horizon", "stride"):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, int | np.integer) or value < 1:
-                raise ValueError(f"{name} must be an integer >= 1, got {value!r}")
-            object.__setattr__(self, name, int(value))
+            object.__setattr__(self, name, check_int(name, getattr(self, name), 1))
         if not (np.isfinite(self.laps) and self.laps > 0):
             raise ValueError(f"laps must be a finite number > 0, got {self.laps!r}")
         if self.raceline is not None:
@@ -227,10 +226,7 @@ class DatasetConfig:
     def for_samples(self, samples: int) -> DatasetConfig:
         """A copy that records a fixed duration per trace, chosen so the grid yields `samples` windows
         (rounded down to a whole number of windows per trace), whatever the track's length."""
-        if isinstance(samples, bool) or not isinstance(samples, int | np.integer) or samples < self.n_traces:
-            raise ValueError(f"samples must be an integer >= the number of traces ({self.n_traces}), "
-                             f"got {samples!r}")
-        per_trace = int(samples) // self.n_traces
+        per_trace = check_int("samples (at least the number of traces)", samples, self.n_traces) // self.n_traces
         steps = (per_trace - 1) * self.stride + self.history + self.horizon - 1  # states after the first
         return self.replace(duration=round(steps * self.dt, 9))
 

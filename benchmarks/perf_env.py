@@ -7,17 +7,23 @@ factor 0.85) drive the cars once, their commands are stored as the normalised ac
 takes, and each timed replay resets with the same seed and feeds the stored dicts (so no action is built
 inside the timed loop and every replay drives the same race). It also spawns
 `python -c "import f1race_env; env = f1race_env.parallel_env(); env.reset(seed=0)"` a few times (after
-one untimed run that fills numba's caches) and reports the median wall time of the whole process.
+one untimed run that fills numba's caches) and reports the median wall time of the whole process. The
+first step of a fresh checkout (`FIRST_STEP_CODE`: make, reset, one step) is timed the same way in a fresh
+process, cold (`NUMBA_CACHE_DIR` pointed at a new empty folder, so every kernel compiles) and cached (the
+folder that cold run filled), as wall time and as the process's CPU time (less sensitive to other load).
 
 Goals against the F1TENTH gym measured on the development machine (4,046 / 588 / 28 env steps/s with
 LiDAR at 1 / 2 / 8 cars): 2x, 10x and 20x with LiDAR, 20,000 steps/s at 2 cars without, first
-observation within 3 s.
+observation within 3 s, first step of a fresh checkout within 5 s.
 """
 
 from __future__ import annotations
 
+import os
+import resource
 import subprocess
 import sys
+import tempfile
 import time
 
 import numpy as np
@@ -33,7 +39,12 @@ F1TENTH_LIDAR_STEPS_PER_S = {1: 4046.0, 2: 588.0, 8: 28.0}
 GOAL_FACTOR = {1: 2.0, 2: 10.0, 8: 20.0}
 GOAL_NO_LIDAR_2_CARS = 20_000.0
 GOAL_FIRST_OBS_S = 3.0
+GOAL_FIRST_STEP_COLD_S = 5.0
 FIRST_OBS_CODE = "import f1race_env; env = f1race_env.parallel_env(); env.reset(seed=0)"
+FIRST_STEP_CODE = (
+    "import numpy as np, f1race_env; env = f1race_env.parallel_env(); env.reset(seed=0); "
+    "env.step({a: np.zeros(env.action_space(a).shape, np.float32) for a in env.agents})"
+)
 
 
 def recorded_actions(env: RaceParallelEnv, steps: int, seed: int = 0) -> list[dict]:
@@ -82,6 +93,32 @@ def first_observation_seconds(repeats: int) -> float:
     return float(np.median(times))
 
 
+def _timed_process(code: str, env: dict) -> tuple[float, float]:
+    """(wall s, CPU s) of a fresh Python process running `code` with environment `env`."""
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
+    t0 = time.perf_counter()
+    subprocess.run([sys.executable, "-c", code], check=True, env=env)
+    wall = time.perf_counter() - t0
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return wall, (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
+
+
+def first_step_seconds(repeats: int) -> dict:
+    """Median wall and CPU seconds of `FIRST_STEP_CODE` in a fresh process, cold and cached (module doc)."""
+    cold, cached = [], []
+    for _ in range(repeats):
+        with tempfile.TemporaryDirectory(prefix="f1race-numba-") as cache_dir:
+            env = {**os.environ, "NUMBA_CACHE_DIR": cache_dir}
+            cold.append(_timed_process(FIRST_STEP_CODE, env))
+            cached.append(_timed_process(FIRST_STEP_CODE, env))
+    return {
+        "cold_wall": float(np.median([t[0] for t in cold])),
+        "cold_cpu": float(np.median([t[1] for t in cold])),
+        "cached_wall": float(np.median([t[0] for t in cached])),
+        "cached_cpu": float(np.median([t[1] for t in cached])),
+    }
+
+
 def run(repeats: int = 5) -> dict:
     figures: dict = {"track": TRACK}
     with_lidar, without = {}, {}
@@ -95,9 +132,11 @@ def run(repeats: int = 5) -> dict:
     }
     figures["speedup_goal"] = {str(n): GOAL_FACTOR[n] for n in CAR_COUNTS}
     figures["first_observation_s"] = first_observation_seconds(max(3, min(repeats, 5)))
+    figures["first_step_s"] = first_step_seconds(max(1, min(repeats, 3)))
     goals = [with_lidar[str(n)] >= GOAL_FACTOR[n] * F1TENTH_LIDAR_STEPS_PER_S[n] for n in CAR_COUNTS]
     goals.append(without["2"] >= GOAL_NO_LIDAR_2_CARS)
     goals.append(figures["first_observation_s"] <= GOAL_FIRST_OBS_S)
+    goals.append(figures["first_step_s"]["cold_wall"] <= GOAL_FIRST_STEP_COLD_S)
     figures["goals_met"] = all(goals)
     return figures
 

@@ -31,7 +31,7 @@ def _recorded_states(track, lines, n_cars: int) -> tuple[np.ndarray, np.ndarray]
         for i in range(n_cars)
     ]
     sim = RaceSim(track, n_cars)
-    grid = track.center.position(-4.0 * np.arange(n_cars))  # 4 m apart, every car on its own line
+    grid = track.position(-4.0 * np.arange(n_cars))  # 4 m apart, every car on its own line
     sim.reset(np.concatenate([
         states_on_path(spec.line.path, spec.line.path.to_frenet(grid[i])[0]) for i, spec in enumerate(specs)
     ]))

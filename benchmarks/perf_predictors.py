@@ -27,6 +27,7 @@ import torch
 import predictors
 from f1race_env.integrate import rk4_step
 from f1race_env.integrate import rollout as np_rollout
+from f1race_env.layout import DT, HISTORY_LEN, HORIZON, PREDICTION_CURVATURE_DISTANCES
 from f1race_env.vehicle import DEFAULT_PARAMS, kinematic_bicycle_derivative
 from predictors import Samples
 from predictors.bicycle import rollout, rollout_loop
@@ -43,13 +44,14 @@ def synthetic_samples(n: int, seed: int = 0) -> Samples:
     """Plausible windows: kinematic-bicycle drives with smooth random controls, [x, y, theta, v, d] + 6 context."""
     rng = np.random.default_rng(seed)
     p0 = np.column_stack([rng.uniform(-50, 50, (n, 2)), rng.uniform(-np.pi, np.pi, n), rng.uniform(2, 8, n)])
-    steer = rng.uniform(-0.3, 0.3, (n, 1)) + 0.05 * np.cumsum(rng.normal(0, 0.1, (n, 70)), axis=1)
-    accel = rng.uniform(-3, 3, (n, 1)) + np.zeros((n, 70))
+    steps, n_curv = HISTORY_LEN + HORIZON, len(PREDICTION_CURVATURE_DISTANCES)
+    steer = rng.uniform(-0.3, 0.3, (n, 1)) + 0.05 * np.cumsum(rng.normal(0, 0.1, (n, steps)), axis=1)
+    accel = rng.uniform(-3, 3, (n, 1)) + np.zeros((n, steps))
     deriv = lambda p, u: kinematic_bicycle_derivative(p, u, DEFAULT_PARAMS)  # noqa: E731
-    poses = np_rollout(rk4_step, deriv, p0, np.stack([steer, accel], -1), 0.01)[:, 1:]
-    history = np.concatenate([poses[:, :10], rng.normal(0, 0.3, (n, 10, 1))], axis=-1)
-    context = np.column_stack([rng.normal(0, 0.1, (n, 5)), rng.uniform(0, 300, n)])
-    return Samples(history, context, poses[:, 10:])
+    poses = np_rollout(rk4_step, deriv, p0, np.stack([steer, accel], -1), DT)[:, 1:]
+    history = np.concatenate([poses[:, :HISTORY_LEN], rng.normal(0, 0.3, (n, HISTORY_LEN, 1))], axis=-1)
+    context = np.column_stack([rng.normal(0, 0.1, (n, n_curv)), rng.uniform(0, 300, n)])
+    return Samples(history, context, poses[:, HISTORY_LEN:])
 
 
 def _median_time(fn: Callable[[], object], repeats: int, inner: int) -> float:
@@ -141,7 +143,7 @@ def run(repeats: int = 5) -> dict:
     figures["predict_batch4096_ms"] = batch4096
 
     p0 = torch.from_numpy(data.history[:BATCH, -1, :4].copy())
-    u = (torch.rand(BATCH, 60, 2) - 0.5) * torch.tensor([0.8, 10.0])
+    u = (torch.rand(BATCH, HORIZON, 2) - 0.5) * torch.tensor([0.8, 10.0])
     rollout_ms = {}
     for label, fn in (("fused", rollout), ("loop_autograd", rollout_loop)):
         def fwd_bwd(fn=fn) -> None:

@@ -28,18 +28,18 @@ from pathlib import Path
 import numpy as np
 
 from f1race_env import vehicle
-from f1race_env.controllers import DRIVER_KINDS, DriverBatch, DriverSpec
+from f1race_env.controllers import DRIVER_KINDS, SPEED_FACTORS, DriverBatch, DriverSpec
 from f1race_env.racelines import DEFAULT_OFFSET, RACELINE_KINDS, RaceLine, standard_lines
 from f1race_env.sim import RaceSim, states_on_path
 from f1race_env.track import Track
 from f1race_env.tracks import generated_seed, get_track, list_tracks
 
-SPEED_FACTORS = (0.75, 0.85, 1.0)
 TRACE_COLUMNS = ("x", "y", "theta", "v", "d", "s")
 X, Y, THETA, V, D, S = range(len(TRACE_COLUMNS))
 _CHECK_EVERY = 50  # steps between checks whether every trace has finished
 #: Simulator modules whose source is fingerprinted into dataset cache keys (a change rebuilds the data).
-SIMULATOR_MODULES = ("vehicle", "validation", "path", "track", "racelines", "controllers", "sim", "io", "history")
+SIMULATOR_MODULES = ("vehicle", "validation", "path", "track", "racelines", "controllers", "sim", "io", "history",
+                     "layout")
 #: The dataset's modules (also fingerprinted, as when they were one file; keep in step with its imports).
 DATASET_MODULES = ("benchmarks.scenarios", "benchmarks.dataset", "benchmarks.windows", "benchmarks.noise",
                    "benchmarks.splits", "benchmarks.cache", "benchmarks.card")
@@ -101,7 +101,7 @@ def track_identity(spec: str | os.PathLike | Track, track: Track) -> dict:
     file (or a redesigned built-in) gets a new key while the same file under another path does not.
     """
     digest = hashlib.sha256()
-    for arr in (track.points, track.point_width_right, track.point_width_left, np.array([track.center.ds])):
+    for arr in (track.points, track.point_width_right, track.point_width_left, np.array([track.ds])):
         data = np.ascontiguousarray(arr, dtype=np.float64)
         digest.update(str(data.shape).encode())
         digest.update(data.tobytes())

@@ -12,6 +12,8 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from f1race_env.validation import check_int
+
 if TYPE_CHECKING:
     from benchmarks.dataset import RacingDataset
 
@@ -48,8 +50,7 @@ def split_dataset(
     fractions = np.asarray(fractions, dtype=np.float64)
     if fractions.shape != (3,) or np.any(fractions < 0) or not np.isclose(fractions.sum(), 1.0):
         raise ValueError(f"fractions must be three shares >= 0 adding up to 1, got {fractions.tolist()}")
-    if int(blocks_per_trace) < 1:
-        raise ValueError(f"blocks_per_trace must be >= 1, got {blocks_per_trace!r}")
+    blocks_per_trace = check_int("blocks_per_trace", blocks_per_trace, 1)
     meta, config = ds.meta, ds.config
     if kind == "id":
         held_out = np.zeros(len(ds), dtype=np.bool_)
@@ -78,7 +79,7 @@ def split_dataset(
         names = ("train", "val", "test_id")
     rest = np.flatnonzero(~held_out)
     gap = gap_windows(config.history, config.horizon, config.stride, mode)
-    labels = _assign(meta["trace"][rest], meta["window"][rest], fractions, mode, seed, int(blocks_per_trace),
+    labels = _assign(meta["trace"][rest], meta["window"][rest], fractions, mode, seed, blocks_per_trace,
                      gap)
     out = {name: rest[labels == k] for k, name in enumerate(names)}
     if kind != "id":

@@ -13,12 +13,12 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from benchmarks.scenarios import D, S, Traces
-from f1race_env.history import HISTORY_FEATURES, prediction_context  # noqa: F401 (re-exported)
+from f1race_env.history import prediction_context  # noqa: F401 (re-exported)
+from f1race_env.layout import FUTURE_FEATURES, HISTORY_FEATURES  # noqa: F401 (re-exported)
 
 if TYPE_CHECKING:
     from benchmarks.dataset import DatasetConfig
 
-FUTURE_FEATURES = ("x", "y", "theta", "v")
 #: Names of the arrays `stored_arrays` returns (and the cache holds).
 STORED_ARRAYS = (
     "traces",

@@ -25,12 +25,12 @@ import numpy as np
 from PIL import Image
 
 from f1race_env.controllers import DRIVER_KINDS, DriverBatch, DriverSpec
+from f1race_env.layout import HORIZON  # prediction steps, as in the benchmark
 from f1race_env.racelines import RACELINE_KINDS, standard_lines
 from f1race_env.render import PolygonOverlay, Renderer, TrajectoryOverlay
 from f1race_env.sim import RaceSim, states_on_path
 from f1race_env.tracks import list_tracks, load_track
 
-HORIZON = 60  # prediction steps, as in the benchmark
 SPEED_FACTORS = (1.0, 0.9, 0.8, 0.7, 0.95, 0.85)
 
 

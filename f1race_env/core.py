@@ -106,8 +106,6 @@ class RaceCore:
         #: the built-in reward terms of non-zero weight: (name, function, weight)
         self._terms = [(name, term, w) for name, term in REWARD_TERMS.items() if (w := getattr(config.reward, name))]
         self._end_on_crash = config.crash_mode != "ignore"
-        # compiled (or loaded from numba's cache) now rather than at the first lap: no car has a lap or crash yet
-        _end_of_race(self.sim.laps, self.sim.crashed, self.live, config.laps, self._end_on_crash, self._flags)
 
     def _new_transition(self) -> Transition:
         sim = self.sim
@@ -258,13 +256,18 @@ def _map_actions(actions, cars, box, scale, offset, out):
     return -1
 
 
-@njit(cache=True)
-def _end_of_race(laps, crashed, live, target_laps, end_on_crash, flags):
-    """Which live cars finished (`flags[0]`) or crashed (`flags[1]`) on this step; returns how many."""
-    n_ended = 0
-    for i in range(laps.shape[0]):
-        flags[0, i] = live[i] and target_laps > 0 and laps[i] >= target_laps
-        flags[1, i] = live[i] and end_on_crash and crashed[i]
-        if flags[0, i] or flags[1, i]:
-            n_ended += 1
-    return n_ended
+def _end_of_race(laps, crashed, live, target_laps, end_on_crash, flags) -> int:
+    """Which live cars finished (`flags[0]`) or crashed (`flags[1]`) on this step; returns how many.
+
+    Plain numpy: it runs only on steps with a lap or a crash, so a numba kernel would save little per call
+    and cost a compilation on the first run of a fresh checkout (docs/performance.md).
+    """
+    if target_laps > 0:
+        np.logical_and(live, laps >= target_laps, out=flags[0])
+    else:
+        flags[0] = False
+    if end_on_crash:
+        np.logical_and(live, crashed, out=flags[1])
+    else:
+        flags[1] = False
+    return int(np.count_nonzero(flags[0] | flags[1]))

@@ -1,8 +1,7 @@
 """Live prediction inputs: the last l observed poses of every car, laid out exactly as the dataset's samples.
 
-A predictor trained on `benchmarks.dataset` samples takes `history (B, l, 5)` = [x, y, theta, v, d]
-(theta continuous, d the lateral offset from the centerline) and `context (B, K + 1)` = centerline
-curvature at `curvature_distances` ahead of the last input point, then that point's Frenet s.
+A predictor trained on `benchmarks.dataset` samples takes `history (B, l, F)` and `context (B, K + 1)` as
+`f1race_env.layout.SAMPLE_LAYOUT` defines them (`prediction_context` computes the context).
 `PoseHistory` builds the same arrays from a running simulation, so the same predictor runs on dataset
 samples and on live cars.
 """
@@ -13,13 +12,9 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from f1race_env.layout import HISTORY_FEATURES, HISTORY_LEN, PREDICTION_CURVATURE_DISTANCES
 from f1race_env.track import Track
 from f1race_env.validation import check_int
-
-#: Distances (m) ahead of the last input point at which the context samples the centerline curvature.
-#: 5 m covers the 0.6 s horizon at the 8 m/s speed cap.
-PREDICTION_CURVATURE_DISTANCES = (0.5, 1.0, 2.0, 3.0, 5.0)
-HISTORY_FEATURES = ("x", "y", "theta", "v", "d")
 
 
 def prediction_context(
@@ -45,7 +40,7 @@ class PoseHistory:
         self,
         track: Track,
         n_cars: int,
-        length: int = 10,
+        length: int = HISTORY_LEN,
         curvature_distances: Sequence[float] = PREDICTION_CURVATURE_DISTANCES,
     ):
         self.track = track

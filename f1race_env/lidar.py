@@ -35,8 +35,7 @@ MAX_SEGMENT = 0.5
 CELL_SIZE = 3.0
 """Edge (m) of a spatial hash grid cell."""
 PARALLEL_MIN_CARS = 32
-"""From this many cars on, `scan` runs the cars on parallel threads. Serial is robust and fast enough below
-(8 cars x 1080 beams take 0.1 to 0.3 ms); on a busy 2-core machine threads can cost more than they save."""
+"""From this many cars on, `scan` runs the cars on parallel threads; serial below (why: docs/performance.md)."""
 
 _TWO_PI = 2.0 * math.pi
 # `_angle` approximates atan2 to within 2e-6 rad; the beam intervals are widened by more than that, and the

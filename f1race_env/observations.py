@@ -131,6 +131,8 @@ class Observer:
         grids = (track.heading_grid, track.curvature_grid, track.width_left_grid, track.width_right_grid)
         self._grids = np.ascontiguousarray(np.stack(grids))
         self._params = np.array([track.ds, self.opponent_range])
+        # scratch of `_features`: the nearest opponents' indices and squared distances
+        self._near = (np.empty(max(k, 1), dtype=np.int64), np.empty(max(k, 1)))
         self.lidar = None
         if config is not None:
             self.lidar = Lidar(track, config.n_beams, config.fov, config.max_range, config.noise_std, vehicle)
@@ -176,7 +178,7 @@ class Observer:
         if out is None:
             out = np.empty((sim.n_cars, self.n_features), dtype=np.float32)
         _features(sim.state, sim.s, sim.d, sim.active, self._grids, self._params, self.curvature_distances,
-                  self.observed_opponents, self._bounds, out)
+                  self.observed_opponents, self._bounds, *self._near, out)
         return out
 
     def observe(self, sim, rng: np.random.Generator | None):
@@ -202,19 +204,19 @@ class Observer:
 
 
 @njit(cache=True)
-def _put(out, i, k, value, bounds):
-    lo = bounds[0, k]
-    hi = bounds[1, k]
+def _clip(value, lo, hi):
+    """value clipped to [lo, hi] (NaN passes through)."""
     if value < lo:
-        value = lo
-    elif value > hi:
-        value = hi
-    out[i, k] = value
+        return lo
+    if value > hi:
+        return hi
+    return value
 
 
 @njit(cache=True)
-def _features(state, s, d, visible, grids, params, dists, k_opp, bounds, out):
-    """Fill out[:, :n_features] (see the module docstring for the layout)."""
+def _features(state, s, d, visible, grids, params, dists, k_opp, bounds, near_j, near_d2, out):
+    """Fill out[:, :n_features] (see the module docstring for the layout); near_j, near_d2 (>= k_opp,) are
+    scratch."""
     n = state.shape[0]
     n_grid = grids.shape[1]
     ds = params[0]
@@ -223,8 +225,8 @@ def _features(state, s, d, visible, grids, params, dists, k_opp, bounds, out):
     curvature = grids[1]
     n_curv = dists.shape[0]
     base = 8 + n_curv
-    near_j = np.empty(max(k_opp, 1), dtype=np.int64)
-    near_d2 = np.empty(max(k_opp, 1))
+    lo = bounds[0]
+    hi = bounds[1]
     for i in range(n):
         x, y, delta, v, psi, psi_dot, beta = (state[i, 0], state[i, 1], state[i, 2], state[i, 3], state[i, 4],
                                               state[i, 5], state[i, 6])
@@ -236,16 +238,16 @@ def _features(state, s, d, visible, grids, params, dists, k_opp, bounds, out):
         h0 = heading[g % n_grid]
         h1 = heading[(g + 1) % n_grid]
         track_heading = h0 + f * wrap_angle(h1 - h0)
-        _put(out, i, 0, v, bounds)
-        _put(out, i, 1, psi_dot, bounds)
-        _put(out, i, 2, beta, bounds)
-        _put(out, i, 3, delta, bounds)
-        _put(out, i, 4, di, bounds)
-        _put(out, i, 5, wrap_angle(psi - track_heading), bounds)
-        _put(out, i, 6, interp_periodic(grids[2], ds, si) - di, bounds)
-        _put(out, i, 7, interp_periodic(grids[3], ds, si) + di, bounds)
+        out[i, 0] = _clip(v, lo[0], hi[0])
+        out[i, 1] = _clip(psi_dot, lo[1], hi[1])
+        out[i, 2] = _clip(beta, lo[2], hi[2])
+        out[i, 3] = _clip(delta, lo[3], hi[3])
+        out[i, 4] = _clip(di, lo[4], hi[4])
+        out[i, 5] = _clip(wrap_angle(psi - track_heading), lo[5], hi[5])
+        out[i, 6] = _clip(interp_periodic(grids[2], ds, si) - di, lo[6], hi[6])
+        out[i, 7] = _clip(interp_periodic(grids[3], ds, si) + di, lo[7], hi[7])
         for m in range(n_curv):
-            _put(out, i, 8 + m, interp_periodic(curvature, ds, si + dists[m]), bounds)
+            out[i, 8 + m] = _clip(interp_periodic(curvature, ds, si + dists[m]), lo[8 + m], hi[8 + m])
         if k_opp == 0:
             continue
         # the k nearest visible cars within reach, by insertion into a short sorted list
@@ -277,11 +279,11 @@ def _features(state, s, d, visible, grids, params, dists, k_opp, bounds, out):
                 j = near_j[slot]
                 dx = state[j, 0] - x
                 dy = state[j, 1] - y
-                _put(out, i, col, 1.0, bounds)
-                _put(out, i, col + 1, c * dx + sn * dy, bounds)
-                _put(out, i, col + 2, -sn * dx + c * dy, bounds)
-                _put(out, i, col + 3, wrap_angle(state[j, 4] - psi), bounds)
-                _put(out, i, col + 4, state[j, 3] - v, bounds)
+                out[i, col] = _clip(1.0, lo[col], hi[col])
+                out[i, col + 1] = _clip(c * dx + sn * dy, lo[col + 1], hi[col + 1])
+                out[i, col + 2] = _clip(-sn * dx + c * dy, lo[col + 2], hi[col + 2])
+                out[i, col + 3] = _clip(wrap_angle(state[j, 4] - psi), lo[col + 3], hi[col + 3])
+                out[i, col + 4] = _clip(state[j, 3] - v, lo[col + 4], hi[col + 4])
             else:
                 out[i, col] = 0.0
                 out[i, col + 1] = reach

@@ -341,8 +341,8 @@ def box_least_squares(
     Mehrotra predictor-corrector interior-point method on 1/2 x'Hx - c'x with H = a'a, c = a'b and
     slacks s_lo = x - lower, s_hi = upper - x with multipliers z_lo, z_hi. The curvature problem is badly
     conditioned (smooth offset changes barely change the curvature), which stalls
-    `scipy.optimize.lsq_linear` (trf/lsmr: no convergence in 100 iterations, 5 s on a 500 m track; bvls:
-    dense and slower); here every iteration is one sparse banded solve and 12-20 iterations reach 1e-10.
+    `scipy.optimize.lsq_linear` (docs/performance.md); here every iteration is one sparse banded solve and
+    12-20 iterations reach 1e-10.
     Variables with lower == upper are held there.
     """
     x = np.array(lower, dtype=np.float64)

@@ -69,11 +69,6 @@ class Track(ClosedPath):
     def __repr__(self) -> str:
         return f"Track({self.name!r}, length={self.length:.1f} m, {len(self.points)} points)"
 
-    @property
-    def center(self) -> ClosedPath:
-        """The centerline: the track itself (kept for callers written when a track held its centerline)."""
-        return self
-
     # --- widths along s -------------------------------------------------------------------------
     def width_left(self, s: np.ndarray | float) -> np.ndarray:
         """Distance from the centerline to the left boundary at s (linear between points)."""

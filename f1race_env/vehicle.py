@@ -115,7 +115,7 @@ class VehicleParams:
             raise ValueError(f"VehicleParams.kinematic_speed must be < v_max={self.v_max!r}, "
                              f"got {self.kinematic_speed!r}")
         # Built once, so that no call converts them again. The batched kernels take the vector: numba
-        # types an array argument several times faster than a named tuple (about 0.5 us vs 1.7 us a call).
+        # types an array argument faster than a named tuple (docs/performance.md).
         values = ParamTuple(*(getattr(self, f.name) for f in fields(self)))
         vector = np.array(values, dtype=np.float64)
         vector.flags.writeable = False
@@ -214,33 +214,32 @@ def _axpy(s, c, k):
             s[4] + c * k[4], s[5] + c * k[5], s[6] + c * k[6])
 
 
-@njit(cache=True)
-def _rk4(s, v_delta, a, h, p):
-    """One classical RK4 step of length h, input held."""
-    k1 = _rhs(s, v_delta, a, p)
-    k2 = _rhs(_axpy(s, 0.5 * h, k1), v_delta, a, p)
-    k3 = _rhs(_axpy(s, 0.5 * h, k2), v_delta, a, p)
-    k4 = _rhs(_axpy(s, h, k3), v_delta, a, p)
-    c = h / 6.0
-    return (s[0] + c * (k1[0] + 2.0 * k2[0] + 2.0 * k3[0] + k4[0]),
-            s[1] + c * (k1[1] + 2.0 * k2[1] + 2.0 * k3[1] + k4[1]),
-            s[2] + c * (k1[2] + 2.0 * k2[2] + 2.0 * k3[2] + k4[2]),
-            s[3] + c * (k1[3] + 2.0 * k2[3] + 2.0 * k3[3] + k4[3]),
-            s[4] + c * (k1[4] + 2.0 * k2[4] + 2.0 * k3[4] + k4[4]),
-            s[5] + c * (k1[5] + 2.0 * k2[5] + 2.0 * k3[5] + k4[5]),
-            s[6] + c * (k1[6] + 2.0 * k2[6] + 2.0 * k3[6] + k4[6]))
+@njit(cache=True, inline="always")
+def _add_scaled(acc, w, k):
+    """acc + w * k for 7-tuples."""
+    return (acc[0] + w * k[0], acc[1] + w * k[1], acc[2] + w * k[2], acc[3] + w * k[3],
+            acc[4] + w * k[4], acc[5] + w * k[5], acc[6] + w * k[6])
 
 
 @njit(cache=True)
 def _advance_car(states, i, v_delta, a, dt, substeps, rk4, p, out):
-    """Integrate car i over dt in `substeps` equal steps, raw input held, into out[i]."""
+    """Integrate car i over dt in `substeps` equal classical RK4 (or explicit Euler) steps, raw input held,
+    into out[i].
+
+    The stages run in a loop around one derivative call: the arithmetic of the written-out formula
+    s + h / 6 (k1 + 2 k2 + 2 k3 + k4), operation for operation, with one copy of the derivative to compile.
+    """
     s = (states[i, 0], states[i, 1], states[i, 2], states[i, 3], states[i, 4], states[i, 5], states[i, 6])
     h = dt / substeps
+    stages = 4 if rk4 else 1
     for _ in range(substeps):
-        if rk4:
-            s = _rk4(s, v_delta, a, h, p)
-        else:
-            s = _axpy(s, h, _rhs(s, v_delta, a, p))
+        slope = s
+        acc = s
+        for stage in range(stages):
+            x = s if stage == 0 else _axpy(s, (0.5 if stage < 3 else 1.0) * h, slope)
+            slope = _rhs(x, v_delta, a, p)
+            acc = slope if stage == 0 else _add_scaled(acc, 2.0 if stage < 3 else 1.0, slope)
+        s = _axpy(s, h / 6.0, acc) if rk4 else _axpy(s, h, slope)
     for k in range(7):
         out[i, k] = s[k]
 
@@ -281,9 +280,8 @@ def _highlevel_batch(states, steer_cmd, speed_cmd, pv, out):
         out[i, 0], out[i, 1] = _highlevel(states[i, 2], states[i, 3], steer_cmd[i], speed_cmd[i], p)
 
 
-# The stepping kernels are serial on purpose. A prange twin measured on the 2-core machine was at best
-# 1.5-2x faster from 256 cars on when the machine was idle, slower below 64 cars, and 4-20x slower than
-# serial whenever another process kept a core busy (its threads wait for each other every call).
+# The stepping kernels are serial on purpose: a parallel (prange) twin was slower below 64 cars and much
+# slower whenever another process kept a core busy (docs/performance.md).
 @njit(cache=True)
 def _step_raw(states, inputs, dt, pv, substeps, rk4, out):
     p = _unpack(pv)

@@ -1,10 +1,11 @@
 """The predictor interface: the sample container, the training log, the `Predictor` protocol and a base class.
 
 Conventions (DESIGN.md): a pose is `p = [x, y, theta, v]` (m, m, rad with theta continuous, m/s) in the world
-frame; a history is (B, l, F) with l = 10 steps whose first four features are the pose and whose further
-features are extras (the dataset adds the lateral offset from the centerline); a context is (B, C) (the
-dataset gives K curvatures ahead and the Frenet s); a future is (B, n, 4) with n = 60 steps of dt = 0.01 s
-after the last history step. Predictors take and return world-frame numpy arrays; they may normalise inside.
+frame; a history is (B, l, F) whose first four features are the pose and whose further features are
+extras (the dataset adds the lateral offset from the centerline); a context is (B, C) (the dataset gives K
+curvatures ahead and the Frenet s); a future is (B, n, 4), the n steps after the last history step. l, n and
+the time step default to `f1race_env.layout.SAMPLE_LAYOUT`. Predictors take and return world-frame numpy
+arrays; they may normalise inside.
 """
 
 from __future__ import annotations
@@ -20,11 +21,9 @@ from typing import Any, ClassVar, Protocol, runtime_checkable
 
 import numpy as np
 
+from f1race_env.layout import DT, HISTORY_LEN, HORIZON  # noqa: F401 (HISTORY_LEN re-exported)
 from f1race_env.storage import atomic_write_text, fsync_dir, locked
 
-HISTORY_LEN = 10
-HORIZON = 60
-DT = 0.01
 POSE_DIM = 4
 POSE_NAMES = ("x", "y", "theta", "v")
 CONFIG_FILE = "config.json"

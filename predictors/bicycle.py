@@ -18,20 +18,20 @@ theta' = v cos(beta) tan(delta) / L, v' = a, with (beta, c) = (atan(l_r / L tan 
 
 Two rollouts integrate a control sequence from an initial pose with the control held over each step:
 
-- `rollout_loop`: the textbook loop, one `rk4_step` / `euler_step` per time step over any derivative
-  function (the reference; works for any dynamics model).
+- `rollout_loop`: the textbook loop, one `f1race_env.integrate.rk4_step` / `euler_step` (they take torch
+  tensors as well as numpy arrays) per time step over any derivative function (the reference; works for any
+  dynamics model).
 - `rollout`: the same numbers from a handful of tensor operations over the whole horizon. The right-hand
   side above does not depend on x or y, and v' = a does not depend on the state, so within every RK4 step
   the speeds of all four stages are known from the controls alone (v, v + h a / 2, v + h a), the heading
   increment is exact, h kappa (v + h a / 2) with kappa = cos(beta) tan(delta) / L, and the stage headings
   follow from a cumulative sum. The positions are then one more cumulative sum of the stage-weighted
   velocity components. This is classical RK4 (or Euler), not an approximation: tests check it against the
-  loop and against the numpy model to 1e-10 in float64. It replaces 60 x 4 sequential derivative
+  loop and against the numpy model to 1e-10 in float64. It replaces T x 4 sequential derivative
   evaluations by about 30 vectorised operations, and its backward pass is written by hand (checked by
-  gradcheck) instead of recording ~100 autograd nodes: about 2 ms forward + backward at batch 512 on one
-  thread against 70-100 ms for the loop through autograd, which is what makes PCMP training fast on a CPU.
-  (Measured details: the slip angle is applied once per step to the stage sums rather than to every stage,
-  and the (B, T, 4) output is written component-wise, `predictors.tensor_ops.stack_last`.)
+  gradcheck) instead of recording ~100 autograd nodes; this is what makes PCMP training fast on a CPU
+  (figures: docs/performance.md). The slip angle is applied once per step to the stage sums rather than to
+  every stage, and the (B, T, 4) output is written component-wise (`predictors.tensor_ops.stack_last`).
 
 Everything is batched: poses (B, 4), controls (B, T, 2) -> future poses (B, T, 4) (the initial pose is not
 repeated in the output). Any float dtype; no input limits are applied (bound the controls upstream).
@@ -44,6 +44,8 @@ from collections.abc import Callable
 import torch
 from torch import Tensor
 
+from f1race_env.integrate import euler_step, rk4_step
+from f1race_env.layout import DT
 from f1race_env.vehicle import DEFAULT_PARAMS
 from predictors.tensor_ops import stack_last
 
@@ -106,21 +108,7 @@ def derivative(poses: Tensor, controls: Tensor, wheelbase: float = DEFAULT_WHEEL
     return torch.stack([speed * cos_h, speed * sin_h, v * cos_beta * tan_d / wheelbase, accel], dim=-1)
 
 
-def euler_step(deriv: Deriv, x: Tensor, u: Tensor, dt: float) -> Tensor:
-    """One explicit Euler step: x + dt f(x, u)."""
-    return x + dt * deriv(x, u)
-
-
-def rk4_step(deriv: Deriv, x: Tensor, u: Tensor, dt: float) -> Tensor:
-    """One classical RK4 step with u held; every stage is evaluated at its own intermediate state."""
-    k1 = deriv(x, u)
-    k2 = deriv(x + 0.5 * dt * k1, u)
-    k3 = deriv(x + 0.5 * dt * k2, u)
-    k4 = deriv(x + dt * k3, u)
-    return x + (dt / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
-
-
-def rollout_loop(p0: Tensor, controls: Tensor, dt: float = 0.01, wheelbase: float = DEFAULT_WHEELBASE,
+def rollout_loop(p0: Tensor, controls: Tensor, dt: float = DT, wheelbase: float = DEFAULT_WHEELBASE,
                  rear_axle: float = DEFAULT_REAR_AXLE, variant: str = "cog", integrator: str = "rk4",
                  deriv: Deriv | None = None) -> Tensor:
     """Reference rollout, one integrator step per control: p0 (B, 4), controls (B, T, m) -> (B, T, 4).
@@ -259,7 +247,7 @@ class _Rollout(torch.autograd.Function):
         return g_p0, stack_last([g_delta, g_accel]), None, None, None, None, None
 
 
-def rollout(p0: Tensor, controls: Tensor, dt: float = 0.01, wheelbase: float = DEFAULT_WHEELBASE,
+def rollout(p0: Tensor, controls: Tensor, dt: float = DT, wheelbase: float = DEFAULT_WHEELBASE,
             rear_axle: float = DEFAULT_REAR_AXLE, variant: str = "cog", integrator: str = "rk4") -> Tensor:
     """Kinematic bicycle rollout as whole-horizon tensor operations: p0 (B, 4), controls (B, T, 2) -> (B, T, 4).
 
@@ -292,7 +280,7 @@ class KinematicBicycle(torch.nn.Module):
     """
 
     def __init__(self, wheelbase: float | None = None, rear_axle: float | None = None, variant: str = "cog",
-                 integrator: str = "rk4", dt: float = 0.01, fused: bool = True):
+                 integrator: str = "rk4", dt: float = DT, fused: bool = True):
         super().__init__()
         self.wheelbase, self.rear_axle = resolve_geometry(wheelbase, rear_axle)
         self.variant = check_variant(variant)

@@ -21,6 +21,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from f1race_env.validation import check_int
 from predictors.base import DT, HORIZON, BasePredictor, config_from_kwargs
 
 CTRV_MODES = ("lsq", "paper")
@@ -32,7 +33,7 @@ class CVConfig:
     dt: float = DT
 
     def __post_init__(self) -> None:
-        _check_horizon(self.horizon, self.dt)
+        self.horizon = _check_horizon(self.horizon, self.dt)
 
 
 @dataclass
@@ -42,16 +43,16 @@ class CTRVConfig:
     mode: str = "lsq"
 
     def __post_init__(self) -> None:
-        _check_horizon(self.horizon, self.dt)
+        self.horizon = _check_horizon(self.horizon, self.dt)
         if self.mode not in CTRV_MODES:
             raise ValueError(f"CTRV mode must be one of {CTRV_MODES}, got {self.mode!r}")
 
 
-def _check_horizon(horizon: int, dt: float) -> None:
-    if isinstance(horizon, bool) or not isinstance(horizon, int) or horizon < 1:
-        raise ValueError(f"horizon must be an integer >= 1, got {horizon!r}")
+def _check_horizon(horizon: int, dt: float) -> int:
+    """The horizon as an int, after checking it and the time step."""
     if not dt > 0.0:
         raise ValueError(f"dt must be > 0, got {dt!r}")
+    return check_int("horizon", horizon, 1)
 
 
 def ctrv_poses(x0, y0, theta0, v, omega, horizon: int, dt: float) -> np.ndarray:

@@ -1,14 +1,14 @@
 """PCMP: physics-constrained motion prediction (Tumu et al., IEEE IV 2023).
 
-Intent prediction: the LSTM encoder and MLP of the LSTM baseline (`predictors.lstm`, paper size by default)
-output 60 steps of (steering angle, acceleration) logits z, bounded by w * tanh(z / 2) (the authors' code;
+Intent prediction: the LSTM encoder and MLP of the learned predictors (`predictors.neural`, paper size by
+default) output n steps of (steering angle, acceleration) logits z, bounded by w * tanh(z / 2) (the authors' code;
 the paper prints w tanh(z)). ``bounds="paper"`` uses w = (7 pi / 16, 20 m/s^2), as the paper;
 ``"vehicle"`` uses the car's physical limits from `VehicleParams` (s_max, a_max); a pair (w_delta, w_a)
 gives them directly.
 
 Trajectory prediction: a differentiable kinematic bicycle (`predictors.bicycle`) integrates the controls
-from the last observed pose (world frame) with RK4 (default) or Euler at dt = 0.01. Control k drives step
-k -> k + 1, so 60 controls give the 60 future poses (the authors' code never applies its first control).
+from the last observed pose (world frame) with RK4 (default) or Euler at the sample time step. Control k
+drives step k -> k + 1, so n controls give the n future poses (the authors' code never applies its first control).
 ``dynamics="cog"`` (default) is the CoG bicycle of `f1race_env.vehicle.kinematic_bicycle_derivative`;
 ``"rear"`` the rear-axle form; ``"paper"`` the printed x' = (v + L/2) cos theta. The wheelbase is a
 parameter (default from `VehicleParams`; the paper sweeps it), `rear_axle` (CoG to rear axle, "cog" only)
@@ -30,8 +30,17 @@ import torch
 from torch import Tensor, nn
 
 from f1race_env.vehicle import DEFAULT_PARAMS
+from predictors.base import DT, HORIZON
 from predictors.bicycle import INTEGRATORS, VARIANTS, KinematicBicycle
-from predictors.lstm import HistoryEncoder, NeuralConfig, NeuralPredictor, make_mlp, run_mlp
+from predictors.neural import (
+    PAPER_INPUTS,
+    PAPER_TRAINING,
+    HistoryEncoder,
+    NeuralConfig,
+    NeuralPredictor,
+    make_mlp,
+    run_mlp,
+)
 from predictors.tensor_ops import tiled
 
 PAPER_BOUNDS = (7.0 * math.pi / 16.0, 20.0)
@@ -79,7 +88,7 @@ class PCMPConfig(NeuralConfig):
 class PCMPNet(nn.Module):
     """Intent network + bicycle: forward(history, context) -> world-frame poses (B, n, 4)."""
 
-    def __init__(self, n_features: int, context_dim: int, horizon: int = 60, dt: float = 0.01,
+    def __init__(self, n_features: int, context_dim: int, horizon: int = HORIZON, dt: float = DT,
                  hidden: int = 16, layers: int = 2, mlp: tuple[int, ...] = (8, 8, 8),
                  context_mode: str = "input", frame: str = "last_pose", standardize: bool = True,
                  bounds=PAPER_BOUNDS, dynamics: str = "cog", integrator: str = "rk4",
@@ -117,14 +126,11 @@ class PCMP(NeuralPredictor):
     default_train: ClassVar[dict[str, Any]] = {"optimizer": "adam", "lr": 3e-3, "weight_decay": 1e-5}
     presets: ClassVar[dict[str, dict[str, Any]]] = {
         "paper": {
-            "frame": "world",
-            "standardize": False,
-            "context_mode": "input",
+            **PAPER_INPUTS,
             "bounds": "paper",
             "dynamics": "paper",
             "integrator": "euler",
-            "train": {"optimizer": "sgd", "lr": 1e-3, "momentum": 0.8, "weight_decay": 1e-5, "epochs": 350,
-                      "keep": "last", "loss_weights": (0.5, 0.5, 4.0, 0.0), "val_noise": True},
+            "train": {**PAPER_TRAINING, "optimizer": "sgd", "momentum": 0.8},
         },
     }
 

@@ -1,16 +1,13 @@
 """Small tensor helpers that keep the predictors fast on a CPU, with the same numbers as the plain torch calls.
 
 The networks are small (a few thousand parameters) and the tensors modest (a batch of 512 x 60 steps), so
-torch's CPU kernels, not arithmetic, set the speed. Measured on the 2-core benchmark machine (torch 2.13,
-one thread), for tensors of the training batch:
+torch's CPU kernels, not arithmetic, set the speed (the measurements: docs/performance.md):
 
-- `torch.stack(..., dim=-1)` of four (512, 60) tensors takes ~200 us, writing the components into an empty
-  (512, 60, 4) tensor ~80 us (`stack_last`).
-- An elementwise op with a broadcast short last dimension, e.g. (512, 60, 4) * (4,) loss weights, runs an
-  unvectorised inner loop of 4 elements: ~85 us, against ~15 us with the weights tiled to a contiguous
-  (60, 4) block (`tiled`).
-- Parallel regions cost more than they gain at batch 1 and stall when another process holds a core
-  (`torch_threads` lets `predict` run small batches on one thread).
+- `stack_last` writes the components into an empty (..., 4) tensor instead of `torch.stack(..., dim=-1)`.
+- `tiled` repeats a short vector (e.g. the (4,) loss weights) to a contiguous block, so that an elementwise
+  op does not run an unvectorised inner loop over the broadcast last dimension.
+- `torch_threads` lets `predict` run small batches on one thread (parallel regions cost more than they gain
+  at batch 1 and stall when another process holds a core).
 """
 
 from __future__ import annotations

@@ -18,15 +18,12 @@ the same at every epoch).
 Reproducibility: `seed` seeds the weight initialisation (the predictors draw it from the global RNG under
 `torch.random.fork_rng`, leaving the caller's RNG untouched) and the run's `torch.Generator`, which draws
 the batch order and the noise. `num_threads` is set for the run and restored after it; the default 1 is the
-robust choice for these small models: on the 2-core benchmark machine two threads train PCMP ~1.1-1.3x
-faster when the machine is idle but 3-4x slower when another process keeps one core busy (each parallel
-region waits for the descheduled thread), and results depend on the thread count (the reductions split
-differently), so a load-dependent choice would break reproducibility. The same seed, data, config and
-`num_threads` give bit-identical weights on the same machine.
+robust choice for these small models (measurements: docs/performance.md), and results depend on the thread
+count (the reductions split differently), so a load-dependent choice would break reproducibility. The same
+seed, data, config and `num_threads` give bit-identical weights on the same machine.
 
-Speed: one iteration is `noisy_history` (gather with `index_select`, several times faster than advanced
-indexing) and `train_step` (forward, `weighted_l1` with a hand-written backward, backward, optimiser step);
-`benchmarks.perf_predictors` times exactly these.
+One iteration is `noisy_history` (a gather with `index_select`) and `train_step` (forward, `weighted_l1`
+with a hand-written backward, backward, optimiser step); `benchmarks.perf_predictors` times exactly these.
 
 Checkpoints (with `checkpoint_dir`): `last.pt` after every epoch (weights, optimiser state, generator state,
 epoch, log, best loss and a fingerprint of the model config, training config and data) and `best.pt`
@@ -59,6 +56,7 @@ from torch import Tensor, nn
 from tqdm.auto import tqdm
 
 from f1race_env.storage import atomic_write, atomic_write_text
+from f1race_env.validation import check_int
 from predictors.base import POSE_DIM, CheckpointFileError, Samples, TrainLog
 from predictors.tensor_ops import tiled
 
@@ -95,9 +93,7 @@ class TrainConfig:
     def __post_init__(self) -> None:
         self.loss_weights = tuple(float(w) for w in self.loss_weights)
         for name in ("epochs", "batch_size", "curriculum_every"):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, int) or value < (0 if name == "epochs" else 1):
-                raise ValueError(f"{name} must be an integer >= {0 if name == 'epochs' else 1}, got {value!r}")
+            setattr(self, name, check_int(name, getattr(self, name), 0 if name == "epochs" else 1))
         if self.batch_size < 2:
             raise ValueError(f"batch_size must be >= 2 (BatchNorm), got {self.batch_size!r}")
         if self.optimizer not in OPTIMIZERS:
@@ -116,8 +112,7 @@ class TrainConfig:
                 raise ValueError(f"{name} must be finite and {'> 0' if name == 'lr' else '>= 0'}, got {value!r}")
         if self.grad_clip is not None and not self.grad_clip > 0:
             raise ValueError(f"grad_clip must be > 0 or None, got {self.grad_clip!r}")
-        if self.num_threads is not None and (not isinstance(self.num_threads, int) or self.num_threads < 1):
-            raise ValueError(f"num_threads must be an integer >= 1 or None, got {self.num_threads!r}")
+        self.num_threads = check_int("num_threads", self.num_threads, 1, allow_none=True)
 
     def horizon_at(self, epoch: int, horizon: int) -> int:
         """Loss horizon of a (0-based) epoch."""
@@ -221,7 +216,7 @@ def make_optimizer(params, cfg: TrainConfig) -> torch.optim.Optimizer:
 def noisy_history(history: Tensor, index: Tensor, noise_std: float, generator: torch.Generator) -> Tensor:
     """The training batch `history[index]` (a copy) with Gaussian noise of `noise_std` on x, y, theta, v of every
     step, drawn from `generator`."""
-    batch = history.index_select(0, index)  # several times faster than advanced indexing on CPU
+    batch = history.index_select(0, index)  # faster than advanced indexing on CPU (docs/performance.md)
     if noise_std > 0:
         noise = torch.randn(batch.shape[:2] + (POSE_DIM,), generator=generator)
         batch[..., :POSE_DIM] += noise.mul_(noise_std)

@@ -323,7 +323,7 @@ def test_frenet_region_follows_the_curve():
     poly = region.polygons(points_per_edge=m)  # (20, 60, 64, 2)
     box = region.frenet_corners()              # (20, 60, 2, 2): [[s_lo, s_hi], [d_lo, d_hi]]
     s, d = track.to_frenet(poly)
-    ds = track.center.distance_ahead(box[..., 0, 0][..., None], s)  # s measured from s_lo, wrap-aware
+    ds = track.distance_ahead(box[..., 0, 0][..., None], s)  # s measured from s_lo, wrap-aware
     width_s = (box[..., 0, 1] - box[..., 0, 0])[..., None]
     np.testing.assert_allclose(d[..., :m], np.broadcast_to(box[..., 1, 0][..., None], d[..., :m].shape), atol=1e-6)
     np.testing.assert_allclose(d[..., 2 * m:3 * m], np.broadcast_to(box[..., 1, 1][..., None], (20, 60, m)),

@@ -257,12 +257,12 @@ def test_pcmp_dynamics_variants_and_wheelbase_are_used(data):
 
 
 def test_large_inputs_are_predicted_in_chunks_with_the_same_result(data, monkeypatch):
-    import predictors.lstm
+    import predictors.neural
 
     p = _random_pcmp()
     test = data["test"]
     poses, controls = p.predict_with_controls(test.history, test.context)
-    monkeypatch.setattr(predictors.lstm, "PREDICT_CHUNK", 37)
+    monkeypatch.setattr(predictors.neural, "PREDICT_CHUNK", 37)
     poses2, controls2 = p.predict_with_controls(test.history, test.context)
     np.testing.assert_allclose(poses2, poses, atol=1e-5)
     np.testing.assert_allclose(controls2, controls, rtol=1e-5, atol=1e-6)
@@ -308,7 +308,7 @@ def test_last_pose_frame_makes_predictions_equivariant_to_rigid_motions(name):
 def test_the_fast_prediction_path_gives_the_modules_numbers_on_any_thread_count(data, trained, name):
     """`predict` calls the LSTM op and the MLP's functional ops directly and picks its own thread count: bit
     for bit what the modules give, and the caller's thread setting is left as it was."""
-    from predictors.lstm import run_mlp
+    from predictors.neural import run_mlp
 
     p, _ = trained[name]  # trained: the BatchNorm running statistics are not the defaults
     test = data["test"]

@@ -178,7 +178,7 @@ def test_make_raceline_refuses_options_that_do_not_apply():
 
 def test_a_track_is_its_centerline():
     track = Track.circle(20.0)
-    assert isinstance(track, ClosedPath) and track.center is track
+    assert isinstance(track, ClosedPath) and not hasattr(track, "center")
     s, d = track.to_frenet(np.array([[20.5, 0.0]]))
     assert abs(float(d[0]) + 0.5) < 1e-6 and track.length == pytest.approx(2 * np.pi * 20.0, rel=1e-4)
 

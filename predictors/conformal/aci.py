@@ -26,6 +26,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from f1race_env.validation import check_int
+
 
 class AdaptiveConformal:
     """The ACI level update on its own: `alpha_t`, `update(err)`, the long-run bound.
@@ -139,12 +141,10 @@ class AdaptiveRegions:
                  seed: int = 0):
         self.base = base
         self.aci = AdaptiveConformal(base.delta, gamma, alpha_init)
-        self.window = None if window is None else int(window)
+        self.window = check_int("window", window, 1, allow_none=True)
         self._buffer = None
         self._next = 0
         if self.window is not None:
-            if self.window < 1:
-                raise ValueError(f"window must be None or >= 1, got {window!r}")
             order = np.random.default_rng(seed).permutation(base.n_cal)[: self.window]
             self._buffer = base.residuals[order].copy()
 

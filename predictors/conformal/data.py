@@ -20,6 +20,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from f1race_env.validation import check_int
 from predictors.conformal.scores import as_pose, as_xy
 
 #: Runs of fitting (and of calibration) samples per trace in `Trajectories.split`: few boundaries (each drops
@@ -51,8 +52,7 @@ def split_labels(n: int, fraction: float, seed: int, trace=None, steps=None, blo
     """(n,) labels 0 (first part), 1 (second part) or -1 (dropped) of `Trajectories.split`."""
     if not 0.0 < fraction < 1.0:
         raise ValueError(f"fraction must lie in (0, 1), got {fraction!r}")
-    if isinstance(blocks, bool) or not isinstance(blocks, int | np.integer) or blocks < 1:
-        raise ValueError(f"blocks must be an integer >= 1, got {blocks!r}")
+    blocks = check_int("blocks", blocks, 1)
     if trace is None:
         n_first = int(np.clip(round(fraction * n), 1, max(n - 1, 1)))
         labels = np.ones(n, dtype=np.int64)

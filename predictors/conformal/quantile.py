@@ -22,6 +22,8 @@ import math
 
 import numpy as np
 
+from f1race_env.validation import check_int
+
 #: Relative tolerance of the ceiling guard: (n + 1)(1 - alpha) within this of an integer counts as that integer.
 CEIL_RTOL = 1e-9
 
@@ -46,8 +48,7 @@ def conformal_rank(n: int, alpha: float) -> int:
 
     The result may exceed n (an unbounded region) or be below 1 (an empty region); see the module docstring.
     """
-    if isinstance(n, bool) or not isinstance(n, int | np.integer) or n < 0:
-        raise ValueError(f"n must be an integer >= 0, got {n!r}")
+    n = check_int("n", n, 0)
     alpha = float(alpha)
     if not math.isfinite(alpha):
         raise ValueError(f"alpha must be a finite number, got {alpha!r}")

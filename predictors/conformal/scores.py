@@ -103,7 +103,7 @@ def signed_errors(
     pf = frenet_of(track, pred) if prediction_frenet is None else prediction_frenet
     tf = frenet_of(track, true)
     # the shortest signed arc length on the closed centerline: the track's own definition (ClosedPath)
-    ds = track.center.distance_ahead(pf[..., 0], tf[..., 0])
+    ds = track.distance_ahead(pf[..., 0], tf[..., 0])
     return np.stack([np.asarray(ds, dtype=np.float64), tf[..., 1] - pf[..., 1]], axis=-1)
 
 

@@ -29,7 +29,7 @@ from f1race_env.observations import DEFAULT_CURVATURE_DISTANCES, OBSERVATION_TYP
 from f1race_env.path import ClosedPath
 from f1race_env.racelines import PROFILE_V_MAX, RACELINE_KINDS, RaceLine
 from f1race_env.rewards import RewardConfig, reward_config
-from f1race_env.sim import ACTION_TYPES, CRASH_MODES, INTEGRATORS
+from f1race_env.sim import ACTION_TYPES, CRASH_MODES, INTEGRATORS, check_dt
 from f1race_env.starts import START_KINDS, GridLayout
 from f1race_env.track import Track
 from f1race_env.validation import check_int
@@ -93,7 +93,7 @@ class RaceConfig:
     max_steps: int | None = 6000
     """Steps after which the race is truncated (None: never)."""
     dt: float = 0.01
-    """Control period (s)."""
+    """Control period (s), in (0, 2 m / vehicle.v_max] (0.1 s for the F1TENTH car; see `f1race_env.sim.check_dt`)."""
     steer_delay: int = 2
     """Control periods by which the steering channel of the actions acts late."""
     integrator: str = "rk4"
@@ -146,7 +146,7 @@ class RaceConfig:
         put(self, "laps", check_int("laps", self.laps, 0))
         _one_of("crash_mode", self.crash_mode, CRASH_MODES)
         put(self, "max_steps", check_int("max_steps", self.max_steps, 1, allow_none=True))
-        put(self, "dt", _positive("dt", self.dt))
+        put(self, "dt", check_dt(self.dt, self.vehicle))
         put(self, "steer_delay", check_int("steer_delay", self.steer_delay, 0))
         _one_of("integrator", self.integrator, INTEGRATORS)
 

@@ -25,7 +25,7 @@ from f1race_env.observations import Observer
 from f1race_env.racelines import RaceLine, make_raceline
 from f1race_env.rewards import REWARD_TERMS, Transition
 from f1race_env.sim import RaceSim
-from f1race_env.starts import start_states
+from f1race_env.starts import check_start_fits, start_states
 from f1race_env.track import Track
 from f1race_env.tracks import get_track
 from f1race_env.vehicle import STATE_DIM, VehicleParams
@@ -75,6 +75,7 @@ class RaceCore:
         self.n_cars = n = config.n_cars
         self.action_type = config.action_type
         self.start_line = self._start_path(config.start_line)
+        check_start_fits(config.start, self.track, n, config.grid, self.start_line)
         self.sim = RaceSim(self.track, n, vehicle=v, dt=config.dt, integrator=config.integrator,
                            steer_delay=config.steer_delay, crash_mode=config.crash_mode)
         self.observer = Observer(self.track, v, config.observation, config.lidar, config.curvature_distances,
@@ -116,7 +117,16 @@ class RaceCore:
             return None
         if isinstance(line, str):
             return race_line(self.track, line, self.vehicle).path
-        return getattr(line, "path", line)
+        if isinstance(line, RaceLine) and not _same_track(line.track, self.track):
+            raise ValueError(f"start_line {line!r} was made for track {line.track.name!r}, not for this race's "
+                             f"track {self.track.name!r}")
+        path = getattr(line, "path", line)
+        s, d = self.track.to_frenet(path.xy_grid)
+        off = np.flatnonzero((d > self.track.width_left(s)) | (-d > self.track.width_right(s)))
+        if len(off):
+            raise ValueError(f"start_line leaves the track {self.track.name!r} (at {path.xy_grid[off[0]]}): "
+                             "it must lie on the race's track")
+        return path
 
     # --- actions --------------------------------------------------------------------------------
     def make_action_space(self) -> spaces.Box:
@@ -144,6 +154,7 @@ class RaceCore:
         for the env to fill with actions.
         """
         config = self.config
+        given = states
         if states is None:
             states = start_states(start or config.start, self.track, self.n_cars, rng, self.vehicle,
                                   config.grid, self.start_line)
@@ -152,7 +163,7 @@ class RaceCore:
             if states.shape != (self.n_cars, STATE_DIM):
                 raise ValueError(f"options['states'] must have shape ({self.n_cars}, {STATE_DIM}), "
                                  f"got {states.shape}")
-        self.sim.reset(states)
+        self.sim.reset(states, label="start states" if given is None else "options['states']")
         self.live[:] = True
         self._n_live = self.n_cars
         self._flags[:] = False
@@ -238,6 +249,13 @@ class CoreEnvMixin:
     @property
     def track(self) -> Track:
         return self.core.track
+
+
+def _same_track(a: Track, b: Track) -> bool:
+    """Whether two tracks are the same one (the same object, or equal points and widths)."""
+    return a is b or (a.points.shape == b.points.shape and np.array_equal(a.points, b.points)
+                      and np.array_equal(a.point_width_left, b.point_width_left)
+                      and np.array_equal(a.point_width_right, b.point_width_right))
 
 
 @njit(cache=True)

@@ -52,32 +52,39 @@ def _read_table(path: str | os.PathLike, sep: str, columns: tuple[str, ...]) -> 
     rows: list[list[float]] = []
     lines: list[int] = []
     n_lines = 0
-    with open(path, encoding="utf-8-sig") as fh:
-        for n_lines, raw in enumerate(fh, start=1):
-            text = raw.strip()
-            if not text or text.startswith("#"):
-                continue
-            fields = [f.strip() for f in text.split(sep)]
-            if not rows and [f.lower() for f in fields] == list(columns):
-                continue  # a header without the leading '#'
-            if len(fields) != len(columns):
-                hint = ""
-                other = ";" if sep == "," else ","
-                if len(fields) == 1 and other in text:
-                    hint = f" (found '{other}'; expected '{sep}' as the separator)"
-                raise TrackFileError(
-                    path,
-                    n_lines,
-                    f"expected {len(columns)} '{sep}'-separated columns ({', '.join(columns)}), "
-                    f"got {len(fields)}{hint}",
-                )
-            rows.append(
-                [
-                    _parse_field(path, n_lines, name, field)
-                    for name, field in zip(columns, fields, strict=True)
-                ]
+    with open(path, "rb") as fh:
+        data = fh.read()
+    try:
+        text_lines = data.decode("utf-8-sig").splitlines()
+    except UnicodeDecodeError as err:
+        line = data[: err.start].count(b"\n") + 1
+        raise TrackFileError(path, line, f"not UTF-8 text (byte {data[err.start]:#04x} at offset {err.start}); "
+                             "expected a UTF-8 or ASCII CSV file") from None
+    for n_lines, raw in enumerate(text_lines, start=1):
+        text = raw.strip()
+        if not text or text.startswith("#"):
+            continue
+        fields = [f.strip() for f in text.split(sep)]
+        if not rows and [f.lower() for f in fields] == list(columns):
+            continue  # a header without the leading '#'
+        if len(fields) != len(columns):
+            hint = ""
+            other = ";" if sep == "," else ","
+            if len(fields) == 1 and other in text:
+                hint = f" (found '{other}'; expected '{sep}' as the separator)"
+            raise TrackFileError(
+                path,
+                n_lines,
+                f"expected {len(columns)} '{sep}'-separated columns ({', '.join(columns)}), "
+                f"got {len(fields)}{hint}",
             )
-            lines.append(n_lines)
+        rows.append(
+            [
+                _parse_field(path, n_lines, name, field)
+                for name, field in zip(columns, fields, strict=True)
+            ]
+        )
+        lines.append(n_lines)
     if not rows:
         what = "the file is empty" if n_lines == 0 else f"no data rows in {n_lines} line(s)"
         raise TrackFileError(path, n_lines + 1, f"{what}; expected rows of {', '.join(columns)}")

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from collections.abc import Mapping
+
 import numpy as np
 from gymnasium.utils import seeding
 from pettingzoo import ParallelEnv
@@ -57,7 +59,9 @@ class RaceParallelEnv(CoreEnvMixin, DisplayMixin, ParallelEnv):
     and right of the centerline), at rest. ``"shuffled_grid"``: slots in an order drawn from the seed.
     ``"random"``: random places along the centerline (or ``start_line``) at least 1.5 m apart, from the
     seed. ``reset(options={"states": (N, 7) array})`` places the cars exactly; ``options={"start": kind}``
-    overrides the start kind for one reset. Other option keys are ignored.
+    overrides the start kind for one reset. Other option keys are ignored. Given states must be physical
+    (see `RaceSim.check_states`), and a grid or random start must fit on the track (ValueError when the env
+    is made, naming the largest number of cars that fits); a reset that raises changes nothing.
 
     ## Episode End
 
@@ -144,10 +148,20 @@ class RaceParallelEnv(CoreEnvMixin, DisplayMixin, ParallelEnv):
 
     # --- API ------------------------------------------------------------------------------------
     def reset(self, seed: int | None = None, options: dict | None = None):
+        """Start a race. Everything is checked before anything changes: a reset that raises (bad `seed`,
+        `options["states"]` or `options["start"]`) leaves the env, its generator included, as it was."""
         if seed is not None or self._np_random is None:
-            self._np_random, self._np_random_seed = seeding.np_random(seed)
+            rng, rng_seed = seeding.np_random(seed)  # kept only if the reset succeeds
+        else:
+            rng, rng_seed = self._np_random, self._np_random_seed
         options = options or {}
-        self._inputs = self.core.reset(self._np_random, states=options.get("states"), start=options.get("start"))
+        saved = rng.bit_generator.state
+        try:
+            self._inputs = self.core.reset(rng, states=options.get("states"), start=options.get("start"))
+        except BaseException:
+            rng.bit_generator.state = saved
+            raise
+        self._np_random, self._np_random_seed = rng, rng_seed
         self._set_agents()
         observations = self._rows(self.core.observe(self._np_random))
         infos = self._infos()
@@ -161,6 +175,8 @@ class RaceParallelEnv(CoreEnvMixin, DisplayMixin, ParallelEnv):
                 raise RuntimeError("call reset() before step()")
             return {}, {}, {}, {}, {}  # everyone is done (PettingZoo wrappers may still step once)
         core = self.core
+        if not isinstance(actions, Mapping):
+            raise TypeError(f"actions must be a dict mapping each live agent to its action, got {actions!r}")
         bad = core.map_actions(self._stack(actions), self._live_idx, self._inputs)
         if bad >= 0:
             agent = agents[bad]
@@ -197,7 +213,11 @@ class RaceParallelEnv(CoreEnvMixin, DisplayMixin, ParallelEnv):
         """The live agents' actions as one (M, 2) float64 array (ValueError naming a bad one)."""
         agents = self.agents
         try:
-            stacked = np.array([actions[a] for a in agents], dtype=np.float64)
+            stacked = np.array([actions[a] for a in agents])
+            if stacked.dtype.kind not in "biuf":  # complex, object, strings: not actions
+                stacked = None
+            elif stacked.dtype != np.float64:
+                stacked = stacked.astype(np.float64)
         except KeyError:
             missing = [a for a in agents if a not in actions]
             raise ValueError(f"step() needs an action for every live agent; missing {missing}") from None
@@ -235,9 +255,11 @@ class RaceParallelEnv(CoreEnvMixin, DisplayMixin, ParallelEnv):
     def _raise_bad_shape(self, actions: dict):
         for a in self.agents:
             try:
+                if np.asarray(actions[a]).dtype.kind not in "biuf":
+                    raise TypeError
                 shape = np.shape(np.asarray(actions[a], dtype=np.float64))
             except (TypeError, ValueError):
-                raise ValueError(f"action of agent {a!r} must be a numeric array of shape (2,), "
+                raise ValueError(f"action of agent {a!r} must be a real-valued numeric array of shape (2,), "
                                  f"got {actions[a]!r}") from None
             if shape != (2,):
                 raise ValueError(f"action of agent {a!r} must have shape (2,), got shape {shape}: "

@@ -248,6 +248,51 @@ def polyline_self_intersection(points: np.ndarray) -> tuple[int, int] | None:
     return None if i < 0 else (int(i), int(j))
 
 
+#: Distance (m) below which a vertex of a polyline counts as lying on one of its segments.
+CONTACT_TOLERANCE = 1e-6
+
+
+def polyline_degeneracy(points: np.ndarray) -> str | None:
+    """Why the closed polyline (M, 2) cannot be a centerline although no two segments cross, or None.
+
+    Finds a loop that encloses no area (all points on one line, or running back over itself) and a loop
+    that touches itself: a vertex on a segment that is not its own (within `CONTACT_TOLERANCE`), such as a
+    polyline passing through one of its points again or folding back along itself. Proper crossings are
+    `polyline_self_intersection`'s.
+    """
+    pts = _drop_closing_point(np.asarray(points, dtype=np.float64))
+    n = len(pts)
+    if n < 3 or not np.all(np.isfinite(pts)):
+        return None  # too few or non-finite points: the other checks' cases
+    nxt = np.roll(pts, -1, axis=0)
+    area = 0.5 * float(np.sum(pts[:, 0] * nxt[:, 1] - nxt[:, 0] * pts[:, 1]))
+    seg = nxt - pts
+    seg_len = np.linalg.norm(seg, axis=1)
+    perimeter = float(seg_len.sum())
+    if seg_len.min() <= CLOSING_TOLERANCE:
+        return None  # repeated neighbours: the other checks' case
+    if abs(area) <= 1e-9 * perimeter * perimeter:
+        return (f"encloses no area ({abs(area):.3g} m^2 inside {perimeter:.3g} m): its points lie on one line "
+                "or it runs back over itself")
+    mid = 0.5 * (pts + nxt)
+    reach = 0.5 * float(seg_len.max()) + CONTACT_TOLERANCE
+    pairs = cKDTree(mid).sparse_distance_matrix(cKDTree(pts), reach, output_type="ndarray")
+    j, i = pairs["i"].astype(np.int64), pairs["j"].astype(np.int64)  # segment j, vertex i
+    own = (j == i) | (j == (i - 1) % n)
+    j, i = j[~own], i[~own]
+    if len(j) == 0:
+        return None
+    u = np.clip(np.einsum("ij,ij->i", pts[i] - pts[j], seg[j]) / seg_len[j] ** 2, 0.0, 1.0)
+    gap = np.linalg.norm(pts[j] + u[:, None] * seg[j] - pts[i], axis=1)
+    touching = np.flatnonzero(gap <= CONTACT_TOLERANCE)
+    if len(touching) == 0:
+        return None
+    k = touching[np.argmin(np.minimum(i[touching], j[touching]))]
+    x, y = pts[i[k]]
+    return (f"touches itself: point {i[k]} ({x:.6g}, {y:.6g}) lies on the segment from point {j[k]} to point "
+            f"{(j[k] + 1) % n}")
+
+
 @njit(cache=True)
 def _first_crossing(pts):
     n = pts.shape[0]

@@ -404,7 +404,7 @@ class Renderer:
         """A frame (height, width, 3) uint8 of cars at `states` (N, 7).
 
         Args:
-            states: car states; x, y and psi are used.
+            states: car states; x, y and psi are used (a NaN or infinite one raises ValueError).
             active: (N,) flags; inactive cars are drawn grey. Default: all active.
             overlays: drawn over the track and under the cars, in order.
             labels: one text per car, drawn beside it (None: no labels).
@@ -416,6 +416,10 @@ class Renderer:
             states = states[None]
         if states.ndim != 2 or states.shape[1] != STATE_DIM:
             raise ValueError(f"states must have shape (N, {STATE_DIM}), got {states.shape}")
+        pose_ok = np.isfinite(states[:, [X, Y, PSI]]).all(axis=1)
+        if not pose_ok.all():
+            car = int(np.flatnonzero(~pose_ok)[0])
+            raise ValueError(f"states: car {car} has a NaN or infinite x, y or psi: {states[car, [X, Y, PSI]]}")
         n = len(states)
         act = np.ones(n, dtype=bool) if active is None else np.asarray(active, dtype=bool).reshape(-1)
         if act.shape != (n,):
@@ -423,9 +427,8 @@ class Renderer:
         if labels is not None and len(labels) != n:
             raise ValueError(f"got {len(labels)} labels for {n} cars")
         if center is None:
-            finite = np.isfinite(states[:, [X, Y]]).all(axis=1)
-            pick = act & finite if np.any(act & finite) else finite
-            center = states[pick][:, [X, Y]].mean(axis=0) if np.any(pick) else self._world_center
+            pick = act if np.any(act) else np.ones(n, dtype=bool)
+            center = states[pick][:, [X, Y]].mean(axis=0) if n else self._world_center
         img = self._frame_background(np.asarray(center, dtype=np.float64).reshape(2))
         canvas = Canvas(img, self)
         for overlay in overlays:
@@ -433,8 +436,6 @@ class Renderer:
         draw = canvas._draw
         order = np.argsort(act, kind="stable")  # inactive cars first, so active ones are on top
         for i in order:
-            if not np.all(np.isfinite(states[i, [X, Y, PSI]])):
-                continue
             corners = self.world_to_pixel(self.car_polygon(states[i]))
             fill = car_color(i) if act[i] else INACTIVE
             edge = tuple(int(0.45 * v) for v in fill)

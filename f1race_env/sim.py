@@ -54,6 +54,64 @@ def states_on_path(path: ClosedPath, s: np.ndarray, d: np.ndarray | float = 0.0,
     return states
 
 
+#: Share of the vehicle's speed and steering ranges by which a state given to `RaceSim.reset` may exceed them.
+STATE_MARGIN = 0.1
+#: How far (m) beyond the track edges a car given to `RaceSim.reset` may be.
+OFF_TRACK_LIMIT = 5.0
+
+
+def check_dt(dt, vehicle: VehicleParams) -> float:
+    """`dt` as a float if it is a control period the simulator can follow, else ValueError.
+
+    A car must move at most `WARM_START_WALK_M` per step at `vehicle.v_max` (the warm-started Frenet update
+    walks that far), so dt <= WARM_START_WALK_M / v_max (0.1 s for the F1TENTH car).
+    """
+    number = not isinstance(dt, bool) and isinstance(dt, int | float | np.integer | np.floating)
+    if not (number and np.isfinite(dt) and dt > 0):
+        raise ValueError(f"dt must be a finite number > 0, got {dt!r}")
+    limit = WARM_START_WALK_M / vehicle.v_max
+    if dt > limit:
+        raise ValueError(f"dt must be at most {limit:g} s (a car at v_max = {vehicle.v_max:g} m/s moves at most "
+                         f"{WARM_START_WALK_M:g} m a step), got {dt!r}")
+    return float(dt)
+
+
+def check_states(track: Track, vehicle: VehicleParams, n_cars: int, states, label: str = "states"):
+    """Full states (n_cars, 7) checked against the vehicle's ranges and the track: (states, s, d).
+
+    See `RaceSim.check_states`; nothing is changed.
+    """
+    states = np.array(states, dtype=np.float64)  # a copy: the caller's array is never kept
+    if states.shape != (n_cars, STATE_DIM):
+        raise ValueError(f"{label} must have shape ({n_cars}, {STATE_DIM}), got {states.shape}")
+    bad = ~np.isfinite(states)
+    if bad.any():
+        car, k = (int(i) for i in np.argwhere(bad)[0])
+        raise ValueError(f"{label}: car {car} has a NaN or infinite value {float(states[car, k])!r} in column {k}")
+    for column, what, low, high in ((V, "speed", vehicle.v_min, vehicle.v_max),
+                                    (DELTA, "steering angle", vehicle.s_min, vehicle.s_max)):
+        slack = STATE_MARGIN * (high - low)
+        values = states[:, column]
+        outside = np.flatnonzero((values < low - slack) | (values > high + slack))
+        if len(outside):
+            car = int(outside[0])
+            raise ValueError(f"{label}: car {car} has {what} {float(values[car])!r}, outside the vehicle's range "
+                             f"[{low:g}, {high:g}] (with a margin of {slack:g})")
+    lo, hi = track.xy_grid.min(axis=0), track.xy_grid.max(axis=0)
+    reach = OFF_TRACK_LIMIT + max(float(track.width_left_grid.max()), float(track.width_right_grid.max()))
+    xy = states[:, :2]
+    far = np.flatnonzero(np.any((xy < lo - reach) | (xy > hi + reach), axis=1))
+    if not len(far):
+        s, d = (np.atleast_1d(np.asarray(a, dtype=np.float64)).copy() for a in track.to_frenet(xy))
+        edge = np.where(d > 0, track.width_left(s), track.width_right(s))
+        far = np.flatnonzero(np.abs(d) > edge + OFF_TRACK_LIMIT)
+    if len(far):
+        car = int(far[0])
+        raise ValueError(f"{label}: car {car} at position ({float(xy[car, 0])!r}, {float(xy[car, 1])!r}) is more than "
+                         f"{OFF_TRACK_LIMIT:g} m off the track {track.name!r}")
+    return states, s, d
+
+
 def _inner_widths(track: Track, vehicle: VehicleParams) -> np.ndarray:
     """Per centerline grid point, a distance within which a car's CoG keeps its whole body on the track.
 
@@ -108,15 +166,17 @@ class RaceSim:
         collisions: bool = True,
         crash_mode: str = "stop",
     ):
-        if not (np.isfinite(dt) and dt > 0):
-            raise ValueError(f"dt must be finite and > 0, got {dt!r}")
+        if vehicle is not None and not isinstance(vehicle, VehicleParams):
+            raise TypeError(f"vehicle must be a VehicleParams or None, got {vehicle!r}")
+        vehicle = vehicle or VehicleParams()
+        check_dt(dt, vehicle)
         if integrator not in INTEGRATORS:
             raise ValueError(f"integrator must be one of {INTEGRATORS}, got {integrator!r}")
         if crash_mode not in CRASH_MODES:
             raise ValueError(f"crash_mode must be one of {CRASH_MODES}, got {crash_mode!r}")
         self.track = track
         self.n_cars = check_int("n_cars", n_cars, 1)
-        self.vehicle = vehicle or VehicleParams()
+        self.vehicle = vehicle
         self.dt = float(dt)
         self.substeps = check_int("substeps", substeps, 1)
         self.integrator = integrator
@@ -131,18 +191,25 @@ class RaceSim:
         self.reset(states_on_path(track, -np.arange(self.n_cars) * 2.0 * self.vehicle.length))
 
     # --- state ----------------------------------------------------------------------------------
-    def reset(self, states: np.ndarray) -> None:
-        """Place the cars at full states (N, 7) and clear laps, contacts and time."""
-        states = np.array(states, dtype=np.float64)
-        if states.shape != (self.n_cars, STATE_DIM):
-            raise ValueError(f"states must have shape ({self.n_cars}, {STATE_DIM}), got {states.shape}")
-        if not np.all(np.isfinite(states)):
-            raise ValueError("states contain NaN or infinite values")
+    def check_states(self, states: np.ndarray, label: str = "states") -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Validate full states (N, 7) for `reset` without changing anything: returns (states, s, d).
+
+        Raises ValueError naming the car, the value and the allowed range for a state of the wrong shape,
+        a NaN or infinite entry, a speed or steering angle outside the vehicle's range (beyond a margin of
+        `STATE_MARGIN` of the range), or a position more than `OFF_TRACK_LIMIT` metres beyond the edges.
+        """
+        return check_states(self.track, self.vehicle, self.n_cars, states, label)
+
+    def reset(self, states: np.ndarray, label: str = "states") -> None:
+        """Place the cars at full states (N, 7) and clear laps, contacts and time.
+
+        The states are checked first (`check_states`, whose errors name them `label`); a reset that raises
+        leaves the simulator as it was.
+        """
+        states, s, d = self.check_states(states, label)
         n = self.n_cars
         self.state = states
-        self.s, self.d = (np.asarray(a, dtype=np.float64) for a in self.track.to_frenet(states[:, :2]))
-        self.s = np.atleast_1d(self.s).copy()
-        self.d = np.atleast_1d(self.d).copy()
+        self.s, self.d = s, d
         self.progress = np.zeros(n)
         self.progress_gain = np.zeros(n)
         self.laps = np.zeros(n, dtype=np.int64)

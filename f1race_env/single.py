@@ -12,6 +12,7 @@ from f1race_env.controllers import DRIVER_KINDS, SPEED_FACTORS, DriverSpec, Scri
 from f1race_env.core import CoreEnvMixin, RaceCore, race_line
 from f1race_env.display import RENDER_MODES, Display, DisplayMixin
 from f1race_env.racelines import RACELINE_KINDS
+from f1race_env.starts import start_states
 from f1race_env.validation import check_int
 from f1race_env.vehicle import highlevel_to_raw
 
@@ -66,7 +67,8 @@ class F1RaceEnv(CoreEnvMixin, DisplayMixin, gym.Env):
     the opponents' order drawn from the seed, at rest; each opponent is then moved sideways onto its own
     race line (level with its slot), so that no scripted car swerves across the grid. ``"grid"`` puts the
     ego car on pole; ``"random"`` spreads the cars along the centerline (opponents then moved onto their
-    lines). ``options={"states": (M + 1, 7)}`` places every car exactly as given.
+    lines). ``options={"states": (M + 1, 7)}`` places every car exactly as given (speeds and steering within
+    the vehicle's ranges, cars on or near the track: else ValueError, see `RaceSim.check_states`).
 
     ## Episode End
 
@@ -147,6 +149,7 @@ class F1RaceEnv(CoreEnvMixin, DisplayMixin, gym.Env):
         self.opponents: ScriptedCars | None = None
         #: physical inputs (M + 1, 2) of the last step, the ego car's first
         self.inputs = np.zeros((self.core.n_cars, 2))
+        self._started = False
 
     @property
     def max_steps(self) -> int | None:
@@ -155,34 +158,58 @@ class F1RaceEnv(CoreEnvMixin, DisplayMixin, gym.Env):
 
     # --- API ------------------------------------------------------------------------------------
     def reset(self, *, seed: int | None = None, options: dict | None = None):
+        """Start an episode. Everything is checked before anything changes: a reset that raises (bad `seed`,
+        `options["states"]` or `options["start"]`) leaves the env, its generator included, as it was."""
+        before = (self._np_random, self._np_random_seed)
+        saved = None if self._np_random is None else self._np_random.bit_generator.state
+        try:
+            return self._reset(seed, options)
+        except BaseException:
+            self._np_random, self._np_random_seed = before
+            if saved is not None:
+                self._np_random.bit_generator.state = saved
+            raise
+
+    def _reset(self, seed: int | None, options: dict | None):
         super().reset(seed=seed)
         rng = self.np_random
         options = options or {}
         core = self.core
+        states = options.get("states")
+        if states is not None:
+            core.sim.check_states(states, "options['states']")  # before the opponents are replaced
         specs = []
         for _ in range(self.n_opponents):
             kind = self.opponent_drivers[int(rng.integers(len(self.opponent_drivers)))]
             line = self.opponent_lines[int(rng.integers(len(self.opponent_lines)))]
             factor = self.opponent_speed_factors[int(rng.integers(len(self.opponent_speed_factors)))]
             specs.append(DriverSpec(race_line(core.track, line, core.vehicle), kind, factor))
-        self.opponent_specs = specs
-        states = options.get("states")
-        self.inputs = core.reset(rng, states=states, start=options.get("start"))
-        self.opponents = None
+        opponents = None
         if specs:
-            self.opponents = ScriptedCars(specs, range(1, core.n_cars), core.n_cars, core.vehicle,
-                                          self.opponent_follow)
-            if states is None:  # each opponent starts on its own line, level with its slot: no one swerves
-                self.inputs = core.reset(rng, states=self.opponents.on_their_lines(core.sim.state))
-            self.opponents.reset(core.sim.state)
+            opponents = ScriptedCars(specs, range(1, core.n_cars), core.n_cars, core.vehicle, self.opponent_follow)
+        if states is None:
+            states = start_states(options.get("start") or core.config.start, core.track, core.n_cars, rng,
+                                  core.vehicle, core.config.grid, core.start_line)
+            if opponents is not None:  # each opponent starts on its own line, level with its slot: no one swerves
+                states = opponents.on_their_lines(states)
+        inputs = core.reset(rng, states=states)  # checks the states, then commits them
+        self.opponent_specs, self.opponents, self.inputs = specs, opponents, inputs
+        if opponents is not None:
+            opponents.reset(core.sim.state)
+        self._started = True
         observation = core.observer.row(core.observe(rng), 0)
         info = self._info()
         self._display.after_step()
         return observation, info
 
     def step(self, action):
+        if not self._started:
+            raise RuntimeError("call reset() before step()")
         core = self.core
-        a = np.asarray(action, dtype=np.float64)
+        a = np.asarray(action)
+        if a.dtype.kind not in "biuf":
+            raise ValueError(f"action must be a real-valued numeric array of shape (2,), got {action!r}")
+        a = a.astype(np.float64, copy=False)
         if a.shape != (2,):
             raise ValueError(f"action must have shape (2,), got shape {a.shape}: {action!r}")
         inputs = self.inputs

@@ -60,6 +60,39 @@ class GridLayout:
             raise ValueError(f"GridLayout.front_s must be finite, got {self.front_s!r}")
 
 
+def max_grid_cars(length: float, layout: GridLayout) -> int:
+    """How many grid slots fit on a loop of `length` metres: the last slot must stay `row_spacing` behind
+    the pole position's slot, going round the loop."""
+    return max(int(np.floor(length / layout.row_spacing + 1e-9)), 1)
+
+
+def check_start_fits(kind: str, track: Track, n_cars: int, layout: GridLayout | None = None,
+                     line: ClosedPath | None = None) -> None:
+    """Raise ValueError, naming the length and the largest number of cars that fits, if `n_cars` cars do
+    not fit in a start of `kind` (grid slots `row_spacing` apart, random places `min_gap` apart)."""
+    layout = layout or GridLayout()
+    if kind in ("grid", "shuffled_grid"):
+        most = max_grid_cars(track.length, layout)
+        if n_cars > most:
+            raise ValueError(
+                f"{n_cars} cars do not fit on a grid with slots {layout.row_spacing} m apart on track "
+                f"{track.name!r} of {track.length:.1f} m: at most {most} fit; use fewer cars or a smaller "
+                "GridLayout.row_spacing"
+            )
+    elif kind == "random":
+        length = (track if line is None else line).length
+        _check_random_fits(length, n_cars, layout.min_gap)
+
+
+def _check_random_fits(length: float, n_cars: int, min_gap: float) -> None:
+    if length - n_cars * min_gap <= 0:
+        most = max(int(np.ceil(length / min_gap)) - 1, 0)
+        raise ValueError(
+            f"{n_cars} cars at least {min_gap} m apart do not fit on a loop of {length:.1f} m: at most {most} "
+            "fit; use fewer cars or a smaller GridLayout.min_gap"
+        )
+
+
 def grid_slots(track: Track, n_cars: int, layout: GridLayout,
                vehicle: VehicleParams) -> tuple[np.ndarray, np.ndarray]:
     """Centerline (s, d) of the first `n_cars` grid slots."""
@@ -78,12 +111,8 @@ def random_arc_lengths(length: float, n_cars: int, min_gap: float, rng: np.rando
     The gaps between consecutive cars are `min_gap` plus a uniformly random share (flat Dirichlet) of the
     free length, and the first car sits at a uniform position.
     """
+    _check_random_fits(length, n_cars, min_gap)
     free = length - n_cars * min_gap
-    if free <= 0:
-        raise ValueError(
-            f"{n_cars} cars at least {min_gap} m apart do not fit on a loop of {length:.1f} m; "
-            "use fewer cars or a smaller GridLayout.min_gap"
-        )
     gaps = min_gap + free * rng.dirichlet(np.ones(n_cars))
     s = np.mod(rng.uniform(0.0, length) + np.concatenate([[0.0], np.cumsum(gaps[:-1])]), length)
     return s[rng.permutation(n_cars)]
@@ -102,6 +131,7 @@ def start_states(
     vehicle = vehicle or VehicleParams()
     layout = layout or GridLayout()
     if kind in ("grid", "shuffled_grid"):
+        check_start_fits(kind, track, n_cars, layout)
         s, d = grid_slots(track, n_cars, layout, vehicle)
         if kind == "shuffled_grid":
             order = rng.permutation(n_cars)

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from f1race_env.path import ClosedPath, polyline_self_intersection, repeats_first_point
+from f1race_env.path import ClosedPath, polyline_degeneracy, polyline_self_intersection, repeats_first_point
 
 
 class TrackError(ValueError):
@@ -52,6 +52,9 @@ class Track(ClosedPath):
         crossing = polyline_self_intersection(pts) if len(pts) >= 4 else None
         if crossing is not None:
             raise TrackError(f"centerline intersects itself: segment {crossing[0]} crosses segment {crossing[1]}")
+        degenerate = polyline_degeneracy(pts) if len(pts) >= 4 else None
+        if degenerate is not None:
+            raise TrackError(f"the centerline {degenerate}")
         try:
             super().__init__(pts, resolution=resolution)
         except ValueError as err:

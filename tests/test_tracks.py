@@ -124,8 +124,11 @@ def test_design_script_regenerates_the_files_exactly(capsys):
 
 def test_track_problems_detects_each_defect():
     tight = Track.circle(1.5)  # radius below 2 m, inner boundary |kappa| w = 0.73
-    problems = track_problems(tight)
+    problems = track_problems(tight, min_radius=2.0)
     assert any("radius" in p for p in problems) and any("inner boundary" in p for p in problems)
+    # the default minimum radius is 0.4 m, below the tightest real F1TENTH circuit's (0.42 m)
+    assert not any("radius" in p for p in track_problems(tight))
+    assert any("radius" in p for p in track_problems(Track.circle(0.35, width=0.2)))
     # a long, thin loop whose two sides run 2.4 m apart: surfaces overlap
     s = np.linspace(0.0, 2 * math.pi, 400, endpoint=False)
     pinched = Track(np.column_stack([60 * np.cos(s), 1.2 + 20 * np.sin(s) ** 3]), 1.1, 1.1)

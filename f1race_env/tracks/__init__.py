@@ -19,19 +19,22 @@ import os
 import re
 from importlib import resources
 
-from f1race_env.io import read_centerline_csv
-from f1race_env.track import Track
+from f1race_env.io import TrackFileError, read_centerline_csv
+from f1race_env.track import Track, TrackError
 from f1race_env.tracks.generator import generate_track
-from f1race_env.tracks.validate import check_track, track_problems
+from f1race_env.tracks.validate import TrackWarning, check_loaded, check_track, load_errors, track_problems
 
 __all__ = [
     "GENERATED_PREFIX",
+    "TrackWarning",
     "UnknownTrackError",
+    "check_loaded",
     "check_track",
     "generate_track",
     "generated_seed",
     "get_track",
     "list_tracks",
+    "load_errors",
     "load_generated",
     "load_track",
     "track_problems",
@@ -86,7 +89,9 @@ def get_track(spec: str | os.PathLike | Track) -> Track:
     """A Track from a spec, tried in this order: a Track (returned as is), a built-in name (`load_track`), the
     path of an existing file, ``"generated-<seed>"`` (`load_generated`), a path ending in ``.csv``.
 
-    Raises UnknownTrackError (a ValueError) for any other string, naming the forms it accepts.
+    Raises UnknownTrackError (a ValueError) for any other string, naming the forms it accepts. A file is
+    checked when loaded (`check_loaded`): `TrackFileError` for a track it cannot use (a degenerate centerline,
+    overlapping surfaces), a `TrackWarning` for the other `track_problems` (such as a radius below 0.4 m).
     """
     if isinstance(spec, Track):
         return spec
@@ -98,7 +103,11 @@ def get_track(spec: str | os.PathLike | Track) -> Track:
     if seed is not None:
         return load_generated(seed)
     if isinstance(spec, os.PathLike) or os.path.exists(spec) or str(spec).lower().endswith(".csv"):
-        return read_centerline_csv(spec)
+        track = read_centerline_csv(spec)
+        try:
+            return check_loaded(track)
+        except TrackError as err:
+            raise TrackFileError(spec, None, str(err)) from None
     raise UnknownTrackError(
         f"unknown track {spec!r}: not a built-in track ({', '.join(list_tracks())}), not "
         f"'{GENERATED_PREFIX}<seed>' (a generated track, e.g. '{GENERATED_PREFIX}7') and not a .csv file"

@@ -72,8 +72,7 @@ def _versions() -> dict:
         f1race = version("f1race")
     except Exception:  # noqa: BLE001 - not installed as a distribution
         f1race = "unknown"
-    return {"python": platform.python_version(), "numpy": np.__version__, "numba": numba.__version__,
-            "f1race": f1race}
+    return {"python": platform.python_version(), "numpy": np.__version__, "numba": numba.__version__, "f1race": f1race}
 
 
 def write_cache(arrays: dict, generation: dict, key: str, npz: Path, sidecar: Path, seconds: float) -> None:

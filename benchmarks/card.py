@@ -27,8 +27,9 @@ def table_order(trace_meta: dict) -> dict[tuple, tuple]:
     """Sort keys putting strata in the order of the paper's table (tracks as they appear)."""
     tracks = list(dict.fromkeys(trace_meta["track"].tolist()))
     order = {}
-    for t, line, driver, speed in zip(*(trace_meta[k].tolist() for k in ("track", "line", "driver", "speed")),
-                                      strict=True):
+    for t, line, driver, speed in zip(
+        *(trace_meta[k].tolist() for k in ("track", "line", "driver", "speed")), strict=True
+    ):
         li = RACELINE_KINDS.index(line) if line in RACELINE_KINDS else len(RACELINE_KINDS)
         di = DRIVER_KINDS.index(driver) if driver in DRIVER_KINDS else len(DRIVER_KINDS)
         order[(t, line, driver, speed)] = (tracks.index(t), li, line, di, driver, speed)

@@ -64,8 +64,13 @@ ACI_DELAY = SAMPLE_LAYOUT.horizon // SAMPLE_LAYOUT.stride  # windows: a horizon 
 ACI_GAMMAS = (0.005, 0.02)
 ACI_WINDOW = 2000  # residuals of the sliding calibration set
 #: (label, level, fit): "val half" = the default split of the validation windows, "train" = fit_data=train.
-CONFIGS = (("single", "single", "val half"), ("joint", "joint", "val half"), ("multi", "multi", "val half"),
-           ("multi/train", "multi", "train"), ("paper/train", "paper", "train"))
+CONFIGS = (
+    ("single", "single", "val half"),
+    ("joint", "joint", "val half"),
+    ("multi", "multi", "val half"),
+    ("multi/train", "multi", "train"),
+    ("paper/train", "paper", "train"),
+)
 
 
 def log(msg: str) -> None:
@@ -85,8 +90,12 @@ class Study:
         if not np.array_equal(self.all.ids, np.arange(len(self.ds))):
             raise RuntimeError("expected sample ids 0..N-1 on the full dataset")
         self.pf = frenet_of(self.track, self.all.prediction)
-        self.errors = {kind: signed_errors(kind, self.all.prediction, self.all.truth, self.all.last_pose, self.track,
-                                           prediction_frenet=self.pf) for kind in KINDS}
+        self.errors = {
+            kind: signed_errors(
+                kind, self.all.prediction, self.all.truth, self.all.last_pose, self.track, prediction_frenet=self.pf
+            )
+            for kind in KINDS
+        }
         log(f"dataset {len(self.ds)} windows, CTRV predictions and errors in {time.perf_counter() - t0:.1f} s")
 
     def halves(self, idx: np.ndarray, seed: int) -> tuple[np.ndarray, np.ndarray, int]:
@@ -98,21 +107,35 @@ class Study:
         e = self.errors[kind]
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", UnboundedRegionWarning)  # reported in the tables instead
-            return ConformalRegions.from_errors(e[fit], e[cal], kind=kind, level=level, delta=DELTA,
-                                                track=self.track)
+            return ConformalRegions.from_errors(e[fit], e[cal], kind=kind, level=level, delta=DELTA, track=self.track)
 
     def evaluate(self, regions: ConformalRegions, idx: np.ndarray):
         a = self.all
         region = regions.region(a.prediction[idx], a.last_pose[idx], prediction_frenet=self.pf[idx])
-        return coverage_report(region, None, errors=self.errors[regions.kind][idx], n_cal=regions.n_cal,
-                               k=regions.k, delta_bar=regions.delta_bar)
+        return coverage_report(
+            region,
+            None,
+            errors=self.errors[regions.kind][idx],
+            n_cal=regions.n_cal,
+            k=regions.k,
+            delta_bar=regions.delta_bar,
+        )
 
     def one_split(self, seed: int) -> dict:
         """Reports of every (kind, config) for split seed `seed`, and the split's sizes."""
         parts = self.ds.split("id", seed=seed, mode="interleaved")
         fit, cal, dropped = self.halves(parts["val"], seed)
-        out = {"sizes": {"train": len(parts["train"]), "val": len(parts["val"]), "test": len(parts["test"]),
-                         "fit": len(fit), "cal": len(cal), "dropped": dropped}, "reports": {}}
+        out = {
+            "sizes": {
+                "train": len(parts["train"]),
+                "val": len(parts["val"]),
+                "test": len(parts["test"]),
+                "fit": len(fit),
+                "cal": len(cal),
+                "dropped": dropped,
+            },
+            "reports": {},
+        }
         for kind in KINDS:
             for label, level, source in CONFIGS:
                 f, c = (fit, cal) if source == "val half" else (parts["train"], parts["val"])
@@ -127,12 +150,23 @@ def cross_check(study: Study) -> None:
     val, test = study.ds.subset(parts["val"]), study.ds.subset(parts["test"])
     fit, cal, _ = study.halves(parts["val"], 0)
     for kind in KINDS:
-        public = ConformalRegions.calibrate(study.ctrv, val, kind=kind, level="single", delta=DELTA,
-                                            track=study.track, fit_fraction=FIT_FRACTION, seed=0)
+        public = ConformalRegions.calibrate(
+            study.ctrv,
+            val,
+            kind=kind,
+            level="single",
+            delta=DELTA,
+            track=study.track,
+            fit_fraction=FIT_FRACTION,
+            seed=0,
+        )
         mine = study.calibrate(kind, "single", fit, cal)
         a, b = public.evaluate(study.ctrv, test), study.evaluate(mine, parts["test"])
-        if not (np.array_equal(public.upper, mine.upper) and np.allclose(a.single_dim, b.single_dim)
-                and math.isclose(a.area, b.area, rel_tol=1e-9)):
+        if not (
+            np.array_equal(public.upper, mine.upper)
+            and np.allclose(a.single_dim, b.single_dim)
+            and math.isclose(a.area, b.area, rel_tol=1e-9)
+        ):
             raise RuntimeError(f"{kind}: the precomputed errors disagree with calibrate/evaluate")
 
 
@@ -142,10 +176,15 @@ def cross_check(study: Study) -> None:
 def section_a(study: Study, split: dict) -> dict:
     s = split["sizes"]
     print("## (a) CTRV coverage at 95%, default dataset, interleaved split seed 0\n")
-    print(f"train {s['train']}, val {s['val']} (default fit/calibration split: {s['fit']} fit + {s['cal']} "
-          f"calibration, {s['dropped']} fitting windows dropped next to calibration windows), test {s['test']}\n")
-    reports = {f"{kind} {label} (fit: {source})": split["reports"][(kind, label)][0]
-               for kind in KINDS for label, _, source in CONFIGS}
+    print(
+        f"train {s['train']}, val {s['val']} (default fit/calibration split: {s['fit']} fit + {s['cal']} "
+        f"calibration, {s['dropped']} fitting windows dropped next to calibration windows), test {s['test']}\n"
+    )
+    reports = {
+        f"{kind} {label} (fit: {source})": split["reports"][(kind, label)][0]
+        for kind in KINDS
+        for label, _, source in CONFIGS
+    }
     print(coverage_table(reports))
     ratio = {}
     for kind in KINDS:
@@ -153,25 +192,39 @@ def section_a(study: Study, split: dict) -> dict:
         ratio[kind] = joint.area / multi.area
     parts = study.ds.split("id", seed=0, mode="interleaved")
     overlap = int(study.all.subset(parts["val"]).shares_steps_with(study.all.subset(parts["train"])).sum())
-    print("\nmean area of the joint region / the multi (fit: train) union box: "
-          + ", ".join(f"{k} {100 * r:.0f}%" for k, r in ratio.items()))
-    print(f"fit: train shares recorded steps with {overlap} of the {s['val']} validation windows (the interleaved "
-          "split keeps only inputs apart)\n")
-    return {"sizes": s, "reports": {k: r.to_dict() for k, r in reports.items()},
-            "joint_over_multi_area": ratio, "train_val_overlap": overlap}
+    print(
+        "\nmean area of the joint region / the multi (fit: train) union box: "
+        + ", ".join(f"{k} {100 * r:.0f}%" for k, r in ratio.items())
+    )
+    print(
+        f"fit: train shares recorded steps with {overlap} of the {s['val']} validation windows (the interleaved "
+        "split keeps only inputs apart)\n"
+    )
+    return {
+        "sizes": s,
+        "reports": {k: r.to_dict() for k, r in reports.items()},
+        "joint_over_multi_area": ratio,
+        "train_val_overlap": overlap,
+    }
 
 
 # --- (b) ----------------------------------------------------------------------------------------------------
 
 #: (kind, config label, CoverageReport attribute) summarised over the seeds.
-SEED_ROWS = [(kind, "single", "single") for kind in KINDS] + [(kind, "joint", "trajectory") for kind in KINDS] + [
-    (kind, "multi/train", "trajectory") for kind in KINDS] + [(kind, "paper/train", "trajectory") for kind in KINDS]
+SEED_ROWS = (
+    [(kind, "single", "single") for kind in KINDS]
+    + [(kind, "joint", "trajectory") for kind in KINDS]
+    + [(kind, "multi/train", "trajectory") for kind in KINDS]
+    + [(kind, "paper/train", "trajectory") for kind in KINDS]
+)
 
 
 def section_b(study: Study, splits: list[dict]) -> dict:
     n = len(splits)
-    print(f"## (b) Coverage over {n} split seeds (interleaved split seeds 0..{n - 1}, fit/calibration seed = "
-          "split seed, noise seed 0)\n")
+    print(
+        f"## (b) Coverage over {n} split seeds (interleaved split seeds 0..{n - 1}, fit/calibration seed = "
+        "split seed, noise seed 0)\n"
+    )
     heads = ["region", "level (fit)", "coverage", "mean %", "s.e. of mean", "std", "min", "max", "mean area m^2"]
     rows, out = [], {}
     for kind, label, attr in SEED_ROWS:
@@ -180,11 +233,28 @@ def section_b(study: Study, splits: list[dict]) -> dict:
         source = dict((lbl, src) for lbl, _, src in CONFIGS)[label]
         what = "single-step joint" if attr == "single" else "trajectory"
         std = float(cov.std(ddof=1)) if n > 1 else float("nan")
-        rows.append([kind, f"{label.split('/')[0]} ({source})", what, f"{cov.mean():.2f}", f"{std / math.sqrt(n):.2f}",
-                     f"{std:.2f}",
-                     f"{cov.min():.2f}", f"{cov.max():.2f}", f"{area.mean():.3g}"])
-        out[f"{kind} {label}"] = {"coverage": attr, "values": cov.tolist(), "mean": float(cov.mean()), "std": std,
-                                  "min": float(cov.min()), "max": float(cov.max()), "mean_area": float(area.mean())}
+        rows.append(
+            [
+                kind,
+                f"{label.split('/')[0]} ({source})",
+                what,
+                f"{cov.mean():.2f}",
+                f"{std / math.sqrt(n):.2f}",
+                f"{std:.2f}",
+                f"{cov.min():.2f}",
+                f"{cov.max():.2f}",
+                f"{area.mean():.3g}",
+            ]
+        )
+        out[f"{kind} {label}"] = {
+            "coverage": attr,
+            "values": cov.tolist(),
+            "mean": float(cov.mean()),
+            "std": std,
+            "min": float(cov.min()),
+            "max": float(cov.max()),
+            "mean_area": float(area.mean()),
+        }
     print(markdown(heads, rows) + "\n")
     return out
 
@@ -199,11 +269,14 @@ def section_c(study: Study) -> dict:
     fast = fast[np.lexsort((meta["window"][fast], meta["trace"][fast]))]
     fit, cal, dropped = study.halves(slow, 0)
     stream = study.all.subset(fast)
-    print(f"## (c) ACI under a shift: calibrated on the 0.75-speed windows ({len(fit)} fit + {len(cal)} calibration, "
-          f"{dropped} dropped), streamed over the {len(fast)} 1.0-speed windows in trace order, feedback delay "
-          f"{ACI_DELAY} windows (60 steps)\n")
+    print(
+        f"## (c) ACI under a shift: calibrated on the 0.75-speed windows ({len(fit)} fit + {len(cal)} calibration, "
+        f"{dropped} dropped), streamed over the {len(fast)} 1.0-speed windows in trace order, feedback delay "
+        f"{ACI_DELAY} windows (60 steps)\n"
+    )
     heads = ["region", "level", "error counted", "static coverage"] + [
-        f"ACI g={g:g}: coverage, unbounded, abs(err-a) <= bound" for g in ACI_GAMMAS]
+        f"ACI g={g:g}: coverage, unbounded, abs(err-a) <= bound" for g in ACI_GAMMAS
+    ]
     rows, out, all_ok = [], {}, True
     for level in ("joint", "single"):
         for kind in KINDS:
@@ -216,12 +289,21 @@ def section_c(study: Study) -> dict:
                 ok = bool(dev <= run.bound)
                 all_ok &= ok
                 static = run.static_coverage
-                cells.append(f"{100 * run.coverage:.2f}%, {100 * run.unbounded.mean():.1f}%, "
-                             f"{dev:.4f} <= {run.bound:.4f} {'ok' if ok else 'FAIL'}")
-                runs[str(gamma)] = {"coverage": run.coverage, "unbounded_fraction": float(run.unbounded.mean()),
-                                    "empty_fraction": float(run.empty.mean()), "mean_error": run.mean_error,
-                                    "deviation": dev, "bound": run.bound, "bound_holds": ok,
-                                    "alpha_min": float(run.alphas.min()), "alpha_max": float(run.alphas.max())}
+                cells.append(
+                    f"{100 * run.coverage:.2f}%, {100 * run.unbounded.mean():.1f}%, "
+                    f"{dev:.4f} <= {run.bound:.4f} {'ok' if ok else 'FAIL'}"
+                )
+                runs[str(gamma)] = {
+                    "coverage": run.coverage,
+                    "unbounded_fraction": float(run.unbounded.mean()),
+                    "empty_fraction": float(run.empty.mean()),
+                    "mean_error": run.mean_error,
+                    "deviation": dev,
+                    "bound": run.bound,
+                    "bound_holds": ok,
+                    "alpha_min": float(run.alphas.min()),
+                    "alpha_max": float(run.alphas.max()),
+                }
             what = "trajectory miss" if level == "joint" else "share of steps missed"
             rows.append([kind, level, what, f"{100 * static:.2f}%"] + cells)
             out[f"{kind} {level}"] = {"n_cal": base.n_cal, "static_coverage": static, "aci": runs}
@@ -229,8 +311,10 @@ def section_c(study: Study) -> dict:
     # ACI on the fixed calibration residuals must issue unbounded regions whenever the shifted errors exceed
     # them all; a sliding window of the latest resolved residuals re-scales the regions instead
     g = ACI_GAMMAS[0]
-    print(f"\nwith a sliding calibration set (the {ACI_WINDOW} latest resolved residuals, `adaptive(window=...)`), "
-          f"joint level, gamma {g:g}:\n")
+    print(
+        f"\nwith a sliding calibration set (the {ACI_WINDOW} latest resolved residuals, `adaptive(window=...)`), "
+        f"joint level, gamma {g:g}:\n"
+    )
     rows, windowed = [], {}
     for kind in KINDS:
         base = study.calibrate(kind, "joint", fit, cal)
@@ -238,15 +322,34 @@ def section_c(study: Study) -> dict:
         dev = abs(run.mean_error - run.alpha)
         ok = bool(dev <= run.bound)
         all_ok &= ok
-        rows.append([kind, f"{100 * run.coverage:.2f}%", f"{100 * run.unbounded.mean():.1f}%",
-                     f"{np.median(run.area):.3g}", f"{dev:.4f} <= {run.bound:.4f} {'ok' if ok else 'FAIL'}"])
-        windowed[kind] = {"coverage": run.coverage, "unbounded_fraction": float(run.unbounded.mean()),
-                          "median_area": float(np.median(run.area)), "deviation": dev, "bound": run.bound,
-                          "bound_holds": ok}
+        rows.append(
+            [
+                kind,
+                f"{100 * run.coverage:.2f}%",
+                f"{100 * run.unbounded.mean():.1f}%",
+                f"{np.median(run.area):.3g}",
+                f"{dev:.4f} <= {run.bound:.4f} {'ok' if ok else 'FAIL'}",
+            ]
+        )
+        windowed[kind] = {
+            "coverage": run.coverage,
+            "unbounded_fraction": float(run.unbounded.mean()),
+            "median_area": float(np.median(run.area)),
+            "deviation": dev,
+            "bound": run.bound,
+            "bound_holds": ok,
+        }
     print(markdown(["region", "coverage", "unbounded", "median mean area m^2", "abs(err-a) <= bound"], rows))
     print(f"\ndeterministic ACI bound: {'holds in every run' if all_ok else 'VIOLATED'}\n")
-    return {"fit": len(fit), "cal": len(cal), "stream": len(fast), "delay": ACI_DELAY, "runs": out,
-            "windowed": {"window": ACI_WINDOW, "gamma": g, "runs": windowed}, "bound_holds": all_ok}
+    return {
+        "fit": len(fit),
+        "cal": len(cal),
+        "stream": len(fast),
+        "delay": ACI_DELAY,
+        "runs": out,
+        "windowed": {"window": ACI_WINDOW, "gamma": g, "runs": windowed},
+        "bound_holds": all_ok,
+    }
 
 
 # --- (d) ----------------------------------------------------------------------------------------------------
@@ -267,10 +370,17 @@ def section_d() -> dict:
         coverage = stats.norm.cdf(upper[:, 0], 0.5, 2.0) - stats.norm.cdf(lower[:, 0], 0.5, 2.0)
         pvalue = float(stats.kstest(coverage, law.cdf).pvalue)
         out[name] = {"mean_coverage": float(coverage.mean()), "ks_pvalue": pvalue}
-    print(f"## (d) Order statistic vs its law: {reps} CQR calibrations, n = {n}, delta_bar = {delta_bar}, "
-          f"k = {k}, Beta({k}, {n + 1 - k})\n")
-    print(markdown(["quantile", "mean coverage", "KS p-value"],
-                   [[name, f"{v['mean_coverage']:.4f}", f"{v['ks_pvalue']:.3g}"] for name, v in out.items()]) + "\n")
+    print(
+        f"## (d) Order statistic vs its law: {reps} CQR calibrations, n = {n}, delta_bar = {delta_bar}, "
+        f"k = {k}, Beta({k}, {n + 1 - k})\n"
+    )
+    print(
+        markdown(
+            ["quantile", "mean coverage", "KS p-value"],
+            [[name, f"{v['mean_coverage']:.4f}", f"{v['ks_pvalue']:.3g}"] for name, v in out.items()],
+        )
+        + "\n"
+    )
     return out
 
 
@@ -313,10 +423,18 @@ def main(argv: list[str] | None = None) -> dict:
     for seed in range(args.seeds):
         splits.append(study.one_split(seed))
         log(f"split seed {seed + 1}/{args.seeds} done ({time.perf_counter() - t0:.0f} s)")
-    print("# Conformal regions of CTRV: `python -m benchmarks.conformal_study"
-          + (f" --seeds {args.seeds}" if args.seeds != 12 else "") + "`\n")
-    results = {"dataset": {"windows": len(study.ds), "track": study.track.name, "noise_seed": NOISE_SEED},
-               "predictor": "ctrv", "delta": DELTA, "fit_fraction": FIT_FRACTION, "seeds": args.seeds}
+    print(
+        "# Conformal regions of CTRV: `python -m benchmarks.conformal_study"
+        + (f" --seeds {args.seeds}" if args.seeds != 12 else "")
+        + "`\n"
+    )
+    results = {
+        "dataset": {"windows": len(study.ds), "track": study.track.name, "noise_seed": NOISE_SEED},
+        "predictor": "ctrv",
+        "delta": DELTA,
+        "fit_fraction": FIT_FRACTION,
+        "seeds": args.seeds,
+    }
     results["a"] = section_a(study, splits[0])
     results["b"] = section_b(study, splits)
     results["c"] = section_c(study)

@@ -429,15 +429,21 @@ def load_dataset(
     npz, sidecar = cache_files(key, track.name, cache_dir)
     if use_cache and not entry_locked(npz):  # one process builds an entry; another waits, then reads it
         with entry_lock(npz):
-            return load_dataset(config, cache_dir=cache_dir, rebuild=rebuild, progress=progress, dtype=dtype,
-                                timings=timings)
+            return load_dataset(
+                config, cache_dir=cache_dir, rebuild=rebuild, progress=progress, dtype=dtype, timings=timings
+            )
     if use_cache and not rebuild:
         arrays, problem = read_cache(npz, sidecar, generation, key)
         if arrays is not None:
             if timings is not None:
                 timings["read"] = time.perf_counter() - t0
-            return RacingDataset(**sample_arrays(arrays, config, track.name, dtype), config=config,
-                                 source="cache", key=key, cache_path=npz)
+            return RacingDataset(
+                **sample_arrays(arrays, config, track.name, dtype),
+                config=config,
+                source="cache",
+                key=key,
+                cache_path=npz,
+            )
         if problem is not None:
             message = f"dataset cache entry unusable, rebuilding: {problem}"
             warnings.warn(message, DatasetCacheWarning, stacklevel=3)  # the caller of the locked call
@@ -445,8 +451,7 @@ def load_dataset(
     if progress:
         n_traces = len(config.lines) * len(config.drivers) * len(config.speeds)
         length = f"{config.laps:g} laps" if config.duration is None else f"{config.duration:g} s"
-        print(f"generating dataset {key} on {track!r}: {n_traces} traces of {length}",
-              file=sys.stderr, flush=True)
+        print(f"generating dataset {key} on {track!r}: {n_traces} traces of {length}", file=sys.stderr, flush=True)
     stage: dict = {}
     traces = simulate_grid(
         track,
@@ -469,8 +474,13 @@ def load_dataset(
         write_cache(arrays, generation, key, npz, sidecar, time.perf_counter() - t0)
         stage["write"] = time.perf_counter() - t2
     t3 = time.perf_counter()
-    ds = RacingDataset(**sample_arrays(arrays, config, track.name, dtype), config=config, source="generated",
-                       key=key, cache_path=npz if use_cache else None)
+    ds = RacingDataset(
+        **sample_arrays(arrays, config, track.name, dtype),
+        config=config,
+        source="generated",
+        key=key,
+        cache_path=npz if use_cache else None,
+    )
     stage["materialise"] = time.perf_counter() - t3
     if timings is not None:
         timings.update(stage)
@@ -491,11 +501,12 @@ def concat_datasets(datasets: Sequence[RacingDataset]) -> RacingDataset:
     for ds in datasets[1:]:
         c = ds.config
         if (c.history, c.horizon, c.stride, c.curvature_distances) != (
-            first.history, first.horizon, first.stride, first.curvature_distances
+            first.history,
+            first.horizon,
+            first.stride,
+            first.curvature_distances,
         ):
-            raise ValueError(
-                "datasets to concatenate must share history, horizon, stride and curvature_distances"
-            )
+            raise ValueError("datasets to concatenate must share history, horizon, stride and curvature_distances")
         if ds.history.dtype != datasets[0].history.dtype:
             raise ValueError("datasets to concatenate must share a dtype")
     names = [name for ds in datasets for name in ds.tracks]
@@ -535,9 +546,7 @@ def concat_datasets(datasets: Sequence[RacingDataset]) -> RacingDataset:
     )
 
 
-def load_tracks(
-    tracks: Sequence[str | Track], config: DatasetConfig | None = None, **kwargs
-) -> RacingDataset:
+def load_tracks(tracks: Sequence[str | Track], config: DatasetConfig | None = None, **kwargs) -> RacingDataset:
     """The same grid on several tracks (one cached simulation each), concatenated.
 
     `kwargs` go to `load_dataset` (cache_dir, progress, dtype, config overrides). Split it with
@@ -553,14 +562,16 @@ def load_tracks(
 
 def main(argv: list[str] | None = None) -> RacingDataset:
     parser = argparse.ArgumentParser(prog="python -m benchmarks.dataset", description=__doc__.splitlines()[0])
-    parser.add_argument("--track", default=DEFAULT_TRACK,
-                        help=f"built-in name, centerline CSV or generated-SEED (default {DEFAULT_TRACK})")
-    parser.add_argument("--out", metavar="DIR", help=f"cache directory (default ${CACHE_ENV}/datasets or "
-                                                     "~/.cache/f1race/datasets)")
-    parser.add_argument("--laps", type=float, default=DEFAULT_LAPS,
-                        help=f"laps per trace (default {DEFAULT_LAPS:g})")
-    parser.add_argument("--split", choices=("id", "ood"), default="id",
-                        help="split shown on the card (default id)")
+    parser.add_argument(
+        "--track",
+        default=DEFAULT_TRACK,
+        help=f"built-in name, centerline CSV or generated-SEED (default {DEFAULT_TRACK})",
+    )
+    parser.add_argument(
+        "--out", metavar="DIR", help=f"cache directory (default ${CACHE_ENV}/datasets or ~/.cache/f1race/datasets)"
+    )
+    parser.add_argument("--laps", type=float, default=DEFAULT_LAPS, help=f"laps per trace (default {DEFAULT_LAPS:g})")
+    parser.add_argument("--split", choices=("id", "ood"), default="id", help="split shown on the card (default id)")
     parser.add_argument("--mode", choices=SPLIT_MODES, default="blocks", help="split mode (default blocks)")
     parser.add_argument("--seed", type=int, default=0, help="split seed (default 0)")
     parser.add_argument("--rebuild", action="store_true", help="regenerate even if cached")

@@ -24,8 +24,13 @@ from numba import njit
 from f1race_env.vehicle import DEFAULT_PARAMS, VehicleParams, wrap_angle
 
 __all__ = [
-    "TrajectoryMetrics", "box_corners", "box_iou", "convex_intersection_area", "displacement_errors",
-    "heading_errors", "trajectory_metrics",
+    "TrajectoryMetrics",
+    "box_corners",
+    "box_iou",
+    "convex_intersection_area",
+    "displacement_errors",
+    "heading_errors",
+    "trajectory_metrics",
 ]
 
 # Polygons whose consecutive edges turn by less than this (the sine of the angle) the wrong way still count
@@ -37,14 +42,17 @@ _CONVEX_TOLERANCE = 1e-9
 # Input checks
 # ---------------------------------------------------------------------------------------------------------
 
+
 def _poses(a, name: str, columns: int, finite: bool) -> np.ndarray:
     """`a` as a C-contiguous float64 (N, T, C) array with C >= columns (checked finite there if `finite`)."""
     arr = np.asarray(a)
     if arr.dtype.kind not in "fiu" or arr.dtype == np.bool_:
         raise TypeError(f"{name} must be a real-valued array, got dtype {arr.dtype}")
     if arr.ndim != 3 or arr.shape[2] < columns:
-        raise ValueError(f"{name} must have shape (N, T, C) with C >= {columns} columns "
-                         f"[x, y{', theta' if columns >= 3 else ''}, ...], got {arr.shape}")
+        raise ValueError(
+            f"{name} must have shape (N, T, C) with C >= {columns} columns "
+            f"[x, y{', theta' if columns >= 3 else ''}, ...], got {arr.shape}"
+        )
     arr = np.ascontiguousarray(arr, dtype=np.float64)
     if finite:
         _check_finite(arr, name, columns)
@@ -54,8 +62,10 @@ def _poses(a, name: str, columns: int, finite: bool) -> np.ndarray:
 def _check_finite(arr: np.ndarray, name: str, columns: int) -> None:
     if not np.isfinite(arr[..., :columns]).all():
         bad = np.argwhere(~np.isfinite(arr[..., :columns]))[0]
-        raise ValueError(f"{name} must be finite in its first {columns} columns, got {arr[tuple(bad)]!r} at "
-                         f"index {tuple(int(i) for i in bad)}")
+        raise ValueError(
+            f"{name} must be finite in its first {columns} columns, got {arr[tuple(bad)]!r} at "
+            f"index {tuple(int(i) for i in bad)}"
+        )
 
 
 def _pair(pred, truth, columns: int, finite: bool = True) -> tuple[np.ndarray, np.ndarray]:
@@ -63,8 +73,10 @@ def _pair(pred, truth, columns: int, finite: bool = True) -> tuple[np.ndarray, n
     p = _poses(pred, "pred", columns, finite)
     t = _poses(truth, "truth", columns, finite)
     if p.shape[:2] != t.shape[:2]:
-        raise ValueError(f"pred and truth shapes differ: pred {p.shape}, truth {t.shape}; expected the same "
-                         f"(N, T) = {t.shape[:2]} (the column counts may differ)")
+        raise ValueError(
+            f"pred and truth shapes differ: pred {p.shape}, truth {t.shape}; expected the same "
+            f"(N, T) = {t.shape[:2]} (the column counts may differ)"
+        )
     return p, t
 
 
@@ -85,8 +97,9 @@ def _polygons(a, name: str) -> np.ndarray:
         raise ValueError(f"{name} must have shape (N, k, 2) with k >= 3 vertices, got {arr.shape}")
     arr = np.ascontiguousarray(arr, dtype=np.float64)
     if not np.isfinite(arr).all():
-        raise ValueError(f"{name} must be finite, got a non-finite vertex in polygon "
-                         f"{int(np.argwhere(~np.isfinite(arr))[0, 0])}")
+        raise ValueError(
+            f"{name} must be finite, got a non-finite vertex in polygon {int(np.argwhere(~np.isfinite(arr))[0, 0])}"
+        )
     edges = np.roll(arr, -1, axis=1) - arr
     nxt = np.roll(edges, -1, axis=1)
     cross = edges[..., 0] * nxt[..., 1] - edges[..., 1] * nxt[..., 0]
@@ -95,14 +108,17 @@ def _polygons(a, name: str) -> np.ndarray:
     convex = (turn >= -_CONVEX_TOLERANCE).all(axis=1) | (turn <= _CONVEX_TOLERANCE).all(axis=1)
     if not convex.all():
         i = int(np.argmin(convex))
-        raise ValueError(f"{name} must hold convex polygons with their vertices in order (CCW or CW); polygon "
-                         f"{i} turns both ways: {arr[i].tolist()}")
+        raise ValueError(
+            f"{name} must hold convex polygons with their vertices in order (CCW or CW); polygon "
+            f"{i} turns both ways: {arr[i].tolist()}"
+        )
     return arr
 
 
 # ---------------------------------------------------------------------------------------------------------
 # Position and heading errors
 # ---------------------------------------------------------------------------------------------------------
+
 
 def displacement_errors(pred, truth) -> np.ndarray:
     """Euclidean position error `(N, T)` between pred and truth poses `(N, T, >=2)` ([x, y, ...])."""
@@ -125,6 +141,7 @@ def _heading(p: np.ndarray, t: np.ndarray) -> np.ndarray:
 # ---------------------------------------------------------------------------------------------------------
 # Oriented boxes and exact polygon intersection
 # ---------------------------------------------------------------------------------------------------------
+
 
 def box_corners(poses, length: float, width: float) -> np.ndarray:
     """Corners `(..., 4, 2)`, counter-clockwise from the rear right, of `length` x `width` boxes centred at
@@ -269,8 +286,14 @@ def _box_iou_kernel(pred, truth, hl, hw, out):
         for t in range(horizon):
             xa, ya, ta = truth[i, t, 0], truth[i, t, 1], truth[i, t, 2]
             xb, yb, tb = pred[i, t, 0], pred[i, t, 1], pred[i, t, 2]
-            if not (math.isfinite(xa) and math.isfinite(ya) and math.isfinite(ta)
-                    and math.isfinite(xb) and math.isfinite(yb) and math.isfinite(tb)):
+            if not (
+                math.isfinite(xa)
+                and math.isfinite(ya)
+                and math.isfinite(ta)
+                and math.isfinite(xb)
+                and math.isfinite(yb)
+                and math.isfinite(tb)
+            ):
                 return False
             dx, dy = xb - xa, yb - ya
             if dx * dx + dy * dy >= reach2:
@@ -338,6 +361,7 @@ def _iou(p: np.ndarray, t: np.ndarray, length: float, width: float) -> np.ndarra
 # All metrics of a batch of predictions
 # ---------------------------------------------------------------------------------------------------------
 
+
 @dataclass(frozen=True, eq=False)
 class TrajectoryMetrics:
     """Metrics of N predictions over a horizon of T steps: per-sample arrays and per-step means.
@@ -358,8 +382,13 @@ class TrajectoryMetrics:
 
     def summary(self) -> dict[str, float]:
         """Means over the samples: ADE, FDE, IoU, heading error and the miss rate."""
-        return {"ade": float(self.ade.mean()), "fde": float(self.fde.mean()), "iou": float(self.iou.mean()),
-                "heading": float(self.heading.mean()), "miss_rate": float(self.miss.mean())}
+        return {
+            "ade": float(self.ade.mean()),
+            "fde": float(self.fde.mean()),
+            "iou": float(self.iou.mean()),
+            "heading": float(self.heading.mean()),
+            "miss_rate": float(self.miss.mean()),
+        }
 
 
 def _frozen(a: np.ndarray) -> np.ndarray:
@@ -368,8 +397,9 @@ def _frozen(a: np.ndarray) -> np.ndarray:
     return a
 
 
-def trajectory_metrics(pred, truth, vehicle: VehicleParams = DEFAULT_PARAMS,
-                       miss_threshold: float = 1.0) -> TrajectoryMetrics:
+def trajectory_metrics(
+    pred, truth, vehicle: VehicleParams = DEFAULT_PARAMS, miss_threshold: float = 1.0
+) -> TrajectoryMetrics:
     """All metrics of predictions `pred` against `truth`, both `(N, T, >=3)` poses [x, y, theta, ...] with
     N >= 1 and T >= 1; the boxes have the size of `vehicle`, a miss is fde > `miss_threshold` (m)."""
     if not isinstance(vehicle, VehicleParams):
@@ -377,14 +407,18 @@ def trajectory_metrics(pred, truth, vehicle: VehicleParams = DEFAULT_PARAMS,
     threshold = _positive(miss_threshold, "miss_threshold")
     p, t = _pair(pred, truth, 3, finite=False)
     if p.shape[0] < 1 or p.shape[1] < 1:
-        raise ValueError(f"pred and truth must hold at least one sample and one step, got shape (N, T) = "
-                         f"{p.shape[:2]}")
+        raise ValueError(f"pred and truth must hold at least one sample and one step, got shape (N, T) = {p.shape[:2]}")
     iou = _iou(p, t, vehicle.length, vehicle.width)  # first, as it checks that the poses are finite
     errors = _displacement(p, t)
     heading = _heading(p, t)
     fde = errors[:, -1]
     return TrajectoryMetrics(
-        ade=_frozen(errors.mean(axis=1)), fde=_frozen(fde), iou=_frozen(iou.mean(axis=1)),
-        heading=_frozen(heading.mean(axis=1)), miss=_frozen(fde > threshold),
-        error_step=_frozen(errors.mean(axis=0)), iou_step=_frozen(iou.mean(axis=0)), miss_threshold=threshold,
+        ade=_frozen(errors.mean(axis=1)),
+        fde=_frozen(fde),
+        iou=_frozen(iou.mean(axis=1)),
+        heading=_frozen(heading.mean(axis=1)),
+        miss=_frozen(fde > threshold),
+        error_step=_frozen(errors.mean(axis=0)),
+        iou_step=_frozen(iou.mean(axis=0)),
+        miss_threshold=threshold,
     )

@@ -47,8 +47,6 @@ def _fmt(value) -> str:
     return str(value)
 
 
-
-
 def main(argv: list[str] | None = None) -> dict:
     parser = argparse.ArgumentParser(prog="python -m benchmarks.perf", description=__doc__.splitlines()[0])
     parser.add_argument("--json", metavar="PATH", help="also write the figures as JSON to PATH")

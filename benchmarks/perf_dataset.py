@@ -60,8 +60,7 @@ def run(repeats: int = 5, config: DatasetConfig | None = None) -> dict:
 
 
 def main(argv: list[str] | None = None) -> dict:
-    parser = argparse.ArgumentParser(prog="python -m benchmarks.perf_dataset",
-                                     description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(prog="python -m benchmarks.perf_dataset", description=__doc__.splitlines()[0])
     parser.add_argument("--repeats", type=int, default=3, help="timed generations (the median is reported)")
     args = parser.parse_args(argv)
     figures = run(args.repeats)

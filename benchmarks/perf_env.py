@@ -51,8 +51,7 @@ def recorded_actions(env: RaceParallelEnv, steps: int, seed: int = 0) -> list[di
     """Drive every car with a scripted driver once and return the normalised action dicts it sent."""
     track, vehicle, core = env.track, env.core.vehicle, env.core
     lines = {kind: make_raceline(track, kind, vehicle=vehicle) for kind in ("left", "right")}
-    specs = [DriverSpec(lines["left" if k % 2 == 0 else "right"], "pure_pursuit", 0.85)
-             for k in range(core.n_cars)]
+    specs = [DriverSpec(lines["left" if k % 2 == 0 else "right"], "pure_pursuit", 0.85) for k in range(core.n_cars)]
     drivers = DriverBatch(specs, vehicle=vehicle)
     env.reset(seed=seed)
     drivers.reset(env.sim.state)

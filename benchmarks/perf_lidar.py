@@ -32,9 +32,11 @@ def _recorded_states(track, lines, n_cars: int) -> tuple[np.ndarray, np.ndarray]
     ]
     sim = RaceSim(track, n_cars)
     grid = track.position(-4.0 * np.arange(n_cars))  # 4 m apart, every car on its own line
-    sim.reset(np.concatenate([
-        states_on_path(spec.line.path, spec.line.path.to_frenet(grid[i])[0]) for i, spec in enumerate(specs)
-    ]))
+    sim.reset(
+        np.concatenate(
+            [states_on_path(spec.line.path, spec.line.path.to_frenet(grid[i])[0]) for i, spec in enumerate(specs)]
+        )
+    )
     drivers = DriverBatch(specs)
     drivers.reset(sim.state)
     states, active = [], []

@@ -23,9 +23,14 @@ SAMPLES, HORIZON = 40_000, 60
 
 def _workload(rng: np.random.Generator, position_sigma: float, heading_sigma: float) -> tuple[np.ndarray, ...]:
     """Truth poses (SAMPLES, HORIZON, 4) and predictions whose error sigma grows linearly to the given ones."""
-    truth = np.concatenate([rng.uniform(-100.0, 100.0, (SAMPLES, HORIZON, 2)),
-                            rng.uniform(-np.pi, np.pi, (SAMPLES, HORIZON, 1)),
-                            rng.uniform(0.0, 10.0, (SAMPLES, HORIZON, 1))], axis=-1)
+    truth = np.concatenate(
+        [
+            rng.uniform(-100.0, 100.0, (SAMPLES, HORIZON, 2)),
+            rng.uniform(-np.pi, np.pi, (SAMPLES, HORIZON, 1)),
+            rng.uniform(0.0, 10.0, (SAMPLES, HORIZON, 1)),
+        ],
+        axis=-1,
+    )
     growth = (np.arange(1, HORIZON + 1) / HORIZON)[None, :, None]
     pred = truth.copy()
     pred[..., :2] += position_sigma * growth * rng.standard_normal((SAMPLES, HORIZON, 2))

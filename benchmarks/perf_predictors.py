@@ -69,8 +69,9 @@ def _median_time(fn: Callable[[], object], repeats: int, inner: int) -> float:
 
 def _trained_shape(name: str, data: Samples):
     p = predictors.make(name, n_features=data.n_features, context_dim=data.context_dim)
-    p.module.fit_normalizer(torch.from_numpy(data.history), torch.from_numpy(data.context),
-                            torch.from_numpy(data.future))
+    p.module.fit_normalizer(
+        torch.from_numpy(data.history), torch.from_numpy(data.context), torch.from_numpy(data.future)
+    )
     return p
 
 
@@ -87,8 +88,9 @@ def _train_step_fn(name: str, data: Samples) -> Callable[[], None]:
 
     def step() -> None:
         batch = noisy_history(history, index, cfg.noise_std, gen)
-        train_step(module, opt, batch, context.index_select(0, index), future.index_select(0, index), weights,
-                   cfg.grad_clip).item()
+        train_step(
+            module, opt, batch, context.index_select(0, index), future.index_select(0, index), weights, cfg.grad_clip
+        ).item()
 
     return step
 
@@ -104,8 +106,11 @@ def _with_threads(n: int, fn: Callable[[], float]) -> float:
 
 def run(repeats: int = 5) -> dict:
     data = synthetic_samples(4096)
-    figures: dict = {"torch": torch.__version__, "default_threads": torch.get_num_threads(),
-                     "load_1min": round(os.getloadavg()[0], 2)}  # other processes skew every figure below
+    figures: dict = {
+        "torch": torch.__version__,
+        "default_threads": torch.get_num_threads(),
+        "load_1min": round(os.getloadavg()[0], 2),
+    }  # other processes skew every figure below
 
     train_rate = {}
     for name in LEARNED:
@@ -114,7 +119,8 @@ def run(repeats: int = 5) -> dict:
     figures["train_samples_per_s"] = train_rate
     step = _train_step_fn("pcmp", data)
     figures["train_samples_per_s_2_threads"] = {
-        "pcmp": BATCH / _with_threads(2, lambda: _median_time(step, repeats, 20))}
+        "pcmp": BATCH / _with_threads(2, lambda: _median_time(step, repeats, 20))
+    }
 
     big = synthetic_samples(PAPER_TRAIN + PAPER_VAL, seed=1)
     train, val = big.subset(slice(0, PAPER_TRAIN)), big.subset(slice(PAPER_TRAIN, None))
@@ -138,14 +144,17 @@ def run(repeats: int = 5) -> dict:
         batch4096[name] = 1e3 * _median_time(lambda p=p: p.predict(data.history, data.context), repeats, 3)
     figures["predict_batch1_us"] = batch1
     pcmp = _trained_shape("pcmp", data)
-    figures["predict_batch1_us_1_thread"] = {"pcmp": 1e6 * _with_threads(1, lambda: _median_time(
-        lambda: pcmp.predict(data.history[0], data.context[0]), repeats, 200))}
+    figures["predict_batch1_us_1_thread"] = {
+        "pcmp": 1e6
+        * _with_threads(1, lambda: _median_time(lambda: pcmp.predict(data.history[0], data.context[0]), repeats, 200))
+    }
     figures["predict_batch4096_ms"] = batch4096
 
     p0 = torch.from_numpy(data.history[:BATCH, -1, :4].copy())
     u = (torch.rand(BATCH, HORIZON, 2) - 0.5) * torch.tensor([0.8, 10.0])
     rollout_ms = {}
     for label, fn in (("fused", rollout), ("loop_autograd", rollout_loop)):
+
         def fwd_bwd(fn=fn) -> None:
             uu = u.clone().requires_grad_(True)
             fn(p0, uu).abs().sum().backward()
@@ -154,10 +163,16 @@ def run(repeats: int = 5) -> dict:
     figures["rollout_fwd_bwd_ms"] = rollout_ms
 
     figures["goals"] = {
-        "pcmp_train_samples_per_s": {"goal": GOALS["pcmp_train_samples_per_s"], "value": train_rate["pcmp"],
-                                     "met": train_rate["pcmp"] >= GOALS["pcmp_train_samples_per_s"]},
-        "pcmp_predict_batch1_ms": {"goal": GOALS["pcmp_predict_batch1_ms"], "value": batch1["pcmp"] / 1e3,
-                                   "met": batch1["pcmp"] / 1e3 < GOALS["pcmp_predict_batch1_ms"]},
+        "pcmp_train_samples_per_s": {
+            "goal": GOALS["pcmp_train_samples_per_s"],
+            "value": train_rate["pcmp"],
+            "met": train_rate["pcmp"] >= GOALS["pcmp_train_samples_per_s"],
+        },
+        "pcmp_predict_batch1_ms": {
+            "goal": GOALS["pcmp_predict_batch1_ms"],
+            "value": batch1["pcmp"] / 1e3,
+            "met": batch1["pcmp"] / 1e3 < GOALS["pcmp_predict_batch1_ms"],
+        },
     }
     return figures
 

@@ -38,11 +38,28 @@ TRACE_COLUMNS = ("x", "y", "theta", "v", "d", "s")
 X, Y, THETA, V, D, S = range(len(TRACE_COLUMNS))
 _CHECK_EVERY = 50  # steps between checks whether every trace has finished
 #: Simulator modules whose source is fingerprinted into dataset cache keys (a change rebuilds the data).
-SIMULATOR_MODULES = ("vehicle", "validation", "path", "track", "racelines", "controllers", "sim", "io", "history",
-                     "layout")
+SIMULATOR_MODULES = (
+    "vehicle",
+    "validation",
+    "path",
+    "track",
+    "racelines",
+    "controllers",
+    "sim",
+    "io",
+    "history",
+    "layout",
+)
 #: The dataset's modules (also fingerprinted, as when they were one file; keep in step with its imports).
-DATASET_MODULES = ("benchmarks.scenarios", "benchmarks.dataset", "benchmarks.windows", "benchmarks.noise",
-                   "benchmarks.splits", "benchmarks.cache", "benchmarks.card")
+DATASET_MODULES = (
+    "benchmarks.scenarios",
+    "benchmarks.dataset",
+    "benchmarks.windows",
+    "benchmarks.noise",
+    "benchmarks.splits",
+    "benchmarks.cache",
+    "benchmarks.card",
+)
 
 
 class OffTrackError(RuntimeError):
@@ -210,8 +227,7 @@ def simulate_grid(
     drivers = DriverBatch(specs)
     sim = RaceSim(track, n, dt=dt, integrator=integrator, collisions=False, crash_mode="ignore")
     start = np.concatenate(
-        [states_on_path(sp.line.path, np.zeros(1), 0.0, sp.speed_factor * sp.line.speed_grid[0])
-         for sp in specs]
+        [states_on_path(sp.line.path, np.zeros(1), 0.0, sp.speed_factor * sp.line.speed_grid[0]) for sp in specs]
     )
     sim.reset(start)
     drivers.reset(sim.state)

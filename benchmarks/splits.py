@@ -72,15 +72,13 @@ def split_dataset(
         missing = [t for t in test_tracks if t not in present]
         if missing or not present - set(test_tracks):
             raise ValueError(
-                f"test_tracks {test_tracks} must name some, not all, of the dataset's tracks "
-                f"{sorted(present)}"
+                f"test_tracks {test_tracks} must name some, not all, of the dataset's tracks {sorted(present)}"
             )
         held_out = np.isin(meta["track"], test_tracks)
         names = ("train", "val", "test_id")
     rest = np.flatnonzero(~held_out)
     gap = gap_windows(config.history, config.horizon, config.stride, mode)
-    labels = _assign(meta["trace"][rest], meta["window"][rest], fractions, mode, seed, blocks_per_trace,
-                     gap)
+    labels = _assign(meta["trace"][rest], meta["window"][rest], fractions, mode, seed, blocks_per_trace, gap)
     out = {name: rest[labels == k] for k, name in enumerate(names)}
     if kind != "id":
         out["test"] = np.flatnonzero(held_out)

@@ -33,9 +33,7 @@ STORED_ARRAYS = (
 )
 
 
-def window_starts(
-    lengths: np.ndarray, history: int, horizon: int, stride: int
-) -> tuple[np.ndarray, np.ndarray]:
+def window_starts(lengths: np.ndarray, history: int, horizon: int, stride: int) -> tuple[np.ndarray, np.ndarray]:
     """(trace, start) of every window: starts 0, stride, 2 stride, ... while start + history + horizon <= T.
 
     `lengths` are the traces' numbers of recorded states T.

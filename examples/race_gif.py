@@ -91,21 +91,32 @@ def main(argv: list[str] | None = None) -> None:
     lines = standard_lines(track)
     n = args.cars
     specs = [
-        DriverSpec(lines[RACELINE_KINDS[i % len(RACELINE_KINDS)]], DRIVER_KINDS[i % len(DRIVER_KINDS)],
-                   SPEED_FACTORS[i % len(SPEED_FACTORS)])
+        DriverSpec(
+            lines[RACELINE_KINDS[i % len(RACELINE_KINDS)]],
+            DRIVER_KINDS[i % len(DRIVER_KINDS)],
+            SPEED_FACTORS[i % len(SPEED_FACTORS)],
+        )
         for i in range(n)
     ]
     sim = RaceSim(track, n)
     # a grid behind the start line, 4 m apart, every car on its own line
     grid = track.position(-4.0 * np.arange(n))
-    sim.reset(np.concatenate([
-        states_on_path(spec.line.path, spec.line.path.to_frenet(grid[i])[0]) for i, spec in enumerate(specs)
-    ]))
+    sim.reset(
+        np.concatenate(
+            [states_on_path(spec.line.path, spec.line.path.to_frenet(grid[i])[0]) for i, spec in enumerate(specs)]
+        )
+    )
     drivers = DriverBatch(specs)
     drivers.reset(sim.state)
     overview = Renderer(track, lines=lines.values(), width=args.size, height=args.size)
-    camera = Renderer(track, lines=lines.values(), width=args.size, height=args.size, view_m=args.view,
-                      title=f"following the leader, {args.view:g} m")
+    camera = Renderer(
+        track,
+        lines=lines.values(),
+        width=args.size,
+        height=args.size,
+        view_m=args.view,
+        title=f"following the leader, {args.view:g} m",
+    )
     labels = [f"{i + 1} {spec.line.name}" for i, spec in enumerate(specs)]
     colors = [overview.car_color(i) for i in range(n)]
 
@@ -138,8 +149,10 @@ def main(argv: list[str] | None = None) -> None:
     gif[0].save(args.path, save_all=True, append_images=gif[1:], duration=int(round(1000 / fps)), loop=0)
     if args.png:
         frames[-1].save(args.png)
-    print(f"wrote {args.path}: {len(frames)} frames at {fps:.0f} fps, {track.name}, {n} cars; "
-          f"render {1e3 * render_s / len(frames):.2f} ms per frame (both views)")
+    print(
+        f"wrote {args.path}: {len(frames)} frames at {fps:.0f} fps, {track.name}, {n} cars; "
+        f"render {1e3 * render_s / len(frames):.2f} ms per frame (both views)"
+    )
 
 
 if __name__ == "__main__":

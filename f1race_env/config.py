@@ -128,8 +128,9 @@ class RaceConfig:
         _one_of("observation", self.observation, OBSERVATION_TYPES)
         lidar = lidar_config(self.lidar)
         if self.observation == "state" and lidar is not None:
-            raise ValueError("LiDAR settings were given but observation='state' has no LiDAR; "
-                             f"use one of {OBSERVATION_TYPES[1:]}")
+            raise ValueError(
+                f"LiDAR settings were given but observation='state' has no LiDAR; use one of {OBSERVATION_TYPES[1:]}"
+            )
         put(self, "lidar", lidar)
         try:
             dists = tuple(float(x) for x in np.asarray(self.curvature_distances, dtype=np.float64).reshape(-1))

@@ -186,8 +186,7 @@ FOLLOW_GAP = 0.6
 FOLLOW_GAIN = 2.0
 
 
-def follow_speed_limits(states: np.ndarray, active: np.ndarray, rows: np.ndarray,
-                        car_length: float) -> np.ndarray:
+def follow_speed_limits(states: np.ndarray, active: np.ndarray, rows: np.ndarray, car_length: float) -> np.ndarray:
     """Speed caps (len(rows),) for the cars `rows` so that they do not run into a car ahead.
 
     For each follower the cap is min over cars ahead of v_lead + FOLLOW_GAIN * (gap - FOLLOW_GAP), where
@@ -205,8 +204,6 @@ def follow_speed_limits(states: np.ndarray, active: np.ndarray, rows: np.ndarray
     lead_speed = v[None, :] * np.cos(psi[None, :] - fpsi)
     cap = np.where(ahead, lead_speed + FOLLOW_GAIN * (along - car_length - FOLLOW_GAP), np.inf)
     return np.maximum(cap.min(axis=1), 0.0)
-
-
 
 
 #: Spacing (m) of the samples along the track at which `merge_speed_limits` compares two lines.
@@ -229,8 +226,9 @@ def line_offsets(line: RaceLine) -> np.ndarray:
     return offsets
 
 
-def merge_speed_limits(sim, rows: np.ndarray, line_of: np.ndarray, offsets: np.ndarray,
-                       car_length: float) -> np.ndarray:
+def merge_speed_limits(
+    sim, rows: np.ndarray, line_of: np.ndarray, offsets: np.ndarray, car_length: float
+) -> np.ndarray:
     """Speed caps (len(rows),) for the scripted cars `rows` so that they do not merge into a car beside them.
 
     `follow_speed_limits` looks straight ahead and sees a car on another line only once it has cut in, too
@@ -250,11 +248,9 @@ def merge_speed_limits(sim, rows: np.ndarray, line_of: np.ndarray, offsets: np.n
         car_length: bumper-to-bumper correction (m).
     """
     out = np.empty(len(rows))
-    params = np.array([sim.track.ds, car_length, FOLLOW_RANGE, FOLLOW_BAND, FOLLOW_GAIN, FOLLOW_GAP,
-                       MERGE_SAMPLE_M])
+    params = np.array([sim.track.ds, car_length, FOLLOW_RANGE, FOLLOW_BAND, FOLLOW_GAIN, FOLLOW_GAP, MERGE_SAMPLE_M])
     _merge_caps(sim.s, sim.d, sim.state, sim.active, sim.crashed, rows, line_of, offsets, params, out)
     return out
-
 
 
 class ScriptedCars:
@@ -264,8 +260,14 @@ class ScriptedCars:
     about to merge into its line (`merge_speed_limits`), so that scripted cars do not run into other cars.
     """
 
-    def __init__(self, specs: Sequence[DriverSpec], rows: Sequence[int], n_cars: int,
-                 vehicle: VehicleParams | None = None, follow: bool = True):
+    def __init__(
+        self,
+        specs: Sequence[DriverSpec],
+        rows: Sequence[int],
+        n_cars: int,
+        vehicle: VehicleParams | None = None,
+        follow: bool = True,
+    ):
         self.specs = list(specs)
         self.rows = np.asarray(rows, dtype=np.int64)
         if self.rows.shape != (len(self.specs),):

@@ -76,10 +76,24 @@ class RaceCore:
         self.action_type = config.action_type
         self.start_line = self._start_path(config.start_line)
         check_start_fits(config.start, self.track, n, config.grid, self.start_line)
-        self.sim = RaceSim(self.track, n, vehicle=v, dt=config.dt, integrator=config.integrator,
-                           steer_delay=config.steer_delay, crash_mode=config.crash_mode)
-        self.observer = Observer(self.track, v, config.observation, config.lidar, config.curvature_distances,
-                                 config.observed_opponents, config.opponent_range)
+        self.sim = RaceSim(
+            self.track,
+            n,
+            vehicle=v,
+            dt=config.dt,
+            integrator=config.integrator,
+            steer_delay=config.steer_delay,
+            crash_mode=config.crash_mode,
+        )
+        self.observer = Observer(
+            self.track,
+            v,
+            config.observation,
+            config.lidar,
+            config.curvature_distances,
+            config.observed_opponents,
+            config.opponent_range,
+        )
         if config.action_type == "highlevel":
             low = np.array([v.s_min, v.v_min if config.allow_reverse else 0.0])
             high = np.array([v.s_max, config.max_speed])
@@ -118,14 +132,18 @@ class RaceCore:
         if isinstance(line, str):
             return race_line(self.track, line, self.vehicle).path
         if isinstance(line, RaceLine) and not _same_track(line.track, self.track):
-            raise ValueError(f"start_line {line!r} was made for track {line.track.name!r}, not for this race's "
-                             f"track {self.track.name!r}")
+            raise ValueError(
+                f"start_line {line!r} was made for track {line.track.name!r}, not for this race's "
+                f"track {self.track.name!r}"
+            )
         path = getattr(line, "path", line)
         s, d = self.track.to_frenet(path.xy_grid)
         off = np.flatnonzero((d > self.track.width_left(s)) | (-d > self.track.width_right(s)))
         if len(off):
-            raise ValueError(f"start_line leaves the track {self.track.name!r} (at {path.xy_grid[off[0]]}): "
-                             "it must lie on the race's track")
+            raise ValueError(
+                f"start_line leaves the track {self.track.name!r} (at {path.xy_grid[off[0]]}): "
+                "it must lie on the race's track"
+            )
         return path
 
     # --- actions --------------------------------------------------------------------------------
@@ -146,8 +164,7 @@ class RaceCore:
         return (np.asarray(inputs, dtype=np.float64) - self._offset) / self._scale
 
     # --- episode --------------------------------------------------------------------------------
-    def reset(self, rng: np.random.Generator, states: np.ndarray | None = None,
-              start: str | None = None) -> np.ndarray:
+    def reset(self, rng: np.random.Generator, states: np.ndarray | None = None, start: str | None = None) -> np.ndarray:
         """Place the cars (explicit `states` (N, 7), else a start of kind `start` or the configured one).
 
         Returns the inputs (N, 2) that hold every car as it is (its steering angle, no acceleration),
@@ -156,13 +173,13 @@ class RaceCore:
         config = self.config
         given = states
         if states is None:
-            states = start_states(start or config.start, self.track, self.n_cars, rng, self.vehicle,
-                                  config.grid, self.start_line)
+            states = start_states(
+                start or config.start, self.track, self.n_cars, rng, self.vehicle, config.grid, self.start_line
+            )
         else:
             states = np.asarray(states, dtype=np.float64)
             if states.shape != (self.n_cars, STATE_DIM):
-                raise ValueError(f"options['states'] must have shape ({self.n_cars}, {STATE_DIM}), "
-                                 f"got {states.shape}")
+                raise ValueError(f"options['states'] must have shape ({self.n_cars}, {STATE_DIM}), got {states.shape}")
         self.sim.reset(states, label="start states" if given is None else "options['states']")
         self.live[:] = True
         self._n_live = self.n_cars
@@ -253,9 +270,12 @@ class CoreEnvMixin:
 
 def _same_track(a: Track, b: Track) -> bool:
     """Whether two tracks are the same one (the same object, or equal points and widths)."""
-    return a is b or (a.points.shape == b.points.shape and np.array_equal(a.points, b.points)
-                      and np.array_equal(a.point_width_left, b.point_width_left)
-                      and np.array_equal(a.point_width_right, b.point_width_right))
+    return a is b or (
+        a.points.shape == b.points.shape
+        and np.array_equal(a.points, b.points)
+        and np.array_equal(a.point_width_left, b.point_width_left)
+        and np.array_equal(a.point_width_right, b.point_width_right)
+    )
 
 
 @njit(cache=True)

@@ -41,11 +41,21 @@ class Display:
         size: frame (width, height) in pixels.
     """
 
-    def __init__(self, core: RaceCore, render_mode: str | None, render_modes: Sequence[str], fps: int,
-                 labels: Sequence[str] | None = None, lines: Sequence = (), size: tuple[int, int] = (800, 800)):
+    def __init__(
+        self,
+        core: RaceCore,
+        render_mode: str | None,
+        render_modes: Sequence[str],
+        fps: int,
+        labels: Sequence[str] | None = None,
+        lines: Sequence = (),
+        size: tuple[int, int] = (800, 800),
+    ):
         if render_mode == "human" and not HAS_PYGAME:
-            raise DependencyNotInstalled("render_mode='human' needs pygame, which is not installed: "
-                                         "pip install pygame (or the f1race[human] extra)")
+            raise DependencyNotInstalled(
+                "render_mode='human' needs pygame, which is not installed: "
+                "pip install pygame (or the f1race[human] extra)"
+            )
         if render_mode is not None and render_mode not in render_modes:
             raise ValueError(f"render_mode must be one of {list(render_modes)} or None, got {render_mode!r}")
         self.core = core
@@ -64,10 +74,12 @@ class Display:
         """The `Renderer` of the frames (built, with its race lines, on first use)."""
         if self._renderer is None:
             core = self.core
-            lines = [race_line(core.track, line, core.vehicle) if isinstance(line, str) else line
-                     for line in self.lines]
-            self._renderer = Renderer(core.track, lines=lines, width=self.size[0], height=self.size[1],
-                                      vehicle=core.vehicle)
+            lines = [
+                race_line(core.track, line, core.vehicle) if isinstance(line, str) else line for line in self.lines
+            ]
+            self._renderer = Renderer(
+                core.track, lines=lines, width=self.size[0], height=self.size[1], vehicle=core.vehicle
+            )
         return self._renderer
 
     def frame(self) -> np.ndarray:
@@ -87,8 +99,10 @@ class Display:
         if self.render_mode == "human":
             self.show()
             return None
-        warnings.warn("render() called without a render_mode; pass render_mode='rgb_array' or 'human' "
-                      "to the env constructor", stacklevel=3)
+        warnings.warn(
+            "render() called without a render_mode; pass render_mode='rgb_array' or 'human' to the env constructor",
+            stacklevel=3,
+        )
         return None
 
     def after_step(self) -> None:

@@ -42,8 +42,9 @@ def rollout(step_fn: StepFn, deriv: Deriv, x0: np.ndarray, inputs: np.ndarray, d
     if single:
         x, u = x[None], u[None]
     if x.ndim != 2 or u.ndim != 3 or u.shape[0] != x.shape[0]:
-        raise ValueError(f"x0 must be (N, n) with inputs (N, T, m) (or (n,) with (T, m)), "
-                         f"got {np.shape(x0)} and {np.shape(inputs)}")
+        raise ValueError(
+            f"x0 must be (N, n) with inputs (N, T, m) (or (n,) with (T, m)), got {np.shape(x0)} and {np.shape(inputs)}"
+        )
     out = np.empty((x.shape[0], u.shape[1] + 1, x.shape[1]))
     out[:, 0] = x
     for t in range(u.shape[1]):

@@ -58,8 +58,11 @@ def _read_table(path: str | os.PathLike, sep: str, columns: tuple[str, ...]) -> 
         text_lines = data.decode("utf-8-sig").splitlines()
     except UnicodeDecodeError as err:
         line = data[: err.start].count(b"\n") + 1
-        raise TrackFileError(path, line, f"not UTF-8 text (byte {data[err.start]:#04x} at offset {err.start}); "
-                             "expected a UTF-8 or ASCII CSV file") from None
+        raise TrackFileError(
+            path,
+            line,
+            f"not UTF-8 text (byte {data[err.start]:#04x} at offset {err.start}); expected a UTF-8 or ASCII CSV file",
+        ) from None
     for n_lines, raw in enumerate(text_lines, start=1):
         text = raw.strip()
         if not text or text.startswith("#"):
@@ -75,15 +78,9 @@ def _read_table(path: str | os.PathLike, sep: str, columns: tuple[str, ...]) -> 
             raise TrackFileError(
                 path,
                 n_lines,
-                f"expected {len(columns)} '{sep}'-separated columns ({', '.join(columns)}), "
-                f"got {len(fields)}{hint}",
+                f"expected {len(columns)} '{sep}'-separated columns ({', '.join(columns)}), got {len(fields)}{hint}",
             )
-        rows.append(
-            [
-                _parse_field(path, n_lines, name, field)
-                for name, field in zip(columns, fields, strict=True)
-            ]
-        )
+        rows.append([_parse_field(path, n_lines, name, field) for name, field in zip(columns, fields, strict=True)])
         lines.append(n_lines)
     if not rows:
         what = "the file is empty" if n_lines == 0 else f"no data rows in {n_lines} line(s)"
@@ -121,18 +118,14 @@ def _check_polyline(path: str | os.PathLike, xy: np.ndarray, lines: np.ndarray) 
     if len(repeated):
         i = int(repeated[0])
         j = (i + 1) % len(xy)
-        raise TrackFileError(
-            path, int(lines[j]), f"repeats the point of line {lines[i]} (zero-length segment)"
-        )
+        raise TrackFileError(path, int(lines[j]), f"repeats the point of line {lines[i]} (zero-length segment)")
     crossing = polyline_self_intersection(xy)
     if crossing is not None:
         i, j = crossing
         n = len(xy)
         first = f"the segment from line {lines[i]} to line {lines[(i + 1) % n]}"
         second = f"the segment from line {lines[j]} to line {lines[(j + 1) % n]}"
-        raise TrackFileError(
-            path, int(lines[i]), f"the centerline intersects itself: {first} crosses {second}"
-        )
+        raise TrackFileError(path, int(lines[i]), f"the centerline intersects itself: {first} crosses {second}")
 
 
 # --- centerline ------------------------------------------------------------------------------------
@@ -179,9 +172,7 @@ def write_centerline_csv(path: str | os.PathLike, track: Track) -> None:
 # --- race line -------------------------------------------------------------------------------------
 
 
-def read_raceline_csv(
-    path: str | os.PathLike, psi_zero: Literal["auto", "x", "y"] = "auto"
-) -> dict[str, np.ndarray]:
+def read_raceline_csv(path: str | os.PathLike, psi_zero: Literal["auto", "x", "y"] = "auto") -> dict[str, np.ndarray]:
     """Load a race line CSV: arrays `s, x, y, psi, kappa, vx, ax`, one entry per row of the file.
 
     The rows are returned as stored, so the closing point (repeating the first) is the last entry.
@@ -193,16 +184,12 @@ def read_raceline_csv(
     values, lines = _read_table(path, ";", RACELINE_COLUMNS)
     data = dict(zip(RACELINE_KEYS, values.T.copy(), strict=True))
     if len(values) < MIN_POINTS:
-        raise TrackFileError(
-            path, int(lines[-1]), f"only {len(values)} point(s); a race line needs {MIN_POINTS}"
-        )
+        raise TrackFileError(path, int(lines[-1]), f"only {len(values)} point(s); a race line needs {MIN_POINTS}")
     not_increasing = np.flatnonzero(np.diff(data["s"]) <= 0)
     if len(not_increasing):
         k = int(not_increasing[0]) + 1
         now, before = float(data["s"][k]), float(data["s"][k - 1])
-        raise TrackFileError(
-            path, int(lines[k]), f"s_m must increase along the file: {now!r} after {before!r}"
-        )
+        raise TrackFileError(path, int(lines[k]), f"s_m must increase along the file: {now!r} after {before!r}")
     if psi_zero == "auto":
         psi_zero = _psi_convention(path, data)
     elif psi_zero not in ("x", "y"):

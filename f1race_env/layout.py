@@ -10,8 +10,15 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 __all__ = [
-    "DT", "FUTURE_FEATURES", "HISTORY_FEATURES", "HISTORY_LEN", "HORIZON", "PREDICTION_CURVATURE_DISTANCES",
-    "SAMPLE_LAYOUT", "STRIDE", "SampleLayout",
+    "DT",
+    "FUTURE_FEATURES",
+    "HISTORY_FEATURES",
+    "HISTORY_LEN",
+    "HORIZON",
+    "PREDICTION_CURVATURE_DISTANCES",
+    "SAMPLE_LAYOUT",
+    "STRIDE",
+    "SampleLayout",
 ]
 
 

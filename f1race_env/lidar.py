@@ -178,10 +178,20 @@ class Lidar:
         nearest_first = np.argsort(np.hypot(offsets[:, 0], offsets[:, 1]), kind="stable")
         self._cell_order = np.ascontiguousarray(offsets[nearest_first])
         # the kernels' scalars in one array (one argument is much cheaper for numba's dispatcher than ten)
-        self._params = np.array([
-            self.mount_offset, 0.5 * self.vehicle.length, 0.5 * self.vehicle.width, origin[0], origin[1],
-            CELL_SIZE, self._half_segment, self.max_range, self._start, 1.0 / self._step,
-        ])
+        self._params = np.array(
+            [
+                self.mount_offset,
+                0.5 * self.vehicle.length,
+                0.5 * self.vehicle.width,
+                origin[0],
+                origin[1],
+                CELL_SIZE,
+                self._half_segment,
+                self.max_range,
+                self._start,
+                1.0 / self._step,
+            ]
+        )
 
     # --- scanning -----------------------------------------------------------------------------------
     def distances(self, states: np.ndarray, active: np.ndarray | None = None) -> np.ndarray:
@@ -204,8 +214,19 @@ class Lidar:
                 raise ValueError(f"active must have shape ({n},), got {act.shape}")
         out = np.empty((n, self.n_beams))
         kernel = _scan_parallel if n >= PARALLEL_MIN_CARS else _scan_serial
-        if not kernel(states, act, self._segments, self._chained, self._cell_start, self._cell_order,
-                      self._grid_shape, self._cos, self._sin, self._params, out):
+        if not kernel(
+            states,
+            act,
+            self._segments,
+            self._chained,
+            self._cell_start,
+            self._cell_order,
+            self._grid_shape,
+            self._cos,
+            self._sin,
+            self._params,
+            out,
+        ):
             bad = np.flatnonzero(~np.isfinite(states[:, [X, Y, PSI]]).all(axis=1))
             raise ValueError(f"states of cars {bad.tolist()} have NaN or infinite x, y or psi")
         return out
@@ -241,8 +262,7 @@ def _angle(y, x):
         return 0.0
     a = min(ax, ay) / hi
     q = a * a
-    r = a * (0.99997983 + q * (-0.33265542 + q * (0.19366989 + q * (-0.11664998 + q * (0.05282219
-                                                                                     - q * 0.01176997)))))
+    r = a * (0.99997983 + q * (-0.33265542 + q * (0.19366989 + q * (-0.11664998 + q * (0.05282219 - q * 0.01176997)))))
     if ay > ax:
         r = 0.5 * math.pi - r
     if x < 0.0:
@@ -338,9 +358,7 @@ def _occluded(phi, half_angle, near, start, inv_step, row):
 
 
 @njit(cache=True)
-def _scan_car(
-    i, states, active, segments, chained, cell_start, cell_order, grid_shape, cos_b, sin_b, params, row
-):
+def _scan_car(i, states, active, segments, chained, cell_start, cell_order, grid_shape, cos_b, sin_b, params, row):
     """One car's scan into `row` (n_beams,)."""
     mount, half_length, half_width, gx0, gy0, cell, half_seg, max_range, start, inv_step = params[:10]
     nx = grid_shape[0]
@@ -459,30 +477,46 @@ def _poses_finite(states):
 
 
 @njit(cache=True)
-def _scan_serial(
-    states, active, segments, chained, cell_start, cell_order, grid_shape, cos_b, sin_b, params, out
-):
+def _scan_serial(states, active, segments, chained, cell_start, cell_order, grid_shape, cos_b, sin_b, params, out):
     """All cars' scans into `out` (N, n_beams); False (and nothing written) if a pose is not finite."""
     if not _poses_finite(states):
         return False
     for i in range(states.shape[0]):
         _scan_car(
-            i, states, active, segments, chained, cell_start, cell_order, grid_shape, cos_b, sin_b, params,
+            i,
+            states,
+            active,
+            segments,
+            chained,
+            cell_start,
+            cell_order,
+            grid_shape,
+            cos_b,
+            sin_b,
+            params,
             out[i],
         )
     return True
 
 
 @njit(cache=True, parallel=True)
-def _scan_parallel(
-    states, active, segments, chained, cell_start, cell_order, grid_shape, cos_b, sin_b, params, out
-):
+def _scan_parallel(states, active, segments, chained, cell_start, cell_order, grid_shape, cos_b, sin_b, params, out):
     """`_scan_serial` with the cars on parallel threads."""
     if not _poses_finite(states):
         return False
     for i in prange(states.shape[0]):
         _scan_car(
-            i, states, active, segments, chained, cell_start, cell_order, grid_shape, cos_b, sin_b, params,
+            i,
+            states,
+            active,
+            segments,
+            chained,
+            cell_start,
+            cell_order,
+            grid_shape,
+            cos_b,
+            sin_b,
+            params,
             out[i],
         )
     return True

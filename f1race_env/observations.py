@@ -51,7 +51,14 @@ from f1race_env.vehicle import VehicleParams, wrap_angle
 
 OBSERVATION_TYPES = ("state", "lidar", "state+lidar", "dict")
 SELF_FEATURES = (
-    "speed", "yaw_rate", "slip", "steering", "offset", "heading_error", "room_left", "room_right",
+    "speed",
+    "yaw_rate",
+    "slip",
+    "steering",
+    "offset",
+    "heading_error",
+    "room_left",
+    "room_right",
 )
 OPPONENT_FEATURES = ("present", "dx", "dy", "dheading", "dspeed")
 DEFAULT_CURVATURE_DISTANCES = (0.0, 1.0, 2.0, 4.0, 8.0)
@@ -169,16 +176,28 @@ class Observer:
         if self.kind == "dict":
             return spaces.Dict({"state": self._state_box(), "lidar": self._lidar_box()})
         state, lidar = self._state_box(), self._lidar_box()
-        return spaces.Box(np.concatenate([state.low, lidar.low]), np.concatenate([state.high, lidar.high]),
-                          dtype=np.float32)
+        return spaces.Box(
+            np.concatenate([state.low, lidar.low]), np.concatenate([state.high, lidar.high]), dtype=np.float32
+        )
 
     # --- observing ------------------------------------------------------------------------------
     def features(self, sim, out: np.ndarray | None = None) -> np.ndarray:
         """Feature vectors (N, n_features) float32 of all cars of `sim` (into `out`'s first columns)."""
         if out is None:
             out = np.empty((sim.n_cars, self.n_features), dtype=np.float32)
-        _features(sim.state, sim.s, sim.d, sim.active, self._grids, self._params, self.curvature_distances,
-                  self.observed_opponents, self._bounds, *self._near, out)
+        _features(
+            sim.state,
+            sim.s,
+            sim.d,
+            sim.active,
+            self._grids,
+            self._params,
+            self.curvature_distances,
+            self.observed_opponents,
+            self._bounds,
+            *self._near,
+            out,
+        )
         return out
 
     def observe(self, sim, rng: np.random.Generator | None):
@@ -228,8 +247,15 @@ def _features(state, s, d, visible, grids, params, dists, k_opp, bounds, near_j,
     lo = bounds[0]
     hi = bounds[1]
     for i in range(n):
-        x, y, delta, v, psi, psi_dot, beta = (state[i, 0], state[i, 1], state[i, 2], state[i, 3], state[i, 4],
-                                              state[i, 5], state[i, 6])
+        x, y, delta, v, psi, psi_dot, beta = (
+            state[i, 0],
+            state[i, 1],
+            state[i, 2],
+            state[i, 3],
+            state[i, 4],
+            state[i, 5],
+            state[i, 6],
+        )
         si = s[i]
         di = d[i]
         u = (si / ds) % n_grid

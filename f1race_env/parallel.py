@@ -118,9 +118,15 @@ class RaceParallelEnv(CoreEnvMixin, DisplayMixin, ParallelEnv):
         self.observation_spaces = {a: self.core.observer.make_space() for a in self.possible_agents}
         self.action_spaces = {a: self.core.make_action_space() for a in self.possible_agents}
         self.render_mode = render_mode
-        self._display = Display(self.core, render_mode, self.metadata["render_modes"],
-                                self.metadata["render_fps"], labels=self.possible_agents, lines=RACELINE_KINDS,
-                                size=render_size)
+        self._display = Display(
+            self.core,
+            render_mode,
+            self.metadata["render_modes"],
+            self.metadata["render_fps"],
+            labels=self.possible_agents,
+            lines=RACELINE_KINDS,
+            size=render_size,
+        )
         self._np_random: np.random.Generator | None = None
         self._np_random_seed: int | None = None
         self._live_rows: list[int] = []
@@ -231,8 +237,7 @@ class RaceParallelEnv(CoreEnvMixin, DisplayMixin, ParallelEnv):
         agents = self.agents
         if self.core.observer.kind == "dict":
             state, lidar = batch["state"], batch["lidar"]
-            return {a: {"state": state[k], "lidar": lidar[k]}
-                    for a, k in zip(agents, self._live_rows, strict=True)}
+            return {a: {"state": state[k], "lidar": lidar[k]} for a, k in zip(agents, self._live_rows, strict=True)}
         return {a: batch[k] for a, k in zip(agents, self._live_rows, strict=True)}
 
     def _infos(self, reward_terms: dict | None = None) -> dict:
@@ -247,8 +252,13 @@ class RaceParallelEnv(CoreEnvMixin, DisplayMixin, ParallelEnv):
         names = tuple(reward_terms)
         terms = list(zip(*(value.tolist() for value in reward_terms.values()), strict=True)) if names else None
         return {
-            a: {"lap": laps[k], "progress": progress[k], "collided": collided[k], "off_track": off_track[k],
-                "reward_terms": dict(zip(names, terms[k], strict=True)) if names else {}}
+            a: {
+                "lap": laps[k],
+                "progress": progress[k],
+                "collided": collided[k],
+                "off_track": off_track[k],
+                "reward_terms": dict(zip(names, terms[k], strict=True)) if names else {},
+            }
             for a, k in zip(self.agents, self._live_rows, strict=True)
         }
 
@@ -259,9 +269,9 @@ class RaceParallelEnv(CoreEnvMixin, DisplayMixin, ParallelEnv):
                     raise TypeError
                 shape = np.shape(np.asarray(actions[a], dtype=np.float64))
             except (TypeError, ValueError):
-                raise ValueError(f"action of agent {a!r} must be a real-valued numeric array of shape (2,), "
-                                 f"got {actions[a]!r}") from None
+                raise ValueError(
+                    f"action of agent {a!r} must be a real-valued numeric array of shape (2,), got {actions[a]!r}"
+                ) from None
             if shape != (2,):
-                raise ValueError(f"action of agent {a!r} must have shape (2,), got shape {shape}: "
-                                 f"{actions[a]!r}")
+                raise ValueError(f"action of agent {a!r} must have shape (2,), got shape {shape}: {actions[a]!r}")
         raise ValueError(f"actions must map each live agent to an array of shape (2,), got {actions!r}")

@@ -272,8 +272,10 @@ def polyline_degeneracy(points: np.ndarray) -> str | None:
     if seg_len.min() <= CLOSING_TOLERANCE:
         return None  # repeated neighbours: the other checks' case
     if abs(area) <= 1e-9 * perimeter * perimeter:
-        return (f"encloses no area ({abs(area):.3g} m^2 inside {perimeter:.3g} m): its points lie on one line "
-                "or it runs back over itself")
+        return (
+            f"encloses no area ({abs(area):.3g} m^2 inside {perimeter:.3g} m): its points lie on one line "
+            "or it runs back over itself"
+        )
     mid = 0.5 * (pts + nxt)
     reach = 0.5 * float(seg_len.max()) + CONTACT_TOLERANCE
     pairs = cKDTree(mid).sparse_distance_matrix(cKDTree(pts), reach, output_type="ndarray")
@@ -289,8 +291,10 @@ def polyline_degeneracy(points: np.ndarray) -> str | None:
         return None
     k = touching[np.argmin(np.minimum(i[touching], j[touching]))]
     x, y = pts[i[k]]
-    return (f"touches itself: point {i[k]} ({x:.6g}, {y:.6g}) lies on the segment from point {j[k]} to point "
-            f"{(j[k] + 1) % n}")
+    return (
+        f"touches itself: point {i[k]} ({x:.6g}, {y:.6g}) lies on the segment from point {j[k]} to point "
+        f"{(j[k] + 1) % n}"
+    )
 
 
 @njit(cache=True)

@@ -464,8 +464,9 @@ def make_raceline(track: Track, kind: str, *, vehicle: VehicleParams | None = No
     allowed = PROFILE_OPTIONS + KIND_OPTIONS[kind]
     for name in options:
         if name not in allowed:
-            raise TypeError(f"make_raceline() option {name!r} does not apply to a {kind!r} line; "
-                            f"its options are {list(allowed)}")
+            raise TypeError(
+                f"make_raceline() option {name!r} does not apply to a {kind!r} line; its options are {list(allowed)}"
+            )
     own = {name: options.pop(name) for name in KIND_OPTIONS[kind] if name in options}
     if kind == "center":
         return centerline(track, vehicle, **options)

@@ -52,8 +52,7 @@ def pettingzoo_aec_entry(**kwargs):
 def register_envs() -> None:
     """Register F1Race-v0 with Gymnasium and f1race/F1Race-v0 with PettingZoo (idempotent)."""
     if GYM_ID not in gymnasium.registry:
-        gymnasium.register(GYM_ID, entry_point="f1race_env.single:F1RaceEnv",
-                           max_episode_steps=MAX_EPISODE_STEPS)
+        gymnasium.register(GYM_ID, entry_point="f1race_env.single:F1RaceEnv", max_episode_steps=MAX_EPISODE_STEPS)
     if PETTINGZOO_ID not in pettingzoo.parallel_registry:
         pettingzoo.register("parallel", PETTINGZOO_ID, entry_point=f"{__name__}:pettingzoo_parallel_entry")
     if PETTINGZOO_ID not in pettingzoo.aec_registry:

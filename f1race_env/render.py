@@ -38,12 +38,23 @@ TEXT = (236, 239, 244)
 INACTIVE = (128, 132, 140)
 # one colour per car index (cycled): bright, mutually distinct, readable on the dark asphalt
 CAR_COLORS = (
-    (239, 71, 111), (6, 214, 160), (255, 209, 102), (17, 138, 248), (255, 127, 39),
-    (181, 101, 230), (0, 200, 230), (160, 220, 60), (255, 120, 200), (240, 240, 240),
+    (239, 71, 111),
+    (6, 214, 160),
+    (255, 209, 102),
+    (17, 138, 248),
+    (255, 127, 39),
+    (181, 101, 230),
+    (0, 200, 230),
+    (160, 220, 60),
+    (255, 120, 200),
+    (240, 240, 240),
 )
 # race lines by name; other names take LINE_COLORS in order
 LINE_COLORS = {
-    "center": (150, 158, 170), "left": (92, 160, 220), "right": (220, 150, 92), "race": (210, 90, 210),
+    "center": (150, 158, 170),
+    "left": (92, 160, 220),
+    "right": (220, 150, 92),
+    "race": (210, 90, 210),
 }
 _EXTRA_LINE_COLORS = ((120, 200, 160), (200, 200, 110), (160, 140, 230))
 _SUPERSAMPLE = 2  # the background is drawn at this scale and reduced (box filter) for smooth edges
@@ -136,7 +147,7 @@ class Canvas:
         """A filled disc of radius `radius_m` metres (at least one pixel) centred at xy (2,)."""
         if not np.all(np.isfinite(xy)):
             return
-        (cx, cy), = self._px(xy)
+        ((cx, cy),) = self._px(xy)
         r = max(radius_m * self.renderer.scale, 1.0)
         self._draw.ellipse([cx - r, cy - r, cx + r, cy + r], fill=_rgb(color))
 
@@ -144,9 +155,10 @@ class Canvas:
         """Text whose top-left corner is at the world point xy (2,), with a dark outline for contrast."""
         if not np.all(np.isfinite(xy)):
             return
-        (cx, cy), = self._px(xy)
-        self._draw.text((cx, cy), str(s), fill=_rgb(color), font=self.renderer.font, stroke_width=2,
-                        stroke_fill=BACKGROUND)
+        ((cx, cy),) = self._px(xy)
+        self._draw.text(
+            (cx, cy), str(s), fill=_rgb(color), font=self.renderer.font, stroke_width=2, stroke_fill=BACKGROUND
+        )
 
 
 @runtime_checkable
@@ -198,9 +210,7 @@ class PolygonOverlay:
         outline: optional colour of the polygons' edges.
     """
 
-    def __init__(
-        self, polygons, color: Color = (17, 138, 248), alpha: float = 0.35, outline: Color | None = None
-    ):
+    def __init__(self, polygons, color: Color = (17, 138, 248), alpha: float = 0.35, outline: Color | None = None):
         self.polygons = [np.asarray(p, dtype=np.float64).reshape(-1, 2) for p in polygons]
         if not 0.0 <= alpha <= 1.0:
             raise ValueError(f"alpha must be in [0, 1], got {alpha!r}")
@@ -304,9 +314,13 @@ class Renderer:
         self._start_line(draw, px)
         line_px = max(1, int(round(k * min(2.0, max(1.0, 0.05 * self.scale)))))  # thin: 1-2 px
         for n, line in enumerate(self.lines):
-            pts = px(np.asarray(line.path.xy_grid)[::max(1, step)])
-            draw.line([tuple(p) for p in np.vstack([pts, pts[:1]])], fill=self.line_color(line, n),
-                      width=line_px, joint="curve")
+            pts = px(np.asarray(line.path.xy_grid)[:: max(1, step)])
+            draw.line(
+                [tuple(p) for p in np.vstack([pts, pts[:1]])],
+                fill=self.line_color(line, n),
+                width=line_px,
+                joint="curve",
+            )
         edge_px = max(2 * k, int(round(k * 0.06 * self.scale)))  # a painted line about 6 cm wide
         for boundary in (left, right):
             pts = px(boundary[idx])
@@ -375,8 +389,11 @@ class Renderer:
             draw.text((10, y), self.title, fill=TEXT, font=self.font)
             y += title_h
         for n, (line, name) in enumerate(zip(self.lines, names, strict=True)):
-            draw.line([(10, y + self.font_px // 2 + 1), (34, y + self.font_px // 2 + 1)],
-                      fill=self.line_color(line, n), width=3)
+            draw.line(
+                [(10, y + self.font_px // 2 + 1), (34, y + self.font_px // 2 + 1)],
+                fill=self.line_color(line, n),
+                width=3,
+            )
             draw.text((40, y), name, fill=TEXT, font=self.font)
             y += row_h
 
@@ -446,16 +463,24 @@ class Renderer:
             base_l = front_l + 0.4 * (rear_l - front_l)
             base_r = front_r + 0.4 * (rear_r - front_r)
             mark = (250, 250, 250) if act[i] else (200, 202, 206)
-            draw.polygon([tuple(nose), tuple(base_l + 0.2 * (base_r - base_l)),
-                          tuple(base_r + 0.2 * (base_l - base_r))], fill=mark)
+            draw.polygon(
+                [tuple(nose), tuple(base_l + 0.2 * (base_r - base_l)), tuple(base_r + 0.2 * (base_l - base_r))],
+                fill=mark,
+            )
         if labels is not None:
             reach = 0.6 * self.vehicle.length * self.car_scale * self.scale
             for i in range(n):
                 if labels[i] and np.all(np.isfinite(states[i, [X, Y]])):
                     col, row = self.world_to_pixel(states[i, [X, Y]])
                     color = car_color(i) if act[i] else INACTIVE
-                    draw.text((col + reach, row - reach - self.font_px), str(labels[i]), fill=color,
-                              font=self.font, stroke_width=2, stroke_fill=BACKGROUND)
+                    draw.text(
+                        (col + reach, row - reach - self.font_px),
+                        str(labels[i]),
+                        fill=color,
+                        font=self.font,
+                        stroke_width=2,
+                        stroke_fill=BACKGROUND,
+                    )
         return np.array(img)
 
 
@@ -464,9 +489,7 @@ def _import_pygame():
     try:
         import pygame
     except ImportError as err:
-        raise ImportError(
-            "render_mode='human' needs pygame, which is not installed: pip install pygame"
-        ) from err
+        raise ImportError("render_mode='human' needs pygame, which is not installed: pip install pygame") from err
     return pygame
 
 

@@ -71,8 +71,10 @@ def check_dt(dt, vehicle: VehicleParams) -> float:
         raise ValueError(f"dt must be a finite number > 0, got {dt!r}")
     limit = WARM_START_WALK_M / vehicle.v_max
     if dt > limit:
-        raise ValueError(f"dt must be at most {limit:g} s (a car at v_max = {vehicle.v_max:g} m/s moves at most "
-                         f"{WARM_START_WALK_M:g} m a step), got {dt!r}")
+        raise ValueError(
+            f"dt must be at most {limit:g} s (a car at v_max = {vehicle.v_max:g} m/s moves at most "
+            f"{WARM_START_WALK_M:g} m a step), got {dt!r}"
+        )
     return float(dt)
 
 
@@ -88,15 +90,19 @@ def check_states(track: Track, vehicle: VehicleParams, n_cars: int, states, labe
     if bad.any():
         car, k = (int(i) for i in np.argwhere(bad)[0])
         raise ValueError(f"{label}: car {car} has a NaN or infinite value {float(states[car, k])!r} in column {k}")
-    for column, what, low, high in ((V, "speed", vehicle.v_min, vehicle.v_max),
-                                    (DELTA, "steering angle", vehicle.s_min, vehicle.s_max)):
+    for column, what, low, high in (
+        (V, "speed", vehicle.v_min, vehicle.v_max),
+        (DELTA, "steering angle", vehicle.s_min, vehicle.s_max),
+    ):
         slack = STATE_MARGIN * (high - low)
         values = states[:, column]
         outside = np.flatnonzero((values < low - slack) | (values > high + slack))
         if len(outside):
             car = int(outside[0])
-            raise ValueError(f"{label}: car {car} has {what} {float(values[car])!r}, outside the vehicle's range "
-                             f"[{low:g}, {high:g}] (with a margin of {slack:g})")
+            raise ValueError(
+                f"{label}: car {car} has {what} {float(values[car])!r}, outside the vehicle's range "
+                f"[{low:g}, {high:g}] (with a margin of {slack:g})"
+            )
     lo, hi = track.xy_grid.min(axis=0), track.xy_grid.max(axis=0)
     reach = OFF_TRACK_LIMIT + max(float(track.width_left_grid.max()), float(track.width_right_grid.max()))
     xy = states[:, :2]
@@ -107,8 +113,10 @@ def check_states(track: Track, vehicle: VehicleParams, n_cars: int, states, labe
         far = np.flatnonzero(np.abs(d) > edge + OFF_TRACK_LIMIT)
     if len(far):
         car = int(far[0])
-        raise ValueError(f"{label}: car {car} at position ({float(xy[car, 0])!r}, {float(xy[car, 1])!r}) is more than "
-                         f"{OFF_TRACK_LIMIT:g} m off the track {track.name!r}")
+        raise ValueError(
+            f"{label}: car {car} at position ({float(xy[car, 0])!r}, {float(xy[car, 1])!r}) is more than "
+            f"{OFF_TRACK_LIMIT:g} m off the track {track.name!r}"
+        )
     return states, s, d
 
 

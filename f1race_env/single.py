@@ -123,8 +123,10 @@ class F1RaceEnv(CoreEnvMixin, DisplayMixin, gym.Env):
             if "n_cars" in overrides:
                 raise TypeError("give n_opponents or n_cars (= n_opponents + 1), not both")
             overrides["n_cars"] = check_int("n_opponents", n_opponents, 0) + 1
-        for label, values, allowed in (("opponent_drivers", opponent_drivers, DRIVER_KINDS),
-                                       ("opponent_lines", opponent_lines, RACELINE_KINDS)):
+        for label, values, allowed in (
+            ("opponent_drivers", opponent_drivers, DRIVER_KINDS),
+            ("opponent_lines", opponent_lines, RACELINE_KINDS),
+        ):
             bad = [v for v in values if v not in allowed]
             if not values or bad:
                 raise ValueError(f"{label} must be a non-empty subset of {allowed}, got {list(values)}")
@@ -142,8 +144,15 @@ class F1RaceEnv(CoreEnvMixin, DisplayMixin, gym.Env):
         self.render_mode = render_mode
         labels = ["ego"] + [f"opp_{k}" for k in range(1, self.n_opponents + 1)]
         drawn = [kind for kind in RACELINE_KINDS if kind in self.opponent_lines]
-        self._display = Display(self.core, render_mode, self.metadata["render_modes"],
-                                self.metadata["render_fps"], labels=labels, lines=drawn, size=render_size)
+        self._display = Display(
+            self.core,
+            render_mode,
+            self.metadata["render_modes"],
+            self.metadata["render_fps"],
+            labels=labels,
+            lines=drawn,
+            size=render_size,
+        )
         self.opponent_specs: list[DriverSpec] = []
         #: the scripted opponents (cars 1..M) of the current episode (None without opponents)
         self.opponents: ScriptedCars | None = None
@@ -188,8 +197,15 @@ class F1RaceEnv(CoreEnvMixin, DisplayMixin, gym.Env):
         if specs:
             opponents = ScriptedCars(specs, range(1, core.n_cars), core.n_cars, core.vehicle, self.opponent_follow)
         if states is None:
-            states = start_states(options.get("start") or core.config.start, core.track, core.n_cars, rng,
-                                  core.vehicle, core.config.grid, core.start_line)
+            states = start_states(
+                options.get("start") or core.config.start,
+                core.track,
+                core.n_cars,
+                rng,
+                core.vehicle,
+                core.config.grid,
+                core.start_line,
+            )
             if opponents is not None:  # each opponent starts on its own line, level with its slot: no one swerves
                 states = opponents.on_their_lines(states)
         inputs = core.reset(rng, states=states)  # checks the states, then commits them

@@ -66,8 +66,9 @@ def max_grid_cars(length: float, layout: GridLayout) -> int:
     return max(int(np.floor(length / layout.row_spacing + 1e-9)), 1)
 
 
-def check_start_fits(kind: str, track: Track, n_cars: int, layout: GridLayout | None = None,
-                     line: ClosedPath | None = None) -> None:
+def check_start_fits(
+    kind: str, track: Track, n_cars: int, layout: GridLayout | None = None, line: ClosedPath | None = None
+) -> None:
     """Raise ValueError, naming the length and the largest number of cars that fits, if `n_cars` cars do
     not fit in a start of `kind` (grid slots `row_spacing` apart, random places `min_gap` apart)."""
     layout = layout or GridLayout()
@@ -93,8 +94,7 @@ def _check_random_fits(length: float, n_cars: int, min_gap: float) -> None:
         )
 
 
-def grid_slots(track: Track, n_cars: int, layout: GridLayout,
-               vehicle: VehicleParams) -> tuple[np.ndarray, np.ndarray]:
+def grid_slots(track: Track, n_cars: int, layout: GridLayout, vehicle: VehicleParams) -> tuple[np.ndarray, np.ndarray]:
     """Centerline (s, d) of the first `n_cars` grid slots."""
     k = np.arange(n_cars)
     s = track.wrap_s(layout.front_s - layout.row_spacing * k)

@@ -79,9 +79,7 @@ class Track(ClosedPath):
 
     def width_right(self, s: np.ndarray | float) -> np.ndarray:
         """Distance from the centerline to the right boundary at s (linear between points)."""
-        return np.interp(
-            self.wrap_s(s), self._knots, np.append(self.point_width_right, self.point_width_right[0])
-        )
+        return np.interp(self.wrap_s(s), self._knots, np.append(self.point_width_right, self.point_width_right[0]))
 
     def curvature_ahead(self, s: np.ndarray | float, distances: np.ndarray) -> np.ndarray:
         """Centerline curvature at s + each of `distances`: shape (..., len(distances))."""

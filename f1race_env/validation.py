@@ -30,8 +30,11 @@ def check_int(name: str, value, minimum: int, *, allow_none: bool = False) -> in
     """
     if value is None and allow_none:
         return None
-    whole = not isinstance(value, bool) and isinstance(value, int | float | np.integer | np.floating) and (
-        math.isfinite(value) and int(value) == value)
+    whole = (
+        not isinstance(value, bool)
+        and isinstance(value, int | float | np.integer | np.floating)
+        and (math.isfinite(value) and int(value) == value)
+    )
     if not whole or value < minimum:
         expected = f"an integer >= {minimum}" + (" or None" if allow_none else "")
         raise ValueError(f"{name} must be {expected}, got {value!r}")

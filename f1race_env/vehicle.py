@@ -23,10 +23,29 @@ from numba.extending import overload
 from f1race_env.validation import coerce_finite_fields
 
 __all__ = [
-    "BETA", "DEFAULT_PARAMS", "DELTA", "GRAVITY", "INPUT_DIM", "INPUT_NAMES", "PSI", "PSI_DOT", "STATE_DIM",
-    "STATE_NAMES", "STEER_DEADBAND", "V", "X", "Y", "ParamTuple", "VehicleParams", "constrain_inputs",
-    "highlevel_to_raw", "kinematic_bicycle_derivative", "single_track_derivative", "step_single_track",
-    "step_single_track_highlevel", "wrap_angle",
+    "BETA",
+    "DEFAULT_PARAMS",
+    "DELTA",
+    "GRAVITY",
+    "INPUT_DIM",
+    "INPUT_NAMES",
+    "PSI",
+    "PSI_DOT",
+    "STATE_DIM",
+    "STATE_NAMES",
+    "STEER_DEADBAND",
+    "V",
+    "X",
+    "Y",
+    "ParamTuple",
+    "VehicleParams",
+    "constrain_inputs",
+    "highlevel_to_raw",
+    "kinematic_bicycle_derivative",
+    "single_track_derivative",
+    "step_single_track",
+    "step_single_track_highlevel",
+    "wrap_angle",
 ]
 
 GRAVITY = 9.81
@@ -66,8 +85,22 @@ class ParamTuple(NamedTuple):
     kinematic_speed: float
 
 
-_POSITIVE = ("mu", "C_Sf", "C_Sr", "lf", "lr", "m", "I", "sv_max", "v_switch", "a_max", "v_max",
-             "width", "length", "kinematic_speed")
+_POSITIVE = (
+    "mu",
+    "C_Sf",
+    "C_Sr",
+    "lf",
+    "lr",
+    "m",
+    "I",
+    "sv_max",
+    "v_switch",
+    "a_max",
+    "v_max",
+    "width",
+    "length",
+    "kinematic_speed",
+)
 _ORDERED = (("s_min", "s_max"), ("sv_min", "sv_max"), ("v_min", "v_max"))
 
 
@@ -107,13 +140,15 @@ class VehicleParams:
             raise ValueError(f"VehicleParams.h must be >= 0, got {self.h!r}")
         for lo, hi in _ORDERED:
             if not getattr(self, lo) < getattr(self, hi):
-                raise ValueError(f"VehicleParams.{lo} must be < {hi}, got {lo}={getattr(self, lo)!r}, "
-                                 f"{hi}={getattr(self, hi)!r}")
+                raise ValueError(
+                    f"VehicleParams.{lo} must be < {hi}, got {lo}={getattr(self, lo)!r}, {hi}={getattr(self, hi)!r}"
+                )
         if not self.v_min < 0.0:
             raise ValueError(f"VehicleParams.v_min must be < 0 (it sets a braking gain), got {self.v_min!r}")
         if not self.kinematic_speed < self.v_max:
-            raise ValueError(f"VehicleParams.kinematic_speed must be < v_max={self.v_max!r}, "
-                             f"got {self.kinematic_speed!r}")
+            raise ValueError(
+                f"VehicleParams.kinematic_speed must be < v_max={self.v_max!r}, got {self.kinematic_speed!r}"
+            )
         # Built once, so that no call converts them again. The batched kernels take the vector: numba
         # types an array argument faster than a named tuple (docs/performance.md).
         values = ParamTuple(*(getattr(self, f.name) for f in fields(self)))
@@ -138,6 +173,7 @@ DEFAULT_PARAMS = VehicleParams()
 # ---------------------------------------------------------------------------------------------------------
 # Per-car numba kernels (scalars in, tuples out)
 # ---------------------------------------------------------------------------------------------------------
+
 
 @njit(cache=True, inline="always")
 def _constrain(delta, v, v_delta, a, p):
@@ -172,20 +208,37 @@ def _rhs(s, v_delta_raw, a_raw, p):
         b = math.atan(ratio * tan_d)
         b_dot = ratio * v_delta / (cos_d * cos_d * (1.0 + (ratio * tan_d) ** 2))
         cos_beta = math.cos(beta)
-        psi_ddot = (a * cos_beta * tan_d - v * math.sin(beta) * tan_d * b_dot
-                    + v * cos_beta * v_delta / (cos_d * cos_d)) / lwb
-        return (v * math.cos(psi + b), v * math.sin(psi + b), v_delta, a,
-                v * math.cos(b) * tan_d / lwb, psi_ddot, b_dot)
+        psi_ddot = (
+            a * cos_beta * tan_d - v * math.sin(beta) * tan_d * b_dot + v * cos_beta * v_delta / (cos_d * cos_d)
+        ) / lwb
+        return (
+            v * math.cos(psi + b),
+            v * math.sin(psi + b),
+            v_delta,
+            a,
+            v * math.cos(b) * tan_d / lwb,
+            psi_ddot,
+            b_dot,
+        )
     glr = GRAVITY * p.lr - a * p.h
     glf = GRAVITY * p.lf + a * p.h
     front = p.C_Sf * glr
     rear = p.C_Sr * glf
     inv_v = 1.0 / v
-    psi_ddot = p.mu * p.m / (p.I * lwb) * (
-        p.lf * front * delta + (p.lr * rear - p.lf * front) * beta
-        - (p.lf * p.lf * front + p.lr * p.lr * rear) * psi_dot * inv_v)
-    beta_dot = p.mu * inv_v / lwb * (
-        front * delta - (rear + front) * beta + (rear * p.lr - front * p.lf) * psi_dot * inv_v) - psi_dot
+    psi_ddot = (
+        p.mu
+        * p.m
+        / (p.I * lwb)
+        * (
+            p.lf * front * delta
+            + (p.lr * rear - p.lf * front) * beta
+            - (p.lf * p.lf * front + p.lr * p.lr * rear) * psi_dot * inv_v
+        )
+    )
+    beta_dot = (
+        p.mu * inv_v / lwb * (front * delta - (rear + front) * beta + (rear * p.lr - front * p.lf) * psi_dot * inv_v)
+        - psi_dot
+    )
     return (v * math.cos(psi + beta), v * math.sin(psi + beta), v_delta, a, psi_dot, psi_ddot, beta_dot)
 
 
@@ -210,15 +263,29 @@ def _highlevel(delta, v, steer_cmd, speed_cmd, p):
 @njit(cache=True, inline="always")
 def _axpy(s, c, k):
     """s + c * k for 7-tuples."""
-    return (s[0] + c * k[0], s[1] + c * k[1], s[2] + c * k[2], s[3] + c * k[3],
-            s[4] + c * k[4], s[5] + c * k[5], s[6] + c * k[6])
+    return (
+        s[0] + c * k[0],
+        s[1] + c * k[1],
+        s[2] + c * k[2],
+        s[3] + c * k[3],
+        s[4] + c * k[4],
+        s[5] + c * k[5],
+        s[6] + c * k[6],
+    )
 
 
 @njit(cache=True, inline="always")
 def _add_scaled(acc, w, k):
     """acc + w * k for 7-tuples."""
-    return (acc[0] + w * k[0], acc[1] + w * k[1], acc[2] + w * k[2], acc[3] + w * k[3],
-            acc[4] + w * k[4], acc[5] + w * k[5], acc[6] + w * k[6])
+    return (
+        acc[0] + w * k[0],
+        acc[1] + w * k[1],
+        acc[2] + w * k[2],
+        acc[3] + w * k[3],
+        acc[4] + w * k[4],
+        acc[5] + w * k[5],
+        acc[6] + w * k[6],
+    )
 
 
 @njit(cache=True)
@@ -249,11 +316,31 @@ def _advance_car(states, i, v_delta, a, dt, substeps, rk4, p, out):
 # `VehicleParams._vector` (field order of ParamTuple) and write into a preallocated `out`.
 # ---------------------------------------------------------------------------------------------------------
 
+
 @njit(cache=True)
 def _unpack(pv):
     """ParamTuple from its float64 vector."""
-    return ParamTuple(pv[0], pv[1], pv[2], pv[3], pv[4], pv[5], pv[6], pv[7], pv[8], pv[9], pv[10],
-                      pv[11], pv[12], pv[13], pv[14], pv[15], pv[16], pv[17], pv[18])
+    return ParamTuple(
+        pv[0],
+        pv[1],
+        pv[2],
+        pv[3],
+        pv[4],
+        pv[5],
+        pv[6],
+        pv[7],
+        pv[8],
+        pv[9],
+        pv[10],
+        pv[11],
+        pv[12],
+        pv[13],
+        pv[14],
+        pv[15],
+        pv[16],
+        pv[17],
+        pv[18],
+    )
 
 
 @njit(cache=True)
@@ -356,6 +443,7 @@ def wrap_angle(a: float | np.ndarray) -> float | np.ndarray:
 def _wrap_angle_nopython(a):
     """Lets numba kernels call `vehicle.wrap_angle` on a scalar: its formula, bit for bit, to (-pi, pi]."""
     if isinstance(a, types.Float | types.Integer):
+
         def impl(a):
             out = np.pi - np.mod(np.pi - float(a), 2.0 * np.pi)
             return out + 2.0 * np.pi if out <= -np.pi else out
@@ -364,8 +452,7 @@ def _wrap_angle_nopython(a):
     return None
 
 
-def constrain_inputs(states: np.ndarray, inputs: np.ndarray,
-                     params: VehicleParams = DEFAULT_PARAMS) -> np.ndarray:
+def constrain_inputs(states: np.ndarray, inputs: np.ndarray, params: VehicleParams = DEFAULT_PARAMS) -> np.ndarray:
     """Raw inputs `[v_delta, a]` after the gym's steering and acceleration limits at `states`.
 
     Steering rate: 0 when pushing further past s_min/s_max, else clipped to [sv_min, sv_max].
@@ -379,8 +466,9 @@ def constrain_inputs(states: np.ndarray, inputs: np.ndarray,
     return out[0] if single else out
 
 
-def single_track_derivative(states: np.ndarray, inputs: np.ndarray,
-                            params: VehicleParams = DEFAULT_PARAMS) -> np.ndarray:
+def single_track_derivative(
+    states: np.ndarray, inputs: np.ndarray, params: VehicleParams = DEFAULT_PARAMS
+) -> np.ndarray:
     """State derivative of the F1TENTH single-track model, input constraints applied inside.
 
     Dynamic (linear-tyre) branch for v >= kinematic_speed, kinematic CoG branch for v < kinematic_speed.
@@ -397,8 +485,9 @@ def single_track_derivative(states: np.ndarray, inputs: np.ndarray,
     return out[0] if single else out
 
 
-def kinematic_bicycle_derivative(poses: np.ndarray, controls: np.ndarray,
-                                 params: VehicleParams = DEFAULT_PARAMS) -> np.ndarray:
+def kinematic_bicycle_derivative(
+    poses: np.ndarray, controls: np.ndarray, params: VehicleParams = DEFAULT_PARAMS
+) -> np.ndarray:
     """CoG kinematic bicycle: poses `[x, y, theta, v]`, controls `[steering_angle, accel]` -> d pose / dt.
 
     beta = atan(lr / L tan(delta)); x' = v cos(theta + beta); y' = v sin(theta + beta);
@@ -407,20 +496,24 @@ def kinematic_bicycle_derivative(poses: np.ndarray, controls: np.ndarray,
     poses = np.asarray(poses, dtype=np.float64)
     controls = np.asarray(controls, dtype=np.float64)
     if poses.shape[-1:] != (4,) or controls.shape[-1:] != (2,):
-        raise ValueError(f"poses must have shape (..., 4) and controls (..., 2), got {poses.shape} "
-                         f"and {controls.shape}")
+        raise ValueError(
+            f"poses must have shape (..., 4) and controls (..., 2), got {poses.shape} and {controls.shape}"
+        )
     theta, v = poses[..., 2], poses[..., 3]
     delta, accel = controls[..., 0], controls[..., 1]
     wheelbase = params.wheelbase
     tan_d = np.tan(delta)
     beta = np.arctan(params.lr / wheelbase * tan_d)
     heading = theta + beta
-    return np.stack(np.broadcast_arrays(v * np.cos(heading), v * np.sin(heading),
-                                        v * np.cos(beta) * tan_d / wheelbase, accel), axis=-1)
+    return np.stack(
+        np.broadcast_arrays(v * np.cos(heading), v * np.sin(heading), v * np.cos(beta) * tan_d / wheelbase, accel),
+        axis=-1,
+    )
 
 
-def highlevel_to_raw(states: np.ndarray, steer_cmd: np.ndarray, speed_cmd: np.ndarray,
-                     params: VehicleParams = DEFAULT_PARAMS) -> np.ndarray:
+def highlevel_to_raw(
+    states: np.ndarray, steer_cmd: np.ndarray, speed_cmd: np.ndarray, params: VehicleParams = DEFAULT_PARAMS
+) -> np.ndarray:
     """Gym controllers: (steering angle, speed) commands -> raw `[v_delta, a]` (before the limits).
 
     Steering: v_delta = sv_max * sign(err) when |err| > 1e-4, else 0 (bang-bang). Speed: a = kp (v_cmd - v)
@@ -431,14 +524,20 @@ def highlevel_to_raw(states: np.ndarray, steer_cmd: np.ndarray, speed_cmd: np.nd
     x, single = _rows(states, STATE_DIM, "states")
     n = x.shape[0]
     out = np.empty((n, INPUT_DIM))
-    _highlevel_batch(x, _match(steer_cmd, n, None, "steer_cmd"), _match(speed_cmd, n, None, "speed_cmd"),
-                     params._vector, out)
+    _highlevel_batch(
+        x, _match(steer_cmd, n, None, "steer_cmd"), _match(speed_cmd, n, None, "speed_cmd"), params._vector, out
+    )
     return out[0] if single else out
 
 
-def step_single_track(states: np.ndarray, inputs: np.ndarray, dt: float,
-                      params: VehicleParams = DEFAULT_PARAMS, substeps: int = 1,
-                      method: str = "rk4") -> np.ndarray:
+def step_single_track(
+    states: np.ndarray,
+    inputs: np.ndarray,
+    dt: float,
+    params: VehicleParams = DEFAULT_PARAMS,
+    substeps: int = 1,
+    method: str = "rk4",
+) -> np.ndarray:
     """Advance all cars by dt with raw inputs held, in `substeps` RK4 or Euler steps. Yaw is not wrapped."""
     rk4 = _method(method)
     _check_step(dt, substeps)
@@ -450,9 +549,15 @@ def step_single_track(states: np.ndarray, inputs: np.ndarray, dt: float,
     return out[0] if single else out
 
 
-def step_single_track_highlevel(states: np.ndarray, steer_cmd: np.ndarray, speed_cmd: np.ndarray,
-                                dt: float, params: VehicleParams = DEFAULT_PARAMS, substeps: int = 1,
-                                method: str = "rk4") -> np.ndarray:
+def step_single_track_highlevel(
+    states: np.ndarray,
+    steer_cmd: np.ndarray,
+    speed_cmd: np.ndarray,
+    dt: float,
+    params: VehicleParams = DEFAULT_PARAMS,
+    substeps: int = 1,
+    method: str = "rk4",
+) -> np.ndarray:
     """Advance all cars by one control period dt from (steering angle, speed) commands.
 
     The commands become raw inputs once (`highlevel_to_raw`, at the state at the start of the period);
@@ -462,10 +567,19 @@ def step_single_track_highlevel(states: np.ndarray, steer_cmd: np.ndarray, speed
     """
     rk4 = _METHODS.get(method) if method.__class__ is str else None
     try:
-        fast = (rk4 is not None and dt.__class__ is float and 0.0 < dt < math.inf
-                and substeps.__class__ is int and substeps >= 1
-                and states.ndim == 2 and steer_cmd.ndim == 1 and speed_cmd.ndim == 1
-                and states.dtype is _F64 and steer_cmd.dtype is _F64 and speed_cmd.dtype is _F64)
+        fast = (
+            rk4 is not None
+            and dt.__class__ is float
+            and 0.0 < dt < math.inf
+            and substeps.__class__ is int
+            and substeps >= 1
+            and states.ndim == 2
+            and steer_cmd.ndim == 1
+            and speed_cmd.ndim == 1
+            and states.dtype is _F64
+            and steer_cmd.dtype is _F64
+            and speed_cmd.dtype is _F64
+        )
     except AttributeError:  # not arrays
         fast = False
     if fast:

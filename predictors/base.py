@@ -84,8 +84,9 @@ class Samples:
         if isinstance(data, cls):
             return data
         if not hasattr(data, "history"):
-            raise TypeError(f"expected Samples or an object with history / context / future arrays, got "
-                            f"{type(data).__name__}")
+            raise TypeError(
+                f"expected Samples or an object with history / context / future arrays, got {type(data).__name__}"
+            )
         return cls(data.history, getattr(data, "context", None), getattr(data, "future", None))
 
     def __len__(self) -> int:
@@ -109,8 +110,7 @@ class Samples:
 
     def subset(self, index) -> Samples:
         """The samples at `index` (an index array, a boolean mask or a slice)."""
-        return Samples(self.history[index], self.context[index],
-                       None if self.future is None else self.future[index])
+        return Samples(self.history[index], self.context[index], None if self.future is None else self.future[index])
 
     @property
     def last_pose(self) -> np.ndarray:
@@ -145,8 +145,7 @@ class TrainLog:
     def __len__(self) -> int:
         return len(self.epoch)
 
-    def append(self, epoch: int, train_loss: float, val_loss: float, horizon: int, lr: float,
-               seconds: float) -> None:
+    def append(self, epoch: int, train_loss: float, val_loss: float, horizon: int, lr: float, seconds: float) -> None:
         self.epoch.append(int(epoch))
         self.train_loss.append(float(train_loss))
         self.val_loss.append(float(val_loss))
@@ -260,8 +259,9 @@ class BasePredictor:
         if single:
             h = h[None]
         if h.ndim != 3 or h.shape[2] < POSE_DIM or h.shape[1] < 2:
-            raise ValueError(f"history must have shape (B, l, F) or (l, F) with l >= 2 and F >= {POSE_DIM}, "
-                             f"got {np.shape(history)}")
+            raise ValueError(
+                f"history must have shape (B, l, F) or (l, F) with l >= 2 and F >= {POSE_DIM}, got {np.shape(history)}"
+            )
         if context is None:
             c = np.zeros((h.shape[0], 0), dtype=np.float32)
         else:
@@ -269,8 +269,10 @@ class BasePredictor:
             if single and c.ndim == 1:
                 c = c[None]
             if c.ndim != 2 or c.shape[0] != h.shape[0]:
-                raise ValueError(f"context must have shape ({h.shape[0]}, C) for a history of shape "
-                                 f"{np.shape(history)}, got {np.shape(context)}")
+                raise ValueError(
+                    f"context must have shape ({h.shape[0]}, C) for a history of shape "
+                    f"{np.shape(history)}, got {np.shape(context)}"
+                )
         return np.ascontiguousarray(h), np.ascontiguousarray(c), single
 
     def predict(self, history: np.ndarray, context: np.ndarray | None = None) -> np.ndarray:
@@ -329,16 +331,19 @@ class BasePredictor:
         try:
             saved = _read_config(folder)
         except (OSError, ValueError) as err:
-            raise CheckpointExistsError(f"{folder} holds a {CONFIG_FILE} that cannot be read ({err}); pass "
-                                        "overwrite=True to replace it, or save elsewhere") from None
+            raise CheckpointExistsError(
+                f"{folder} holds a {CONFIG_FILE} that cannot be read ({err}); pass "
+                "overwrite=True to replace it, or save elsewhere"
+            ) from None
         if saved["kind"] != self.kind:
             what = f"a {saved['kind']!r} predictor (saved as {saved.get('name', saved['kind'])!r})"
         elif saved["config"] != self.config:
             what = f"a {self.kind!r} predictor of another configuration ({_config_diffs(saved['config'], self.config)})"
         else:
             return
-        raise CheckpointExistsError(f"{folder} already holds {what}; pass overwrite=True to replace it, or save "
-                                    "elsewhere")
+        raise CheckpointExistsError(
+            f"{folder} already holds {what}; pass overwrite=True to replace it, or save elsewhere"
+        )
 
     def load(self, path: str | os.PathLike) -> BasePredictor:
         """Load a saved predictor of the same kind and configuration into this one (returns self).
@@ -353,21 +358,26 @@ class BasePredictor:
             _recover(folder)
             payload = _read_config(folder)
             if payload["kind"] != self.kind:
-                raise CheckpointMismatchError(f"{folder} holds a {payload['kind']!r} predictor, not a "
-                                              f"{self.kind!r} predictor")
+                raise CheckpointMismatchError(
+                    f"{folder} holds a {payload['kind']!r} predictor, not a {self.kind!r} predictor"
+                )
             saved = payload["config"]
             mine = self.config
             adopt = {k for k in saved if k in self.runtime_keys or (k in mine and mine[k] is None)}
             diffs = _config_diffs(saved, mine, skip=adopt)
             if diffs:
-                raise CheckpointMismatchError(f"checkpoint {folder} does not match this {self.kind!r} predictor's "
-                                              f"config; mismatching keys: " + diffs)
+                raise CheckpointMismatchError(
+                    f"checkpoint {folder} does not match this {self.kind!r} predictor's "
+                    f"config; mismatching keys: " + diffs
+                )
             weights = folder / WEIGHTS_FILE
             expected = payload.get("weights_sha256")
             if expected is not None and weights.is_file() and _file_sha256(weights) != expected:
-                raise CheckpointFileError(f"{weights} is not the file saved with {folder / CONFIG_FILE}: its sha256 "
-                                          "differs (truncated, altered or from another save); save the predictor "
-                                          "again")
+                raise CheckpointFileError(
+                    f"{weights} is not the file saved with {folder / CONFIG_FILE}: its sha256 "
+                    "differs (truncated, altered or from another save); save the predictor "
+                    "again"
+                )
             if adopt and hasattr(self, "config_cls"):
                 merged = {**mine, **{k: saved[k] for k in adopt}}
                 self.cfg = config_from_kwargs(self.config_cls, self.kind, merged)
@@ -406,11 +416,14 @@ def _read_config(folder: Path) -> dict[str, Any]:
     try:
         payload = json.loads(file.read_bytes().decode("utf-8"))
     except ValueError as err:  # JSONDecodeError, UnicodeDecodeError
-        raise CheckpointFileError(f"{file} is not valid JSON ({err.__class__.__name__}: {err}): the saved "
-                                  "predictor's config is damaged (truncated or overwritten); save it again") from None
+        raise CheckpointFileError(
+            f"{file} is not valid JSON ({err.__class__.__name__}: {err}): the saved "
+            "predictor's config is damaged (truncated or overwritten); save it again"
+        ) from None
     if not isinstance(payload, dict):
-        raise CheckpointFileError(f"{file} holds a JSON {type(payload).__name__}, expected the object written by "
-                                  "predictor.save")
+        raise CheckpointFileError(
+            f"{file} holds a JSON {type(payload).__name__}, expected the object written by predictor.save"
+        )
     missing = [k for k in ("kind", "config") if k not in payload]
     if missing:
         raise CheckpointMismatchError(f"{file} is not a predictor config (missing {missing})")
@@ -419,9 +432,11 @@ def _read_config(folder: Path) -> dict[str, Any]:
 
 def _config_diffs(saved: dict, mine: dict, skip=()) -> str:
     """'key: saved a != predictor b; ...' over the keys that differ (empty if none)."""
-    return "; ".join(f"{key}: saved {saved.get(key, '<missing>')!r} != predictor {mine.get(key, '<missing>')!r}"
-                     for key in sorted(set(saved) | set(mine))
-                     if key not in skip and saved.get(key, "<missing>") != mine.get(key, "<missing>"))
+    return "; ".join(
+        f"{key}: saved {saved.get(key, '<missing>')!r} != predictor {mine.get(key, '<missing>')!r}"
+        for key in sorted(set(saved) | set(mine))
+        if key not in skip and saved.get(key, "<missing>") != mine.get(key, "<missing>")
+    )
 
 
 def _file_sha256(path: Path) -> str:

@@ -91,8 +91,13 @@ def _slip_and_offset(tan_delta: Tensor, wheelbase: float, rear_axle: float, vari
     return None, None, (0.5 * wheelbase if variant == "paper" else 0.0)
 
 
-def derivative(poses: Tensor, controls: Tensor, wheelbase: float = DEFAULT_WHEELBASE,
-               rear_axle: float = DEFAULT_REAR_AXLE, variant: str = "cog") -> Tensor:
+def derivative(
+    poses: Tensor,
+    controls: Tensor,
+    wheelbase: float = DEFAULT_WHEELBASE,
+    rear_axle: float = DEFAULT_REAR_AXLE,
+    variant: str = "cog",
+) -> Tensor:
     """d pose / dt for poses (..., 4) = [x, y, theta, v] and controls (..., 2) = [delta, a]."""
     check_variant(variant)
     theta, v = poses[..., 2], poses[..., 3]
@@ -108,9 +113,16 @@ def derivative(poses: Tensor, controls: Tensor, wheelbase: float = DEFAULT_WHEEL
     return torch.stack([speed * cos_h, speed * sin_h, v * cos_beta * tan_d / wheelbase, accel], dim=-1)
 
 
-def rollout_loop(p0: Tensor, controls: Tensor, dt: float = DT, wheelbase: float = DEFAULT_WHEELBASE,
-                 rear_axle: float = DEFAULT_REAR_AXLE, variant: str = "cog", integrator: str = "rk4",
-                 deriv: Deriv | None = None) -> Tensor:
+def rollout_loop(
+    p0: Tensor,
+    controls: Tensor,
+    dt: float = DT,
+    wheelbase: float = DEFAULT_WHEELBASE,
+    rear_axle: float = DEFAULT_REAR_AXLE,
+    variant: str = "cog",
+    integrator: str = "rk4",
+    deriv: Deriv | None = None,
+) -> Tensor:
     """Reference rollout, one integrator step per control: p0 (B, 4), controls (B, T, m) -> (B, T, 4).
 
     `deriv(poses, controls)` defaults to the kinematic bicycle `derivative` of `variant`; any other batched
@@ -171,8 +183,9 @@ def _rollout_forward(p0, controls, h, wheelbase, rear_axle, variant, rk4):
         half = 0.5 * hk
         # Stage headings theta, theta + h/2 k1, theta + h/2 k2, theta + h k3 (the last is theta_end), and the
         # stage weights: RK4's h/6 (1, 2, 2, 1) times the stage speeds (+ the paper variant's offset).
-        angles = torch.stack([theta_start, torch.addcmul(theta_start, half, v_start),
-                              torch.addcmul(theta_start, half, v_mid), theta_end])
+        angles = torch.stack(
+            [theta_start, torch.addcmul(theta_start, half, v_start), torch.addcmul(theta_start, half, v_mid), theta_end]
+        )
         weights = torch.stack([v_start, v_mid, v_mid, v_end])
     else:
         angles, weights = theta_start.unsqueeze(0), v_start.unsqueeze(0).clone()
@@ -186,8 +199,17 @@ def _rollout_forward(p0, controls, h, wheelbase, rear_axle, variant, rk4):
     if cos_b is not None:  # directions theta + beta: rotate the step's sums by beta
         dx, dy = cos_b * dx - sin_b * dy, sin_b * dx + cos_b * dy
     poses = stack_last([dx.cumsum(1).add_(x0), dy.cumsum(1).add_(y0), theta_end, v_end])
-    saved = (tan_d, tan_d if cos_b is None else cos_b, tan_d if sin_b is None else sin_b, hk, v_start, v_mid,
-             cos_a, sin_a, weights)
+    saved = (
+        tan_d,
+        tan_d if cos_b is None else cos_b,
+        tan_d if sin_b is None else sin_b,
+        hk,
+        v_start,
+        v_mid,
+        cos_a,
+        sin_a,
+        weights,
+    )
     return poses, saved
 
 
@@ -247,8 +269,15 @@ class _Rollout(torch.autograd.Function):
         return g_p0, stack_last([g_delta, g_accel]), None, None, None, None, None
 
 
-def rollout(p0: Tensor, controls: Tensor, dt: float = DT, wheelbase: float = DEFAULT_WHEELBASE,
-            rear_axle: float = DEFAULT_REAR_AXLE, variant: str = "cog", integrator: str = "rk4") -> Tensor:
+def rollout(
+    p0: Tensor,
+    controls: Tensor,
+    dt: float = DT,
+    wheelbase: float = DEFAULT_WHEELBASE,
+    rear_axle: float = DEFAULT_REAR_AXLE,
+    variant: str = "cog",
+    integrator: str = "rk4",
+) -> Tensor:
     """Kinematic bicycle rollout as whole-horizon tensor operations: p0 (B, 4), controls (B, T, 2) -> (B, T, 4).
 
     The same numbers as `rollout_loop` (the module docstring explains why the RK4 stages vectorise over
@@ -257,10 +286,16 @@ def rollout(p0: Tensor, controls: Tensor, dt: float = DT, wheelbase: float = DEF
     """
     check_variant(variant)
     check_integrator(integrator)
-    if p0.ndim != 2 or p0.shape[1] != 4 or controls.ndim != 3 or controls.shape[2] != 2 \
-            or controls.shape[0] != p0.shape[0]:
-        raise ValueError(f"rollout needs p0 (B, 4) and controls (B, T, 2), got {tuple(p0.shape)} and "
-                         f"{tuple(controls.shape)}")
+    if (
+        p0.ndim != 2
+        or p0.shape[1] != 4
+        or controls.ndim != 3
+        or controls.shape[2] != 2
+        or controls.shape[0] != p0.shape[0]
+    ):
+        raise ValueError(
+            f"rollout needs p0 (B, 4) and controls (B, T, 2), got {tuple(p0.shape)} and {tuple(controls.shape)}"
+        )
     args = (float(dt), float(wheelbase), float(rear_axle), variant, integrator == "rk4")
     if torch.is_grad_enabled() and (p0.requires_grad or controls.requires_grad):
         return _Rollout.apply(p0, controls, *args)
@@ -279,8 +314,15 @@ class KinematicBicycle(torch.nn.Module):
         fused: use the vectorised `rollout` (default) or the step-by-step `rollout_loop`.
     """
 
-    def __init__(self, wheelbase: float | None = None, rear_axle: float | None = None, variant: str = "cog",
-                 integrator: str = "rk4", dt: float = DT, fused: bool = True):
+    def __init__(
+        self,
+        wheelbase: float | None = None,
+        rear_axle: float | None = None,
+        variant: str = "cog",
+        integrator: str = "rk4",
+        dt: float = DT,
+        fused: bool = True,
+    ):
         super().__init__()
         self.wheelbase, self.rear_axle = resolve_geometry(wheelbase, rear_axle)
         self.variant = check_variant(variant)
@@ -295,5 +337,7 @@ class KinematicBicycle(torch.nn.Module):
         return fn(p0, controls, self.dt, self.wheelbase, self.rear_axle, self.variant, self.integrator)
 
     def extra_repr(self) -> str:
-        return (f"variant={self.variant!r}, integrator={self.integrator!r}, wheelbase={self.wheelbase:.4f}, "
-                f"rear_axle={self.rear_axle:.4f}, dt={self.dt}")
+        return (
+            f"variant={self.variant!r}, integrator={self.integrator!r}, wheelbase={self.wheelbase:.4f}, "
+            f"rear_axle={self.rear_axle:.4f}, dt={self.dt}"
+        )

@@ -42,10 +42,20 @@ VELOCITY_MODES = ("diff", "output")
 class LSTMNet(nn.Module):
     """LSTM baseline network: forward(history, context) -> world-frame poses (B, n, 4)."""
 
-    def __init__(self, n_features: int, context_dim: int, horizon: int = HORIZON, dt: float = DT,
-                 hidden: int = 16, layers: int = 2, mlp: tuple[int, ...] = (8, 8, 8),
-                 context_mode: str = "input", frame: str = "last_pose", standardize: bool = True,
-                 velocity: str = "diff"):
+    def __init__(
+        self,
+        n_features: int,
+        context_dim: int,
+        horizon: int = HORIZON,
+        dt: float = DT,
+        hidden: int = 16,
+        layers: int = 2,
+        mlp: tuple[int, ...] = (8, 8, 8),
+        context_mode: str = "input",
+        frame: str = "last_pose",
+        standardize: bool = True,
+        velocity: str = "diff",
+    ):
         super().__init__()
         self.encoder = HistoryEncoder(n_features, context_dim, hidden, layers, context_mode, frame, standardize)
         self.horizon, self.dt, self.velocity = int(horizon), float(dt), velocity
@@ -110,6 +120,16 @@ class LSTMPredictor(NeuralPredictor):
 
     def build_module(self) -> nn.Module:
         c = self.cfg
-        return LSTMNet(c.n_features, c.context_dim, c.horizon, c.dt, c.hidden, c.layers, c.mlp, c.context_mode,
-                       c.frame, c.standardize, c.velocity)
-
+        return LSTMNet(
+            c.n_features,
+            c.context_dim,
+            c.horizon,
+            c.dt,
+            c.hidden,
+            c.layers,
+            c.mlp,
+            c.context_mode,
+            c.frame,
+            c.standardize,
+            c.velocity,
+        )

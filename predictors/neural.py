@@ -53,13 +53,20 @@ SINGLE_THREAD_BATCH = 256  # `predict` runs batches up to this size on one threa
 #: The paper's inputs (world frame, raw values, context at every LSTM step), shared by the "paper" presets.
 PAPER_INPUTS: dict[str, Any] = {"frame": "world", "standardize": False, "context_mode": "input"}
 #: The paper's training schedule, shared by the "paper" presets (each adds its optimizer).
-PAPER_TRAINING: dict[str, Any] = {"lr": 1e-3, "weight_decay": 1e-5, "epochs": 350, "keep": "last",
-                                  "loss_weights": (0.5, 0.5, 4.0, 0.0), "val_noise": True}
+PAPER_TRAINING: dict[str, Any] = {
+    "lr": 1e-3,
+    "weight_decay": 1e-5,
+    "epochs": 350,
+    "keep": "last",
+    "loss_weights": (0.5, 0.5, 4.0, 0.0),
+    "val_noise": True,
+}
 
 
 # ---------------------------------------------------------------------------------------------------------
 # Frames
 # ---------------------------------------------------------------------------------------------------------
+
 
 def to_pose_frame(history: Tensor, origin: Tensor) -> Tensor:
     """History (B, l, F) with x, y, theta relative to `origin` poses (B, >= 3); other features unchanged."""
@@ -78,13 +85,15 @@ def from_pose_frame(xy_theta: Tensor, origin: Tensor) -> Tensor:
     """(B, n, 3) x, y, theta in the frame of `origin` (B, >= 3) -> world frame."""
     c, s = torch.cos(origin[:, 2:3]), torch.sin(origin[:, 2:3])
     x, y = xy_theta[..., 0], xy_theta[..., 1]
-    return torch.stack([origin[:, 0:1] + c * x - s * y, origin[:, 1:2] + s * x + c * y,
-                        origin[:, 2:3] + xy_theta[..., 2]], dim=-1)
+    return torch.stack(
+        [origin[:, 0:1] + c * x - s * y, origin[:, 1:2] + s * x + c * y, origin[:, 2:3] + xy_theta[..., 2]], dim=-1
+    )
 
 
 # ---------------------------------------------------------------------------------------------------------
 # Modules
 # ---------------------------------------------------------------------------------------------------------
+
 
 def make_mlp(in_dim: int, widths: tuple[int, ...], out_dim: int) -> nn.Sequential:
     """Linear -> BatchNorm -> ELU for each width, then a linear output layer (apply it with `run_mlp`)."""
@@ -105,8 +114,7 @@ def run_mlp(head: nn.Sequential, x: Tensor) -> Tensor:
         if isinstance(layer, nn.Linear):
             x = F.linear(x, layer.weight, layer.bias)
         elif isinstance(layer, nn.BatchNorm1d):  # normalised with the running statistics
-            x = F.batch_norm(x, layer.running_mean, layer.running_var, layer.weight, layer.bias, False, 0.0,
-                             layer.eps)
+            x = F.batch_norm(x, layer.running_mean, layer.running_var, layer.weight, layer.bias, False, 0.0, layer.eps)
         else:
             x = layer(x)
     return x
@@ -115,8 +123,16 @@ def run_mlp(head: nn.Sequential, x: Tensor) -> Tensor:
 class HistoryEncoder(nn.Module):
     """History (B, l, F) and context (B, C), world frame -> features (B, layers * hidden [+ C for "head"])."""
 
-    def __init__(self, n_features: int, context_dim: int, hidden: int = 16, layers: int = 2,
-                 context_mode: str = "input", frame: str = "last_pose", standardize: bool = True):
+    def __init__(
+        self,
+        n_features: int,
+        context_dim: int,
+        hidden: int = 16,
+        layers: int = 2,
+        context_mode: str = "input",
+        frame: str = "last_pose",
+        standardize: bool = True,
+    ):
         super().__init__()
         self.n_features, self.context_dim = int(n_features), int(context_dim)
         self.context_mode, self.frame, self.standardize = context_mode, frame, bool(standardize)
@@ -178,14 +194,24 @@ class HistoryEncoder(nn.Module):
         if weights is None or weights[0] is not lstm.weight_ih_l0:
             weights = self._lstm_weights = self.lstm_weights()
         h0, c0 = (x.new_zeros(lstm.num_layers, x.shape[0], lstm.hidden_size) for _ in range(2))
-        _, h_n, _ = torch.lstm(x, (h0, c0), weights, lstm.bias, lstm.num_layers, lstm.dropout,
-                               lstm.training, lstm.bidirectional, lstm.batch_first)
+        _, h_n, _ = torch.lstm(
+            x,
+            (h0, c0),
+            weights,
+            lstm.bias,
+            lstm.num_layers,
+            lstm.dropout,
+            lstm.training,
+            lstm.bidirectional,
+            lstm.batch_first,
+        )
         return h_n.transpose(0, 1).reshape(x.shape[0], -1)
 
 
 # ---------------------------------------------------------------------------------------------------------
 # Predictor wrappers
 # ---------------------------------------------------------------------------------------------------------
+
 
 @dataclass
 class NeuralConfig:
@@ -228,7 +254,6 @@ class NeuralConfig:
 
         self.train = dict(self.train)
         config_from_kwargs(TrainConfig, "training", self.train)
-
 
 
 class NeuralPredictor(BasePredictor):
@@ -275,8 +300,17 @@ class NeuralPredictor(BasePredictor):
         return config_from_kwargs(TrainConfig, "training", {**self.default_train, **self.cfg.train, **overrides})
 
     # --- learning ---------------------------------------------------------------------------------
-    def fit(self, train: Samples, val: Samples | None = None, *, checkpoint_dir=None, resume: bool = True,
-            progress: bool = True, callback=None, **train_overrides) -> TrainLog:
+    def fit(
+        self,
+        train: Samples,
+        val: Samples | None = None,
+        *,
+        checkpoint_dir=None,
+        resume: bool = True,
+        progress: bool = True,
+        callback=None,
+        **train_overrides,
+    ) -> TrainLog:
         """Train from scratch (or resume from `checkpoint_dir`) with `predictors.train.fit_module`.
 
         `train` and `val` are `Samples` (or objects with history / context / future arrays) with clean
@@ -303,9 +337,18 @@ class NeuralPredictor(BasePredictor):
         t = torch.from_numpy
         module.fit_normalizer(t(train.history), t(train.context), t(train.future[:, : self.cfg.horizon]))
         self.module = module
-        self.log = fit_module(module, train, val, cfg, model_config=self._match_config(), name=self.name,
-                              checkpoint_dir=checkpoint_dir, resume=resume, progress=progress,
-                              callback=callback)
+        self.log = fit_module(
+            module,
+            train,
+            val,
+            cfg,
+            model_config=self._match_config(),
+            name=self.name,
+            checkpoint_dir=checkpoint_dir,
+            resume=resume,
+            progress=progress,
+            callback=callback,
+        )
         self.module.eval()
         return self.log
 
@@ -342,11 +385,16 @@ class NeuralPredictor(BasePredictor):
     def _tensors(self, history: np.ndarray, context: np.ndarray) -> tuple[Tensor, Tensor]:
         self._require_module()
         cfg = self.cfg
-        if history.shape[1] != cfg.history_len or history.shape[2] != cfg.n_features \
-                or context.shape[1] != cfg.context_dim:
-            raise ValueError(f"this {self.kind} predictor expects history (B, {cfg.history_len}, "
-                             f"{cfg.n_features}) and context (B, {cfg.context_dim}), got {history.shape} "
-                             f"and {context.shape}")
+        if (
+            history.shape[1] != cfg.history_len
+            or history.shape[2] != cfg.n_features
+            or context.shape[1] != cfg.context_dim
+        ):
+            raise ValueError(
+                f"this {self.kind} predictor expects history (B, {cfg.history_len}, "
+                f"{cfg.n_features}) and context (B, {cfg.context_dim}), got {history.shape} "
+                f"and {context.shape}"
+            )
         return torch.from_numpy(history), torch.from_numpy(context)
 
     def _predict(self, history: np.ndarray, context: np.ndarray) -> np.ndarray:
@@ -383,7 +431,8 @@ class NeuralPredictor(BasePredictor):
         module = self._build()
         missing, unexpected = module.load_state_dict(payload["state_dict"], strict=False)
         if missing or unexpected:
-            raise ValueError(f"weights in {path} do not fit the {self.kind} network: missing {missing}, "
-                             f"unexpected {unexpected}")
+            raise ValueError(
+                f"weights in {path} do not fit the {self.kind} network: missing {missing}, unexpected {unexpected}"
+            )
         self.module = module.eval()
         self.log = TrainLog.from_dict(payload.get("log", {}))

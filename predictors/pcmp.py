@@ -60,8 +60,9 @@ def resolve_bounds(bounds) -> tuple[float, float]:
     except (TypeError, ValueError):
         raise ValueError(f"bounds must be 'paper', 'vehicle' or (max_steer, max_accel), got {bounds!r}") from None
     if not (0.0 < steer < _TAN_SAFE and 0.0 < accel and math.isfinite(accel)):
-        raise ValueError(f"bounds need 0 < max_steer < {_TAN_SAFE:.4f} rad (tan's pole) and a finite max_accel "
-                         f"> 0, got {bounds!r}")
+        raise ValueError(
+            f"bounds need 0 < max_steer < {_TAN_SAFE:.4f} rad (tan's pole) and a finite max_accel > 0, got {bounds!r}"
+        )
     return steer, accel
 
 
@@ -88,11 +89,24 @@ class PCMPConfig(NeuralConfig):
 class PCMPNet(nn.Module):
     """Intent network + bicycle: forward(history, context) -> world-frame poses (B, n, 4)."""
 
-    def __init__(self, n_features: int, context_dim: int, horizon: int = HORIZON, dt: float = DT,
-                 hidden: int = 16, layers: int = 2, mlp: tuple[int, ...] = (8, 8, 8),
-                 context_mode: str = "input", frame: str = "last_pose", standardize: bool = True,
-                 bounds=PAPER_BOUNDS, dynamics: str = "cog", integrator: str = "rk4",
-                 wheelbase: float | None = None, rear_axle: float | None = None):
+    def __init__(
+        self,
+        n_features: int,
+        context_dim: int,
+        horizon: int = HORIZON,
+        dt: float = DT,
+        hidden: int = 16,
+        layers: int = 2,
+        mlp: tuple[int, ...] = (8, 8, 8),
+        context_mode: str = "input",
+        frame: str = "last_pose",
+        standardize: bool = True,
+        bounds=PAPER_BOUNDS,
+        dynamics: str = "cog",
+        integrator: str = "rk4",
+        wheelbase: float | None = None,
+        rear_axle: float | None = None,
+    ):
         super().__init__()
         self.encoder = HistoryEncoder(n_features, context_dim, hidden, layers, context_mode, frame, standardize)
         self.horizon = int(horizon)
@@ -136,16 +150,32 @@ class PCMP(NeuralPredictor):
 
     def build_module(self) -> nn.Module:
         c = self.cfg
-        return PCMPNet(c.n_features, c.context_dim, c.horizon, c.dt, c.hidden, c.layers, c.mlp, c.context_mode,
-                       c.frame, c.standardize, c.bounds, c.dynamics, c.integrator, c.wheelbase, c.rear_axle)
+        return PCMPNet(
+            c.n_features,
+            c.context_dim,
+            c.horizon,
+            c.dt,
+            c.hidden,
+            c.layers,
+            c.mlp,
+            c.context_mode,
+            c.frame,
+            c.standardize,
+            c.bounds,
+            c.dynamics,
+            c.integrator,
+            c.wheelbase,
+            c.rear_axle,
+        )
 
     @property
     def bounds(self) -> tuple[float, float]:
         """(max |steering angle| in rad, max |acceleration| in m/s^2) of the predicted controls."""
         return resolve_bounds(self.cfg.bounds)
 
-    def predict_with_controls(self, history: np.ndarray, context: np.ndarray | None = None
-                              ) -> tuple[np.ndarray, np.ndarray]:
+    def predict_with_controls(
+        self, history: np.ndarray, context: np.ndarray | None = None
+    ) -> tuple[np.ndarray, np.ndarray]:
         """(poses (B, n, 4), controls (B, n, 2) = [steering angle, acceleration]); one sample gives (n, .)."""
         h, c, single = self.check_inputs(history, context)
         poses, controls = self._run_batched(h, c, with_controls=True)

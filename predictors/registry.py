@@ -50,8 +50,10 @@ def make(name: str, **config: Any) -> Predictor:
     """A new predictor registered as `name`, configured by keyword arguments."""
     predictor = _lookup(name)(**config)
     if not isinstance(predictor, Predictor):
-        raise TypeError(f"the factory of {name!r} returned {type(predictor).__name__}, which lacks the Predictor "
-                        f"methods (fit, predict, save, load, config, name)")
+        raise TypeError(
+            f"the factory of {name!r} returned {type(predictor).__name__}, which lacks the Predictor "
+            f"methods (fit, predict, save, load, config, name)"
+        )
     try:
         predictor.name = name
     except AttributeError:

@@ -102,10 +102,14 @@ class TrainConfig:
             raise ValueError(f"lr_schedule must be one of {SCHEDULES}, got {self.lr_schedule!r}")
         if self.keep not in KEEP:
             raise ValueError(f"keep must be one of {KEEP}, got {self.keep!r}")
-        if len(self.loss_weights) != POSE_DIM or any(w < 0 or not math.isfinite(w) for w in self.loss_weights) \
-                or not any(self.loss_weights):
-            raise ValueError(f"loss_weights must be {POSE_DIM} finite weights >= 0, not all 0, got "
-                             f"{self.loss_weights!r}")
+        if (
+            len(self.loss_weights) != POSE_DIM
+            or any(w < 0 or not math.isfinite(w) for w in self.loss_weights)
+            or not any(self.loss_weights)
+        ):
+            raise ValueError(
+                f"loss_weights must be {POSE_DIM} finite weights >= 0, not all 0, got {self.loss_weights!r}"
+            )
         for name in ("lr", "noise_std", "weight_decay", "momentum"):
             value = getattr(self, name)
             if not (value >= 0 and math.isfinite(value)) or (name == "lr" and value == 0):
@@ -140,8 +144,10 @@ def load_torch_file(path: str | Path, what: str) -> dict:
     except Exception as err:  # noqa: BLE001 - RuntimeError, EOFError, OSError, UnpicklingError, ...
         first = str(err).strip().splitlines()[0] if str(err).strip() else ""
         reason = f"{err.__class__.__name__}: {first}" if first else err.__class__.__name__
-        raise CheckpointFileError(f"cannot read {what} {path} ({reason}): an empty, truncated or foreign file "
-                                  "(it is read with torch.load(weights_only=True))") from err
+        raise CheckpointFileError(
+            f"cannot read {what} {path} ({reason}): an empty, truncated or foreign file "
+            "(it is read with torch.load(weights_only=True))"
+        ) from err
     if not isinstance(payload, dict):
         raise CheckpointFileError(f"{path} holds a {type(payload).__name__}, expected the dict of {what}")
     return payload
@@ -208,8 +214,7 @@ def data_fingerprint(*samples: Samples | None) -> str:
 def make_optimizer(params, cfg: TrainConfig) -> torch.optim.Optimizer:
     """The configured optimiser; the fused CPU kernels (one call for all parameters) where torch has them."""
     if cfg.optimizer == "sgd":
-        return torch.optim.SGD(params, lr=cfg.lr, momentum=cfg.momentum, weight_decay=cfg.weight_decay,
-                               fused=True)
+        return torch.optim.SGD(params, lr=cfg.lr, momentum=cfg.momentum, weight_decay=cfg.weight_decay, fused=True)
     return torch.optim.Adam(params, lr=cfg.lr, weight_decay=cfg.weight_decay, fused=True)
 
 
@@ -223,8 +228,15 @@ def noisy_history(history: Tensor, index: Tensor, noise_std: float, generator: t
     return batch
 
 
-def train_step(module: nn.Module, optimizer: torch.optim.Optimizer, history: Tensor, context: Tensor,
-               future: Tensor, weights: Tensor, grad_clip: float | None = None) -> Tensor:
+def train_step(
+    module: nn.Module,
+    optimizer: torch.optim.Optimizer,
+    history: Tensor,
+    context: Tensor,
+    future: Tensor,
+    weights: Tensor,
+    grad_clip: float | None = None,
+) -> Tensor:
     """One optimiser step on a batch: forward, weighted L1 over the first `future.shape[1]` steps, backward,
     optional gradient clipping, step. Returns the (detached) loss."""
     pred = module(history, context)
@@ -240,8 +252,7 @@ def train_step(module: nn.Module, optimizer: torch.optim.Optimizer, history: Ten
 
 
 @torch.no_grad()
-def evaluate(module: nn.Module, samples: Samples, weights: Tensor, horizon: int,
-             noise: Tensor | None = None) -> float:
+def evaluate(module: nn.Module, samples: Samples, weights: Tensor, horizon: int, noise: Tensor | None = None) -> float:
     """Weighted L1 of `module` (eval mode) on `samples` at `horizon` steps; optional history noise (N, l, 4)."""
     module.eval()
     total = 0.0
@@ -258,10 +269,19 @@ def evaluate(module: nn.Module, samples: Samples, weights: Tensor, horizon: int,
     return total / n
 
 
-def fit_module(module: nn.Module, train: Samples, val: Samples | None, cfg: TrainConfig, *,
-               model_config: dict[str, Any] | None = None, name: str = "model",
-               checkpoint_dir: str | Path | None = None, resume: bool = True, progress: bool = True,
-               callback: Callable[[int, TrainLog], None] | None = None) -> TrainLog:
+def fit_module(
+    module: nn.Module,
+    train: Samples,
+    val: Samples | None,
+    cfg: TrainConfig,
+    *,
+    model_config: dict[str, Any] | None = None,
+    name: str = "model",
+    checkpoint_dir: str | Path | None = None,
+    resume: bool = True,
+    progress: bool = True,
+    callback: Callable[[int, TrainLog], None] | None = None,
+) -> TrainLog:
     """Train `module` in place and return its log (module docstring for loss, noise, curriculum, resume).
 
     `module(history (B, l, F), context (B, C)) -> poses (B, >= h, 4)` in the world frame, already
@@ -280,8 +300,9 @@ def fit_module(module: nn.Module, train: Samples, val: Samples | None, cfg: Trai
     if cfg.num_threads is not None:
         torch.set_num_threads(cfg.num_threads)
     try:
-        return _run(module, train, val, cfg, horizon, model_config or {}, name, checkpoint_dir, resume,
-                    progress, callback)
+        return _run(
+            module, train, val, cfg, horizon, model_config or {}, name, checkpoint_dir, resume, progress, callback
+        )
     finally:
         torch.set_num_threads(previous_threads)
 
@@ -289,9 +310,13 @@ def fit_module(module: nn.Module, train: Samples, val: Samples | None, cfg: Trai
 def _run(module, train, val, cfg, horizon, model_config, name, checkpoint_dir, resume, progress, callback):
     weights = torch.tensor(cfg.loss_weights, dtype=torch.float32)
     run_cfg = {k: v for k, v in asdict(cfg).items() if k != "epochs"}
-    fingerprint = hashlib.sha256(json.dumps({"model": model_config, "train": run_cfg, "horizon": horizon,
-                                             "data": data_fingerprint(train, val)}, sort_keys=True,
-                                            default=str).encode()).hexdigest()
+    fingerprint = hashlib.sha256(
+        json.dumps(
+            {"model": model_config, "train": run_cfg, "horizon": horizon, "data": data_fingerprint(train, val)},
+            sort_keys=True,
+            default=str,
+        ).encode()
+    ).hexdigest()
     generator = torch.Generator().manual_seed(cfg.seed)
     optimizer = make_optimizer(module.parameters(), cfg)
     log = TrainLog()
@@ -303,18 +328,25 @@ def _run(module, train, val, cfg, horizon, model_config, name, checkpoint_dir, r
         if not resume:
             moved = move_run_aside(folder)
             if moved is not None:
-                warnings.warn(f"resume=False: the earlier run in {folder} was moved to {moved} (delete it if it is "
-                              "not needed)", EarlierRunMovedWarning, stacklevel=4)
+                warnings.warn(
+                    f"resume=False: the earlier run in {folder} was moved to {moved} (delete it if it is not needed)",
+                    EarlierRunMovedWarning,
+                    stacklevel=4,
+                )
         elif last_file.is_file():
             state = load_torch_file(last_file, "training checkpoint")
             missing = sorted(set(_CHECKPOINT_KEYS) - set(state))
             if missing:
-                raise CheckpointFileError(f"{last_file} is not a training checkpoint of predictors.train (missing "
-                                          f"{missing}); pass resume=False to start over (it is moved aside)")
+                raise CheckpointFileError(
+                    f"{last_file} is not a training checkpoint of predictors.train (missing "
+                    f"{missing}); pass resume=False to start over (it is moved aside)"
+                )
             if state.get("fingerprint") != fingerprint:
-                raise ValueError(f"{last_file} was written by a run with another model config, training config "
-                                 f"or data; pass resume=False to start over (the earlier run is moved to "
-                                 f"{folder / 'previous-<n>'}) or use another checkpoint_dir")
+                raise ValueError(
+                    f"{last_file} was written by a run with another model config, training config "
+                    f"or data; pass resume=False to start over (the earlier run is moved to "
+                    f"{folder / 'previous-<n>'}) or use another checkpoint_dir"
+                )
             module.load_state_dict(state["model"])
             optimizer.load_state_dict(state["optimizer"])
             generator.set_state(state["generator"])
@@ -323,11 +355,19 @@ def _run(module, train, val, cfg, horizon, model_config, name, checkpoint_dir, r
             if (folder / BEST_FILE).is_file():
                 best = load_torch_file(folder / BEST_FILE, "best-epoch checkpoint")
                 if not isinstance(best.get("model"), dict):
-                    raise CheckpointFileError(f"{folder / BEST_FILE} holds no 'model' weights; pass resume=False "
-                                              "to start over (the run is moved aside)")
+                    raise CheckpointFileError(
+                        f"{folder / BEST_FILE} holds no 'model' weights; pass resume=False "
+                        "to start over (the run is moved aside)"
+                    )
                 best_state = best["model"]
-        atomic_write_text(folder / RUN_FILE, json.dumps({"name": name, "model": model_config, "train": asdict(cfg),
-                                                          "fingerprint": fingerprint}, indent=2, default=str))
+        atomic_write_text(
+            folder / RUN_FILE,
+            json.dumps(
+                {"name": name, "model": model_config, "train": asdict(cfg), "fingerprint": fingerprint},
+                indent=2,
+                default=str,
+            ),
+        )
     val_noise = None
     if val is not None and cfg.val_noise and cfg.noise_std > 0:
         g = torch.Generator().manual_seed(cfg.seed + 1)
@@ -336,8 +376,15 @@ def _run(module, train, val, cfg, horizon, model_config, name, checkpoint_dir, r
     history, context = torch.from_numpy(train.history), torch.from_numpy(train.context)
     future = torch.from_numpy(np.ascontiguousarray(train.future[:, :horizon]))
     n, bs = len(train), cfg.batch_size
-    bar = tqdm(range(start, cfg.epochs), desc=f"train {name}", unit="epoch", disable=not progress,
-               initial=start, total=cfg.epochs, leave=False)
+    bar = tqdm(
+        range(start, cfg.epochs),
+        desc=f"train {name}",
+        unit="epoch",
+        disable=not progress,
+        initial=start,
+        total=cfg.epochs,
+        leave=False,
+    )
     for epoch in bar:
         t0 = time.perf_counter()
         h = cfg.horizon_at(epoch, horizon)
@@ -360,8 +407,10 @@ def _run(module, train, val, cfg, horizon, model_config, name, checkpoint_dir, r
         val_loss = evaluate(module, val, weights, horizon, val_noise) if val is not None else math.nan
         log.append(epoch, train_loss, val_loss, h, lr, time.perf_counter() - t0)
         if not math.isfinite(train_loss):
-            raise FloatingPointError(f"training loss became {train_loss} at epoch {epoch} (lr {lr}); lower the "
-                                     f"learning rate or set grad_clip")
+            raise FloatingPointError(
+                f"training loss became {train_loss} at epoch {epoch} (lr {lr}); lower the "
+                f"learning rate or set grad_clip"
+            )
         improved = val is not None and val_loss < best_loss
         if improved:
             best_loss = val_loss
@@ -369,9 +418,18 @@ def _run(module, train, val, cfg, horizon, model_config, name, checkpoint_dir, r
         if folder is not None:
             if improved:
                 atomic_torch_save({"model": best_state, "epoch": epoch, "val_loss": val_loss}, folder / BEST_FILE)
-            atomic_torch_save({"model": module.state_dict(), "optimizer": optimizer.state_dict(),
-                                "generator": generator.get_state(), "epoch": epoch, "log": log.to_dict(),
-                                "best_loss": best_loss, "fingerprint": fingerprint}, folder / LAST_FILE)
+            atomic_torch_save(
+                {
+                    "model": module.state_dict(),
+                    "optimizer": optimizer.state_dict(),
+                    "generator": generator.get_state(),
+                    "epoch": epoch,
+                    "log": log.to_dict(),
+                    "best_loss": best_loss,
+                    "fingerprint": fingerprint,
+                },
+                folder / LAST_FILE,
+            )
         bar.set_postfix(h=h, train=f"{train_loss:.4f}", val=f"{val_loss:.4f}")
         if callback is not None:
             callback(epoch, log)

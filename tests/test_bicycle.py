@@ -17,8 +17,9 @@ NP_STEPS = {"rk4": rk4_step, "euler": euler_step}
 
 def _random_case(seed: int, batch: int = 24, steps: int = 60, steer: float = 0.6, accel: float = 12.0):
     rng = np.random.default_rng(seed)
-    p0 = np.column_stack([rng.uniform(-300, 300, (batch, 2)), rng.uniform(-20, 20, batch),
-                          rng.uniform(0.0, 9.0, batch)])
+    p0 = np.column_stack(
+        [rng.uniform(-300, 300, (batch, 2)), rng.uniform(-20, 20, batch), rng.uniform(0.0, 9.0, batch)]
+    )
     u = np.stack([rng.uniform(-steer, steer, (batch, steps)), rng.uniform(-accel, accel, (batch, steps))], -1)
     return p0, u
 
@@ -35,9 +36,15 @@ def _circle(p0, delta, t):
     omega = p0[3] * np.cos(beta) * tan_d / L
     radius = p0[3] / omega
     a0 = p0[2] + beta
-    return np.stack([p0[0] + radius * (np.sin(a0 + omega * t) - np.sin(a0)),
-                     p0[1] - radius * (np.cos(a0 + omega * t) - np.cos(a0)),
-                     p0[2] + omega * t, np.full_like(t, p0[3])], axis=-1)
+    return np.stack(
+        [
+            p0[0] + radius * (np.sin(a0 + omega * t) - np.sin(a0)),
+            p0[1] - radius * (np.cos(a0 + omega * t) - np.cos(a0)),
+            p0[2] + omega * t,
+            np.full_like(t, p0[3]),
+        ],
+        axis=-1,
+    )
 
 
 @pytest.mark.parametrize("integrator", bk.INTEGRATORS)
@@ -94,8 +101,9 @@ def test_convergence_order(integrator, order, fused):
     errors = []
     for dt in dts:
         n = int(round(0.96 / dt))
-        out = fn(torch.tensor(p0[None]), torch.tensor(np.tile([0.4, 0.0], (1, n, 1))), float(dt),
-                 integrator=integrator).numpy()[0]
+        out = fn(
+            torch.tensor(p0[None]), torch.tensor(np.tile([0.4, 0.0], (1, n, 1))), float(dt), integrator=integrator
+        ).numpy()[0]
         errors.append(np.abs(out[:, :2] - _circle(p0, 0.4, dt * np.arange(1, n + 1))[:, :2]).max())
     slope = np.polyfit(np.log(dts), np.log(errors), 1)[0]
     assert slope == pytest.approx(order, abs=0.15), (slope, errors)

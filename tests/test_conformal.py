@@ -41,12 +41,14 @@ def stadium(straight: float = 400.0, radius: float = 30.0) -> Track:
     """A track with two long straights along y = 0 (driven in +x) and y = 2 radius, joined by half circles."""
     xs = np.arange(0.0, straight, 1.0)
     a = np.linspace(-np.pi / 2, np.pi / 2, int(np.pi * radius), endpoint=False)
-    pts = np.concatenate([
-        np.stack([xs, np.zeros_like(xs)], 1),
-        np.stack([straight + radius * np.cos(a), radius + radius * np.sin(a)], 1),
-        np.stack([straight - xs, np.full_like(xs, 2 * radius)], 1),
-        np.stack([-radius * np.cos(a), radius - radius * np.sin(a)], 1),
-    ])
+    pts = np.concatenate(
+        [
+            np.stack([xs, np.zeros_like(xs)], 1),
+            np.stack([straight + radius * np.cos(a), radius + radius * np.sin(a)], 1),
+            np.stack([straight - xs, np.full_like(xs, 2 * radius)], 1),
+            np.stack([-radius * np.cos(a), radius - radius * np.sin(a)], 1),
+        ]
+    )
     return Track(pts, 1.1, 1.1, name="stadium")
 
 
@@ -78,9 +80,9 @@ def higher_quantile(scores, alpha, axis=0, presorted=False):
 
 
 def test_rank_is_the_exact_ceiling_with_a_float_guard():
-    assert conformal_rank(19, 0.05) == 19          # 20 * 0.95 = 19 exactly
-    assert conformal_rank(99, 0.1) == 90           # 100 * 0.9 = 90 exactly
-    assert conformal_rank(100, 0.1) == 91          # 101 * 0.9 = 90.9
+    assert conformal_rank(19, 0.05) == 19  # 20 * 0.95 = 19 exactly
+    assert conformal_rank(99, 0.1) == 90  # 100 * 0.9 = 90 exactly
+    assert conformal_rank(100, 0.1) == 91  # 101 * 0.9 = 90.9
     # the paper's level (1 - alpha)(1 + 1/n) times n is 90 in exact arithmetic, 90.00000000000001 in floats
     x = (1 - 0.1) * (1 + 1 / 99) * 99
     assert math.ceil(x) == 91 and guarded_ceil(x) == 90
@@ -117,8 +119,8 @@ def test_quantile_is_the_kth_smallest():
 def test_unbounded_and_empty_ends():
     s = np.arange(10.0)
     assert conformal_rank(10, 0.05) == 11
-    assert np.isposinf(conformal_quantile(s, 0.05))      # k = 11 > n = 10: never clipped to the largest score
-    assert conformal_quantile(s, 1 / 11) == 9.0           # the smallest alpha that is still finite
+    assert np.isposinf(conformal_quantile(s, 0.05))  # k = 11 > n = 10: never clipped to the largest score
+    assert conformal_quantile(s, 1 / 11) == 9.0  # the smallest alpha that is still finite
     assert np.isposinf(conformal_quantile(s, 0.0)) and np.isposinf(conformal_quantile(s, -0.3))
     assert np.isneginf(conformal_quantile(s, 1.0)) and np.isneginf(conformal_quantile(s, 1.7))
     with pytest.raises(ValueError, match="NaN"):
@@ -143,13 +145,15 @@ def test_too_little_calibration_data_is_reported_unbounded():
     # the unbounded calibration: inf bounds, flags, inf area, no polygon, counted in the report
     test = synthetic(ar_errors(rng, 50, t, 2))
     region = ConformalRegions.from_errors(fit, ar_errors(rng, 100, t, 2), level="multi", warn=False).region(
-        test.prediction, test.last_pose)
+        test.prediction, test.last_pose
+    )
     assert region.unbounded.all() and region.n_unbounded == 50 * t
     assert np.isposinf(region.upper).all() and np.isneginf(region.lower).all()
     assert np.isposinf(region.area()).all()
     assert not np.isfinite(region.polygons()).any()
     report = ConformalRegions.from_errors(fit, ar_errors(rng, 100, t, 2), level="multi", warn=False).evaluate(
-        None, test)
+        None, test
+    )
     assert report.unbounded_fraction == 1.0 and report.trajectory == 1.0 and math.isinf(report.area)
 
 
@@ -261,8 +265,9 @@ def test_aci_meets_its_deterministic_bound_with_delayed_feedback(level):
 def test_aci_live_api_matches_the_replay():
     rng = np.random.default_rng(7)
     t, delay = 10, 6
-    regions = ConformalRegions.from_errors(ar_errors(rng, 200, t, 2), ar_errors(rng, 200, t, 2), level="joint",
-                                           delta=0.1)
+    regions = ConformalRegions.from_errors(
+        ar_errors(rng, 200, t, 2), ar_errors(rng, 200, t, 2), level="joint", delta=0.1
+    )
     stream = synthetic(_regime_switching(rng, 300, t, period=100))
     replay = regions.adaptive(gamma=0.02).run(stream, delay=delay)
     live = regions.adaptive(gamma=0.02)
@@ -287,8 +292,9 @@ def _along_track(track: Track, s0: np.ndarray, d0: np.ndarray, v: float, t: int,
     steps = v * 0.01 * np.arange(1, t + 1)
     s = s0[:, None] + steps
     pred = track.to_cartesian(s, np.broadcast_to(d0[:, None], s.shape))
-    truth = track.to_cartesian(s + noise * rng.standard_normal(s.shape).cumsum(1) / 4,
-                               d0[:, None] + noise * rng.standard_normal(s.shape))
+    truth = track.to_cartesian(
+        s + noise * rng.standard_normal(s.shape).cumsum(1) / 4, d0[:, None] + noise * rng.standard_normal(s.shape)
+    )
     pose = np.concatenate([track.to_cartesian(s0, d0), track.heading(s0)[:, None]], axis=1)
     return Trajectories(pred, truth, pose)
 
@@ -296,8 +302,10 @@ def _along_track(track: Track, s0: np.ndarray, d0: np.ndarray, v: float, t: int,
 def test_frenet_and_rectangle_regions_agree_on_a_straight():
     track = stadium()
     rng = np.random.default_rng(8)
-    fit, cal, test = (_along_track(track, rng.uniform(60, 300, n), rng.uniform(-0.5, 0.5, n), 6.0, 60, rng, 0.05)
-                      for n in (400, 400, 50))
+    fit, cal, test = (
+        _along_track(track, rng.uniform(60, 300, n), rng.uniform(-0.5, 0.5, n), 6.0, 60, rng, 0.05)
+        for n in (400, 400, 50)
+    )
     rect = ConformalRegions.calibrate(None, cal, fit_data=fit, kind="rectangle")
     fren = ConformalRegions.calibrate(None, cal, fit_data=fit, kind="frenet", track=track)
     np.testing.assert_allclose(fren.lower, rect.lower, atol=1e-6)
@@ -315,21 +323,24 @@ def test_frenet_region_follows_the_curve():
     radius = 20.0
     track = Track.circle(radius=radius)
     rng = np.random.default_rng(9)
-    fit, cal, test = (_along_track(track, rng.uniform(0, track.length, n), rng.uniform(-0.5, 0.5, n), 7.0, 60,
-                                   rng, 0.08) for n in (300, 300, 20))
+    fit, cal, test = (
+        _along_track(track, rng.uniform(0, track.length, n), rng.uniform(-0.5, 0.5, n), 7.0, 60, rng, 0.08)
+        for n in (300, 300, 20)
+    )
     regions = ConformalRegions.calibrate(None, cal, fit_data=fit, kind="frenet", track=track)
     region = regions.region(test.prediction)
     m = 16
     poly = region.polygons(points_per_edge=m)  # (20, 60, 64, 2)
-    box = region.frenet_corners()              # (20, 60, 2, 2): [[s_lo, s_hi], [d_lo, d_hi]]
+    box = region.frenet_corners()  # (20, 60, 2, 2): [[s_lo, s_hi], [d_lo, d_hi]]
     s, d = track.to_frenet(poly)
     ds = track.distance_ahead(box[..., 0, 0][..., None], s)  # s measured from s_lo, wrap-aware
     width_s = (box[..., 0, 1] - box[..., 0, 0])[..., None]
     np.testing.assert_allclose(d[..., :m], np.broadcast_to(box[..., 1, 0][..., None], d[..., :m].shape), atol=1e-6)
-    np.testing.assert_allclose(d[..., 2 * m:3 * m], np.broadcast_to(box[..., 1, 1][..., None], (20, 60, m)),
-                               atol=1e-6)
-    np.testing.assert_allclose(ds[..., m:2 * m], np.broadcast_to(width_s, (20, 60, m)), atol=1e-6)
-    np.testing.assert_allclose(ds[..., 3 * m:], 0.0, atol=1e-6)
+    np.testing.assert_allclose(
+        d[..., 2 * m : 3 * m], np.broadcast_to(box[..., 1, 1][..., None], (20, 60, m)), atol=1e-6
+    )
+    np.testing.assert_allclose(ds[..., m : 2 * m], np.broadcast_to(width_s, (20, 60, m)), atol=1e-6)
+    np.testing.assert_allclose(ds[..., 3 * m :], 0.0, atol=1e-6)
     assert np.all(ds > -1e-6) and np.all(ds < width_s + 1e-6)
     # the region bends: its inner s edge is an arc of radius R - d_lo (the track turns left), whose midpoint
     # lies off the chord by the sagitta (R - d_lo)(1 - cos(ds / 2R))
@@ -420,8 +431,7 @@ def windowed(rng, n_traces: int, windows: int, keep: float, t: int = 60, history
     e = ar_errors(rng, n, t, 2)
     future = np.concatenate([e, np.zeros((n, t, 2))], axis=2)
     meta = {"trace": trace[idx], "window": window[idx], "start": stride * window[idx], "sample_id": idx}
-    return type("Data", (), {"history": np.zeros((n, history, 5)), "future": future, "context": None,
-                             "meta": meta})()
+    return type("Data", (), {"history": np.zeros((n, history, 5)), "future": future, "context": None, "meta": meta})()
 
 
 def recorded_steps(t: Trajectories) -> set:
@@ -558,15 +568,24 @@ def test_save_and_load_round_trip(tmp_path):
         for name in ("lower", "upper", "q_low", "q_high", "residuals"):
             np.testing.assert_array_equal(getattr(loaded, name), getattr(regions, name))
         assert (loaded.kind, loaded.level, loaded.delta, loaded.n_cal, loaded.k) == (
-            regions.kind, regions.level, regions.delta, regions.n_cal, regions.k)
-        a, b = regions.region(data.prediction[:5], data.last_pose[:5]), loaded.region(data.prediction[:5],
-                                                                                      data.last_pose[:5])
+            regions.kind,
+            regions.level,
+            regions.delta,
+            regions.n_cal,
+            regions.k,
+        )
+        a, b = (
+            regions.region(data.prediction[:5], data.last_pose[:5]),
+            loaded.region(data.prediction[:5], data.last_pose[:5]),
+        )
         np.testing.assert_array_equal(a.polygons(), b.polygons())
         meta = json.loads(sidecar.read_text())
         assert meta["kind"] == kind and meta["unbounded"] == (level == "multi")
     assert sorted(p.name for p in tmp_path.iterdir()) == sorted(
-        f"{k}_{lv}.{ext}" for k, lv in (("frenet", "joint"), ("rectangle", "single"), ("circle", "multi"))
-        for ext in ("npz", "json"))  # no temp files left
+        f"{k}_{lv}.{ext}"
+        for k, lv in (("frenet", "joint"), ("rectangle", "single"), ("circle", "multi"))
+        for ext in ("npz", "json")
+    )  # no temp files left
     # a tampered archive, or another track, is refused
     arrays = dict(np.load(tmp_path / "rectangle_single.npz"))
     arrays["q_high"] = arrays["q_high"] + 1.0

@@ -92,8 +92,12 @@ BAD_INPUT = [
     ("csv not UTF-8, line named", lambda tmp: get_track(_non_utf8(tmp)), TrackFileError, "line 1"),
     ("parallel step(None)", lambda tmp: _parallel().step(None), TypeError, "dict mapping each live agent"),
     ("parallel step([...])", lambda tmp: _parallel().step([[0, 0], [0, 0]]), TypeError, "dict mapping"),
-    ("parallel complex action", lambda tmp: _parallel().step({**REAL, "car_1": np.array([0.1 + 1j, 0.0])}),
-     ValueError, "'car_1' must be a real-valued"),
+    (
+        "parallel complex action",
+        lambda tmp: _parallel().step({**REAL, "car_1": np.array([0.1 + 1j, 0.0])}),
+        ValueError,
+        "'car_1' must be a real-valued",
+    ),
     ("parallel string action", lambda tmp: _parallel().step({**REAL, "car_0": "fast"}), ValueError, "'car_0'"),
     ("single step(None)", lambda tmp: _single().step(None), ValueError, "real-valued numeric array"),
     ("single step([...]) of 3", lambda tmp: _single().step([0.0, 0.0, 0.0]), ValueError, "shape (2,)"),
@@ -112,42 +116,82 @@ BAD_INPUT = [
     ("RaceSim steer_delay=1.5", lambda tmp: RaceSim(HAIRPIN, steer_delay=1.5), ValueError, "steer_delay"),
     ("Renderer NaN state", lambda tmp: Renderer(HAIRPIN).render(_states(c0=math.nan)), ValueError, "car 1"),
     ("Renderer inf yaw", lambda tmp: Renderer(HAIRPIN).render(_states(c4=math.inf)), ValueError, "NaN or infinite"),
-    ("race line of another track", lambda tmp: f1race_env.parallel_env(
-        track="sweeper", start="random", start_line=make_raceline(HAIRPIN, "race")), ValueError, "made for track"),
-    ("start line off the track", lambda tmp: f1race_env.parallel_env(
-        track="hairpin", start="random", start_line=_off_line(HAIRPIN)), ValueError, "leaves the track"),
-    ("grid of 1000 cars", lambda tmp: f1race_env.parallel_env(n_cars=1000), ValueError,
-     f"at most {max_grid_cars(load_track('sweeper').length, GridLayout())} fit"),
-    ("grid of 1000 cars, the length", lambda tmp: f1race_env.parallel_env(track="hairpin", n_cars=1000),
-     ValueError, f"{HAIRPIN.length:.1f} m"),
+    (
+        "race line of another track",
+        lambda tmp: f1race_env.parallel_env(track="sweeper", start="random", start_line=make_raceline(HAIRPIN, "race")),
+        ValueError,
+        "made for track",
+    ),
+    (
+        "start line off the track",
+        lambda tmp: f1race_env.parallel_env(track="hairpin", start="random", start_line=_off_line(HAIRPIN)),
+        ValueError,
+        "leaves the track",
+    ),
+    (
+        "grid of 1000 cars",
+        lambda tmp: f1race_env.parallel_env(n_cars=1000),
+        ValueError,
+        f"at most {max_grid_cars(load_track('sweeper').length, GridLayout())} fit",
+    ),
+    (
+        "grid of 1000 cars, the length",
+        lambda tmp: f1race_env.parallel_env(track="hairpin", n_cars=1000),
+        ValueError,
+        f"{HAIRPIN.length:.1f} m",
+    ),
     ("F1Race-v0 with 999 opponents", lambda tmp: F1RaceEnv(n_opponents=999), ValueError, "at most"),
-    ("random start of 1000 cars", lambda tmp: f1race_env.parallel_env(n_cars=1000, start="random"),
-     ValueError, "at most"),
-    ("reset(start='random') of too many", lambda tmp: f1race_env.parallel_env(
-        track="hairpin", n_cars=200, grid=GridLayout(row_spacing=1.0, min_gap=2.0)).reset(
-        options={"start": "random"}), ValueError, "at most"),
+    (
+        "random start of 1000 cars",
+        lambda tmp: f1race_env.parallel_env(n_cars=1000, start="random"),
+        ValueError,
+        "at most",
+    ),
+    (
+        "reset(start='random') of too many",
+        lambda tmp: f1race_env.parallel_env(
+            track="hairpin", n_cars=200, grid=GridLayout(row_spacing=1.0, min_gap=2.0)
+        ).reset(options={"start": "random"}),
+        ValueError,
+        "at most",
+    ),
     ("collinear centerline", lambda tmp: Track(COLLINEAR, 1.0, 1.0), TrackError, "encloses no area"),
     ("back-and-forth centerline", lambda tmp: Track(BACK_AND_FORTH, 1.0, 1.0), TrackError, "no area"),
-    ("centerline through its own point", lambda tmp: Track(THROUGH_ITS_POINT, 0.2, 0.2), TrackError,
-     "touches itself"),
+    ("centerline through its own point", lambda tmp: Track(THROUGH_ITS_POINT, 0.2, 0.2), TrackError, "touches itself"),
     ("collinear csv", lambda tmp: get_track(_csv(tmp, "line", COLLINEAR)), TrackFileError, "no area"),
     ("back-and-forth csv", lambda tmp: get_track(_csv(tmp, "fold", BACK_AND_FORTH)), TrackFileError, "no area"),
-    ("csv through its own point", lambda tmp: get_track(_csv(tmp, "touch", THROUGH_ITS_POINT, 0.2)),
-     TrackFileError, "touches itself"),
-    ("csv with overlapping surfaces", lambda tmp: get_track(_csv(tmp, "pinched", PINCHED, 1.5)), TrackFileError,
-     "surfaces overlap"),
+    (
+        "csv through its own point",
+        lambda tmp: get_track(_csv(tmp, "touch", THROUGH_ITS_POINT, 0.2)),
+        TrackFileError,
+        "touches itself",
+    ),
+    (
+        "csv with overlapping surfaces",
+        lambda tmp: get_track(_csv(tmp, "pinched", PINCHED, 1.5)),
+        TrackFileError,
+        "surfaces overlap",
+    ),
     ("reset speed 1e200", lambda tmp: _reset_parallel(_states(c3=1e200)), ValueError, "car 1 has speed 1e+200"),
     ("reset speed -50", lambda tmp: _reset_parallel(_states(c3=-50.0)), ValueError, "range [-5, 20]"),
     ("reset steering 1 rad", lambda tmp: _reset_parallel(_states(c2=1.0)), ValueError, "steering angle 1.0"),
     ("reset x 1e300", lambda tmp: _reset_parallel(_states(c0=1e300)), ValueError, "car 1 at position"),
-    ("reset 50 m off the track", lambda tmp: _reset_parallel(_states(c1=HAIRPIN.xy_grid[:, 1].max() + 50.0)),
-     ValueError, "off the track 'hairpin'"),
+    (
+        "reset 50 m off the track",
+        lambda tmp: _reset_parallel(_states(c1=HAIRPIN.xy_grid[:, 1].max() + 50.0)),
+        ValueError,
+        "off the track 'hairpin'",
+    ),
     ("reset NaN yaw rate", lambda tmp: _reset_parallel(_states(c5=math.nan)), ValueError, "car 1 has a NaN"),
     ("reset wrong shape", lambda tmp: _reset_parallel(np.zeros((3, 7))), ValueError, "shape (2, 7)"),
     ("F1Race-v0 reset speed 1e200", lambda tmp: _reset_single(_states(c3=1e200)), ValueError, "options['states']"),
     ("F1Race-v0 reset x 1e300", lambda tmp: _reset_single(_states(c0=1e300)), ValueError, "car 1 at position"),
-    ("RaceSim.reset speed 1e200", lambda tmp: RaceSim(HAIRPIN, 2).reset(_states(c3=1e200)), ValueError,
-     "outside the vehicle's range"),
+    (
+        "RaceSim.reset speed 1e200",
+        lambda tmp: RaceSim(HAIRPIN, 2).reset(_states(c3=1e200)),
+        ValueError,
+        "outside the vehicle's range",
+    ),
     ("parallel reset bad seed", lambda tmp: _parallel().reset(seed=-1), gymnasium.error.Error, "Seed must be"),
 ]
 
@@ -175,8 +219,16 @@ def test_the_reliability_page_counts_the_env_cases():
 
 def _snapshot(env, sim):
     rng = env.np_random
-    return (sim.state.copy(), sim.s.copy(), sim.d.copy(), sim.laps.copy(), sim.progress.copy(), sim.time,
-            sim.step_count, str(rng.bit_generator.state))
+    return (
+        sim.state.copy(),
+        sim.s.copy(),
+        sim.d.copy(),
+        sim.laps.copy(),
+        sim.progress.copy(),
+        sim.time,
+        sim.step_count,
+        str(rng.bit_generator.state),
+    )
 
 
 def _assert_same(a, b):
@@ -299,13 +351,15 @@ def _tight_track(radius: float, half_width: float) -> Track:
     points = []
     for k, (cx, cy) in enumerate(corners):
         start = k * 0.5 * math.pi
-        centre = np.array([cx, cy]) - radius * np.array([math.cos(start + 0.25 * math.pi),
-                                                         math.sin(start + 0.25 * math.pi)]) * math.sqrt(2)
+        centre = np.array([cx, cy]) - radius * np.array(
+            [math.cos(start + 0.25 * math.pi), math.sin(start + 0.25 * math.pi)]
+        ) * math.sqrt(2)
         arc = start + np.linspace(0.0, 0.5 * math.pi, 6, endpoint=False)
         points.append(centre + radius * np.column_stack([np.cos(arc), np.sin(arc)]))
         end = centre + radius * np.array([math.cos(start + 0.5 * math.pi), math.sin(start + 0.5 * math.pi)])
-        nxt = np.array(corners[(k + 1) % 4]) - radius * np.array([math.cos(start + 0.75 * math.pi),
-                                                                   math.sin(start + 0.75 * math.pi)]) * math.sqrt(2)
+        nxt = np.array(corners[(k + 1) % 4]) - radius * np.array(
+            [math.cos(start + 0.75 * math.pi), math.sin(start + 0.75 * math.pi)]
+        ) * math.sqrt(2)
         nxt = nxt + radius * np.array([math.cos(start + 0.5 * math.pi), math.sin(start + 0.5 * math.pi)])
         points.append(np.linspace(end, nxt, 100, endpoint=False))
     return Track(np.vstack(points), half_width, half_width, name=f"square-{radius}")

@@ -48,8 +48,14 @@ def env(tmp_path_factory):
 
 
 def run(env, *args, timeout=300):
-    proc = subprocess.run([sys.executable, "-m", "benchmarks.run", "--no-progress", *args], cwd=ROOT, env=env,
-                          capture_output=True, text=True, timeout=timeout)
+    proc = subprocess.run(
+        [sys.executable, "-m", "benchmarks.run", "--no-progress", *args],
+        cwd=ROOT,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+    )
     assert proc.returncode == 0, proc.stderr[-3000:]
     return proc
 
@@ -72,8 +78,18 @@ def test_smoke_writes_the_documented_results(smoke):
         assert key in payload, key
     assert payload["profile"] == "smoke" and payload["track"] == "speedway"
     t = payload["tables"]
-    for name in ("id", "ood", "id_blocks", "ood_speed", "tracks", "paired", "coverage", "aci", "ablations",
-                 "wheelbase"):
+    for name in (
+        "id",
+        "ood",
+        "id_blocks",
+        "ood_speed",
+        "tracks",
+        "paired",
+        "coverage",
+        "aci",
+        "ablations",
+        "wheelbase",
+    ):
         assert t.get(name), name
     for table in ("id", "ood"):
         assert set(t[table]) == {"cv", "ctrv", "lstm", "pcmp"}
@@ -122,9 +138,14 @@ def test_jobs_resume_and_plugins(env, tmp_path):
     assert tables(one) == tables(two)
 
     marker = f"f1race-harness-test-{os.getpid()}-{time.time_ns()}"
-    proc = subprocess.Popen([sys.executable, "-m", "benchmarks.run", "--no-progress", *SMALL, "--out", str(killed),
-                             "--jobs", "2"], cwd=ROOT, env={**env, "F1RACE_TEST_MARKER": marker},
-                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "benchmarks.run", "--no-progress", *SMALL, "--out", str(killed), "--jobs", "2"],
+        cwd=ROOT,
+        env={**env, "F1RACE_TEST_MARKER": marker},
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+        start_new_session=True,
+    )
     interrupted = None
     deadline = time.time() + 240
     while interrupted is None and time.time() < deadline and proc.poll() is None:
@@ -169,16 +190,38 @@ def _processes_with(marker: str) -> list[int]:
 
 def test_help_documents_every_option(env):
     text = run(env, "--help").stdout
-    for option in ("--profile", "--track", "--predictors", "--seeds", "--noise-seeds", "--epochs", "--jobs", "--out",
-                   "--import", "--no-figures"):
+    for option in (
+        "--profile",
+        "--track",
+        "--predictors",
+        "--seeds",
+        "--noise-seeds",
+        "--epochs",
+        "--jobs",
+        "--out",
+        "--import",
+        "--no-figures",
+    ):
         assert option in text, option
     assert "default: quick" in text and "smoke" in text and "paper" in text
 
 
 def test_bad_input_is_named(env):
-    proc = subprocess.run([sys.executable, "-m", "benchmarks.run", "--predictors", "nonesuch", "--no-progress"],
-                          cwd=ROOT, env=env, capture_output=True, text=True, timeout=120)
+    proc = subprocess.run(
+        [sys.executable, "-m", "benchmarks.run", "--predictors", "nonesuch", "--no-progress"],
+        cwd=ROOT,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert proc.returncode == 2 and "unknown predictor 'nonesuch'" in proc.stderr
-    proc = subprocess.run([sys.executable, "-m", "benchmarks.run", "--track", "no/such/file.csv", "--no-progress"],
-                          cwd=ROOT, env=env, capture_output=True, text=True, timeout=120)
+    proc = subprocess.run(
+        [sys.executable, "-m", "benchmarks.run", "--track", "no/such/file.csv", "--no-progress"],
+        cwd=ROOT,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert proc.returncode == 2 and "no/such/file.csv" in proc.stderr

@@ -55,8 +55,7 @@ def test_paired_bootstrap_interval_covers_the_truth_at_its_level():
         n_clusters, size = 60, 8
         shared = rng.normal(0.0, 1.0, n_clusters).repeat(size)  # correlated within a cluster
         diff = 0.3 + shared + rng.normal(0.0, 0.5, n_clusters * size)
-        r = stats.paired_bootstrap(diff, np.zeros_like(diff), np.arange(n_clusters).repeat(size), n_boot=400,
-                                   seed=rep)
+        r = stats.paired_bootstrap(diff, np.zeros_like(diff), np.arange(n_clusters).repeat(size), n_boot=400, seed=rep)
         hits += r["low"] <= 0.3 <= r["high"]
     assert 0.88 <= hits / reps <= 0.995
 

@@ -74,8 +74,7 @@ def test_rollout_shapes_and_steps():
 @pytest.mark.parametrize("method", ["rk4", "euler"])
 def test_generic_open_loop_rollout_reproduces_gym(ref, method):
     step = rk4_step if method == "rk4" else euler_step
-    traj = rollout(step, single_track_derivative, ref["roll_x0"], ref[f"roll_{method}_inputs"],
-                   float(ref["roll_dt"]))
+    traj = rollout(step, single_track_derivative, ref["roll_x0"], ref[f"roll_{method}_inputs"], float(ref["roll_dt"]))
     np.testing.assert_allclose(traj, ref[f"roll_{method}_states"], rtol=1e-9, atol=1e-9)
 
 

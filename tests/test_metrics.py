@@ -25,15 +25,18 @@ DIAGONAL = float(np.hypot(L, W))
 
 def _random_poses(rng, shape, spread=100.0, turns=3.0):
     """Poses (*shape, 3) anywhere in a world of +-spread metres, headings over several turns."""
-    return np.concatenate([rng.uniform(-spread, spread, (*shape, 2)),
-                           rng.uniform(-turns * np.pi, turns * np.pi, (*shape, 1))], axis=-1)
+    return np.concatenate(
+        [rng.uniform(-spread, spread, (*shape, 2)), rng.uniform(-turns * np.pi, turns * np.pi, (*shape, 1))], axis=-1
+    )
 
 
 def _offset(poses, along, across, dtheta=0.0):
     """Poses moved by `along` / `across` metres in each one's own frame and turned by dtheta."""
     c, s = np.cos(poses[..., 2]), np.sin(poses[..., 2])
-    return np.stack([poses[..., 0] + along * c - across * s, poses[..., 1] + along * s + across * c,
-                     poses[..., 2] + dtheta], axis=-1)
+    return np.stack(
+        [poses[..., 0] + along * c - across * s, poses[..., 1] + along * s + across * c, poses[..., 2] + dtheta],
+        axis=-1,
+    )
 
 
 def _unit(angle):
@@ -56,6 +59,7 @@ def _signed_area(polygons):
 # ---------------------------------------------------------------------------------------------------------
 # Position and heading errors
 # ---------------------------------------------------------------------------------------------------------
+
 
 def test_a_constant_offset_of_3_4_is_an_error_of_5_everywhere():
     rng = np.random.default_rng(0)
@@ -93,14 +97,17 @@ def test_position_errors_need_only_two_columns_and_the_column_counts_may_differ(
     np.testing.assert_allclose(displacement_errors(pred, truth), np.sqrt(2.0), rtol=1e-15)
 
 
-@pytest.mark.parametrize(("pred_theta", "true_theta", "expected"), [
-    (np.pi - 0.1, -np.pi + 0.1, 0.2),  # across the +-pi seam
-    (-np.pi + 0.05, np.pi - 0.05, 0.1),
-    (0.1 + 6 * np.pi, 0.1, 0.0),  # whole turns do not count
-    (0.0, np.pi, np.pi),  # the largest error
-    (0.5, -0.5, 1.0),
-    (2.0, 2.0 + np.pi + 0.3, np.pi - 0.3),
-])
+@pytest.mark.parametrize(
+    ("pred_theta", "true_theta", "expected"),
+    [
+        (np.pi - 0.1, -np.pi + 0.1, 0.2),  # across the +-pi seam
+        (-np.pi + 0.05, np.pi - 0.05, 0.1),
+        (0.1 + 6 * np.pi, 0.1, 0.0),  # whole turns do not count
+        (0.0, np.pi, np.pi),  # the largest error
+        (0.5, -0.5, 1.0),
+        (2.0, 2.0 + np.pi + 0.3, np.pi - 0.3),
+    ],
+)
 def test_heading_error_wraps_to_zero_pi(pred_theta, true_theta, expected):
     pred = np.array([[[0.0, 0.0, pred_theta]]])
     truth = np.array([[[1.0, 2.0, true_theta]]])
@@ -122,6 +129,7 @@ def test_heading_error_equals_the_angle_between_the_heading_vectors():
 # Boxes
 # ---------------------------------------------------------------------------------------------------------
 
+
 def test_box_corners_are_counter_clockwise_around_the_pose():
     rng = np.random.default_rng(2)
     poses = np.concatenate([_random_poses(rng, (5, 3)), np.ones((5, 3, 1))], axis=-1)  # an extra column
@@ -133,8 +141,7 @@ def test_box_corners_are_counter_clockwise_around_the_pose():
     heading = np.stack([np.cos(poses[..., 2]), np.sin(poses[..., 2])], axis=-1)
     np.testing.assert_allclose(first_edge, L * heading, rtol=0, atol=1e-12)
     np.testing.assert_allclose(np.linalg.norm(corners[..., 2, :] - corners[..., 1, :], axis=-1), W, rtol=1e-12)
-    assert box_corners(np.array([0.0, 0.0, 0.0]), 2.0, 1.0).tolist() == [[-1, -0.5], [1, -0.5], [1, 0.5],
-                                                                         [-1, 0.5]]
+    assert box_corners(np.array([0.0, 0.0, 0.0]), 2.0, 1.0).tolist() == [[-1, -0.5], [1, -0.5], [1, 0.5], [-1, 0.5]]
 
 
 def test_identical_boxes_have_iou_one():
@@ -153,8 +160,11 @@ def test_disjoint_and_touching_boxes_have_iou_zero():
     far[..., 2] = rng.uniform(-np.pi, np.pi, (30, 10))
     np.testing.assert_array_equal(box_iou(far, truth), 0.0)
     # Nearer than a diagonal but apart: side by side, nose to tail, and one standing across above the other.
-    for pred in (_offset(truth, 0.0, W + 1e-3), _offset(truth, -L - 1e-3, 0.0),
-                 _offset(truth, 0.0, W / 2 + L / 2 + 1e-3, np.pi / 2)):
+    for pred in (
+        _offset(truth, 0.0, W + 1e-3),
+        _offset(truth, -L - 1e-3, 0.0),
+        _offset(truth, 0.0, W / 2 + L / 2 + 1e-3, np.pi / 2),
+    ):
         np.testing.assert_array_equal(box_iou(pred, truth), 0.0)
     # Touching along a side or at a corner: zero area (up to rounding of the rotated coordinates).
     for pred in (_offset(truth, L, 0.0), _offset(truth, 0.0, -W), _offset(truth, L, W)):
@@ -187,8 +197,7 @@ def test_a_quarter_turn_about_the_centre_gives_w2_over_2lw_minus_w2(turn):
     """The turned box spans W along the length and L across: the overlap is the W x W square in the middle."""
     rng = np.random.default_rng(7)
     truth = _random_poses(rng, (20, 6))
-    np.testing.assert_allclose(box_iou(_offset(truth, 0.0, 0.0, turn), truth), W * W / (2 * L * W - W * W),
-                               rtol=1e-9)
+    np.testing.assert_allclose(box_iou(_offset(truth, 0.0, 0.0, turn), truth), W * W / (2 * L * W - W * W), rtol=1e-9)
 
 
 def test_a_square_turned_by_45_degrees_overlaps_in_a_regular_octagon():
@@ -198,16 +207,18 @@ def test_a_square_turned_by_45_degrees_overlaps_in_a_regular_octagon():
     truth = _random_poses(rng, (10, 4))
     pred = _offset(truth, 0.0, 0.0, np.pi / 4)
     np.testing.assert_allclose(box_iou(pred, truth, W, W), 1 / np.sqrt(2), rtol=1e-9)
-    area = convex_intersection_area(box_corners(pred, W, W).reshape(-1, 4, 2),
-                                    box_corners(truth, W, W).reshape(-1, 4, 2))
+    area = convex_intersection_area(
+        box_corners(pred, W, W).reshape(-1, 4, 2), box_corners(truth, W, W).reshape(-1, 4, 2)
+    )
     np.testing.assert_allclose(area, 2 * (np.sqrt(2) - 1) * W * W, rtol=1e-9)
 
 
 def _overlapping_pairs(rng, shape):
     """Truth poses and predictions within about a box length of them at any relative heading."""
     truth = _random_poses(rng, shape)
-    pred = _offset(truth, rng.uniform(-0.7, 0.7, shape), rng.uniform(-0.5, 0.5, shape),
-                   rng.uniform(-np.pi, np.pi, shape))
+    pred = _offset(
+        truth, rng.uniform(-0.7, 0.7, shape), rng.uniform(-0.5, 0.5, shape), rng.uniform(-np.pi, np.pi, shape)
+    )
     return pred, truth
 
 
@@ -228,8 +239,9 @@ def test_box_iou_is_symmetric_and_invariant_under_a_common_rigid_motion():
 def test_box_iou_agrees_with_the_general_polygon_intersection():
     rng = np.random.default_rng(10)
     pred, truth = _overlapping_pairs(rng, (100, 20))
-    inter = convex_intersection_area(box_corners(pred, L, W).reshape(-1, 4, 2),
-                                     box_corners(truth, L, W).reshape(-1, 4, 2)).reshape(100, 20)
+    inter = convex_intersection_area(
+        box_corners(pred, L, W).reshape(-1, 4, 2), box_corners(truth, L, W).reshape(-1, 4, 2)
+    ).reshape(100, 20)
     np.testing.assert_allclose(box_iou(pred, truth), inter / (2 * L * W - inter), rtol=0, atol=1e-12)
     # the defaults are the car's size
     np.testing.assert_array_equal(box_iou(pred, truth), box_iou(pred, truth, DEFAULT_PARAMS.length, W))
@@ -256,6 +268,7 @@ def test_any_float_dtype_and_memory_layout_give_the_same_values():
 # ---------------------------------------------------------------------------------------------------------
 # General convex polygons
 # ---------------------------------------------------------------------------------------------------------
+
 
 def _square(cx, cy, side):
     h = side / 2
@@ -307,6 +320,7 @@ def test_convex_intersection_area_far_from_the_origin():
 # Agreement with shapely
 # ---------------------------------------------------------------------------------------------------------
 
+
 def _shapely_areas(p, q):
     shapely = pytest.importorskip("shapely")
     a, b = shapely.polygons(p), shapely.polygons(q)
@@ -322,16 +336,19 @@ def test_box_iou_agrees_with_shapely_on_10000_random_pairs():
         # heavy overlap: a few centimetres and degrees off
         _offset(truth[0], rng.uniform(-0.03, 0.03, n), rng.uniform(-0.03, 0.03, n), rng.uniform(-0.05, 0.05, n)),
         # partial overlap: shifted by about 40 to 85 % of the length
-        _offset(truth[1], rng.uniform(0.22, 0.5, n) * rng.choice([-1, 1], n), rng.uniform(-0.02, 0.02, n),
-                rng.uniform(-0.05, 0.05, n)),
+        _offset(
+            truth[1],
+            rng.uniform(0.22, 0.5, n) * rng.choice([-1, 1], n),
+            rng.uniform(-0.02, 0.02, n),
+            rng.uniform(-0.05, 0.05, n),
+        ),
         # no overlap: centres farther apart than a diagonal, in any direction
         _offset(truth[2], away[0], away[1], rng.uniform(-np.pi, np.pi, n)),
         # anything: within a box length at any relative heading
         _offset(truth[3], rng.uniform(-0.7, 0.7, n), rng.uniform(-0.5, 0.5, n), rng.uniform(-np.pi, np.pi, n)),
     ]
     pred = np.stack(groups)
-    inter, _, _ = _shapely_areas(box_corners(pred, L, W).reshape(-1, 4, 2),
-                                 box_corners(truth, L, W).reshape(-1, 4, 2))
+    inter, _, _ = _shapely_areas(box_corners(pred, L, W).reshape(-1, 4, 2), box_corners(truth, L, W).reshape(-1, 4, 2))
     expected = (inter / (2 * L * W - inter)).reshape(4, n)
     iou = box_iou(pred, truth)
     np.testing.assert_allclose(iou, expected, rtol=0, atol=1e-9)
@@ -389,9 +406,13 @@ def test_convex_intersection_area_agrees_with_shapely(k, m, n):
     centres = rng.uniform(-50, 50, (n, 2))
     third = n // 3
     direction = rng.uniform(-np.pi, np.pi, n)
-    distance = np.concatenate([rng.uniform(0.0, 0.1, third),  # heavy overlap
-                               rng.uniform(0.4, 1.2, third),  # partial
-                               rng.uniform(2.01, 4.0, n - 2 * third)])  # apart: beyond both circumradii
+    distance = np.concatenate(
+        [
+            rng.uniform(0.0, 0.1, third),  # heavy overlap
+            rng.uniform(0.4, 1.2, third),  # partial
+            rng.uniform(2.01, 4.0, n - 2 * third),
+        ]
+    )  # apart: beyond both circumradii
     shift = distance[:, None] * _unit(direction).T
     p = _random_convex(rng, n, k, centres)
     q = _random_convex(rng, n, m, centres + shift)
@@ -401,12 +422,13 @@ def test_convex_intersection_area_agrees_with_shapely(k, m, n):
     ratio = inter / np.minimum(area_p, area_q)
     assert (ratio > 0.5).sum() > n // 10  # heavy overlap
     assert ((ratio > 0) & (ratio < 0.5)).sum() > n // 10  # partial
-    assert (ratio[2 * third:] == 0).all()  # apart by construction
+    assert (ratio[2 * third :] == 0).all()  # apart by construction
 
 
 # ---------------------------------------------------------------------------------------------------------
 # TrajectoryMetrics
 # ---------------------------------------------------------------------------------------------------------
+
 
 def test_the_miss_flag_is_fde_strictly_above_the_threshold():
     truth = np.zeros((3, 4, 3))
@@ -415,8 +437,7 @@ def test_the_miss_flag_is_fde_strictly_above_the_threshold():
     m = trajectory_metrics(pred, truth, miss_threshold=5.0)
     assert m.fde.tolist() == [5.0, 2.0, 10.0]
     assert m.miss.tolist() == [False, False, True]
-    assert trajectory_metrics(pred, truth, miss_threshold=np.nextafter(5.0, 0.0)).miss.tolist() == [True, False,
-                                                                                                     True]
+    assert trajectory_metrics(pred, truth, miss_threshold=np.nextafter(5.0, 0.0)).miss.tolist() == [True, False, True]
     assert trajectory_metrics(pred, truth).miss.tolist() == [True, True, True]  # default 1 m
     assert m.miss_threshold == 5.0
     assert m.summary()["miss_rate"] == pytest.approx(1 / 3)
@@ -440,8 +461,9 @@ def test_trajectory_metrics_combine_the_per_step_errors():
         m.ade[0] = 0.0
     # the boxes take the vehicle's size
     big = VehicleParams(length=2 * L, width=2 * W)
-    np.testing.assert_allclose(trajectory_metrics(pred, truth, vehicle=big).iou,
-                               box_iou(pred, truth, 2 * L, 2 * W).mean(axis=1), rtol=1e-15)
+    np.testing.assert_allclose(
+        trajectory_metrics(pred, truth, vehicle=big).iou, box_iou(pred, truth, 2 * L, 2 * W).mean(axis=1), rtol=1e-15
+    )
 
 
 def test_the_metrics_module_does_not_import_torch():
@@ -453,6 +475,7 @@ def test_the_metrics_module_does_not_import_torch():
 # ---------------------------------------------------------------------------------------------------------
 # Bad input
 # ---------------------------------------------------------------------------------------------------------
+
 
 def test_bad_pose_arrays_are_rejected_with_the_shapes():
     good = np.zeros((2, 5, 3))

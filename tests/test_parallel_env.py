@@ -32,8 +32,9 @@ def scripted_actions(env, drivers, jitter=None):
 
 def lane_drivers(env, factor=0.8):
     lines = {kind: make_raceline(env.track, kind) for kind in ("left", "right")}
-    specs = [DriverSpec(lines["left" if k % 2 == 0 else "right"], "pure_pursuit", factor)
-             for k in range(env.core.n_cars)]
+    specs = [
+        DriverSpec(lines["left" if k % 2 == 0 else "right"], "pure_pursuit", factor) for k in range(env.core.n_cars)
+    ]
     return DriverBatch(specs)
 
 
@@ -84,14 +85,15 @@ def test_parallel_api_test_with_truncation_and_lidar():
 
 def test_aec_api_test():
     api_test(f1race_env.env(n_cars=3, start="random"), num_cycles=1000)
-    api_test(parallel_to_aec(RaceParallelEnv(n_cars=2, max_steps=30, observation="state+lidar",
-                                             lidar={"n_beams": 30})), num_cycles=100)
+    api_test(
+        parallel_to_aec(RaceParallelEnv(n_cars=2, max_steps=30, observation="state+lidar", lidar={"n_beams": 30})),
+        num_cycles=100,
+    )
 
 
 def test_render_test_rgb_array_and_human(monkeypatch):
     monkeypatch.setenv("SDL_VIDEODRIVER", "dummy")
-    render_test(lambda render_mode=None: f1race_env.env(n_cars=2, render_mode=render_mode,
-                                                        render_size=(160, 120)))
+    render_test(lambda render_mode=None: f1race_env.env(n_cars=2, render_mode=render_mode, render_size=(160, 120)))
 
 
 def test_metadata():
@@ -254,8 +256,9 @@ def test_observation_layout_on_the_grid():
 
 
 def test_observations_stay_inside_their_space_while_racing():
-    env = RaceParallelEnv(n_cars=3, observation="state+lidar", lidar={"n_beams": 90}, crash_mode="ignore",
-                          max_steps=None)
+    env = RaceParallelEnv(
+        n_cars=3, observation="state+lidar", lidar={"n_beams": 90}, crash_mode="ignore", max_steps=None
+    )
     space = env.observation_space("car_0")
     env.reset(seed=2)
     rng = np.random.default_rng(0)
@@ -455,8 +458,15 @@ def test_observation_kernels_wrap_angles_as_vehicle_wrap_angle():
         return out
 
     k = np.arange(-30, 31) * np.pi
-    angles = np.concatenate([np.random.default_rng(0).normal(0.0, 20.0, 10_000), k,
-                             np.nextafter(k, np.inf), np.nextafter(k, -np.inf), [0.0, 1e-300, -1e-300]])
+    angles = np.concatenate(
+        [
+            np.random.default_rng(0).normal(0.0, 20.0, 10_000),
+            k,
+            np.nextafter(k, np.inf),
+            np.nextafter(k, -np.inf),
+            [0.0, 1e-300, -1e-300],
+        ]
+    )
     wrapped = wrap_each(angles)
     np.testing.assert_array_equal(wrapped, wrap_angle(angles))
     assert np.all((wrapped > -np.pi) & (wrapped <= np.pi))

@@ -31,6 +31,7 @@ FAST = {"progress": False}  # no progress bars in tests
 # Synthetic data: pure pursuit and Stanley drivers on a small wobbly track, windows 10 -> 60
 # ---------------------------------------------------------------------------------------------------------
 
+
 def wobbly_track() -> Track:
     a = np.linspace(0.0, 2.0 * np.pi, 240, endpoint=False)
     r = 9.0 * (1.0 + 0.18 * np.sin(3.0 * a))
@@ -41,8 +42,12 @@ def simulated_samples(steps: int = 2400, stride: int = 10, warmup: int = 200) ->
     """12 cars (3 lines x 2 drivers x 2 speeds), history [x, y, theta, v, d], context [kappa ahead x5, s]."""
     track = wobbly_track()
     lines = {k: make_raceline(track, k) for k in ("center", "left", "right")}
-    specs = [DriverSpec(line, kind, speed) for line in lines.values() for kind in ("pure_pursuit", "stanley")
-             for speed in (0.75, 1.0)]
+    specs = [
+        DriverSpec(line, kind, speed)
+        for line in lines.values()
+        for kind in ("pure_pursuit", "stanley")
+        for speed in (0.75, 1.0)
+    ]
     sim = RaceSim(track, len(specs), collisions=False, crash_mode="ignore")
     s0 = track.length * np.arange(len(specs)) / len(specs)
     sim.reset(np.concatenate([states_on_path(sp.line.path, s0[i : i + 1], 0.0, 2.0) for i, sp in enumerate(specs)]))
@@ -70,8 +75,11 @@ def data() -> dict[str, Samples]:
     test_noise = np.random.default_rng(0).normal(0.0, 0.01, samples.history[val][..., :4].shape)
     noisy = samples.history[val].copy()
     noisy[..., :4] += test_noise
-    return {"train": samples.subset(~val), "val": samples.subset(val),
-            "test": Samples(noisy, samples.context[val], samples.future[val])}
+    return {
+        "train": samples.subset(~val),
+        "val": samples.subset(val),
+        "test": Samples(noisy, samples.context[val], samples.future[val]),
+    }
 
 
 def ade(predictor: Predictor, samples: Samples) -> float:
@@ -87,6 +95,7 @@ def state_equal(a: torch.nn.Module, b: torch.nn.Module) -> bool:
 # ---------------------------------------------------------------------------------------------------------
 # Interface and registry
 # ---------------------------------------------------------------------------------------------------------
+
 
 def test_samples_are_float32_and_checked():
     s = Samples(np.zeros((3, 10, 5)), None, np.zeros((3, 60, 4)))
@@ -105,8 +114,17 @@ def test_samples_are_float32_and_checked():
         Samples(bad)
 
 
-BUILTIN = ("cv", "ctrv", "ctrv_paper", "lstm", "lstm_paper", "pcmp", "pcmp_curriculum", "pcmp_paper",
-           "pcmp_curriculum_paper")
+BUILTIN = (
+    "cv",
+    "ctrv",
+    "ctrv_paper",
+    "lstm",
+    "lstm_paper",
+    "pcmp",
+    "pcmp_curriculum",
+    "pcmp_paper",
+    "pcmp_curriculum_paper",
+)
 
 
 @pytest.mark.parametrize("name", BUILTIN)
@@ -123,8 +141,12 @@ def test_registry_presets_and_errors():
     assert predictors.make("pcmp_curriculum").train_config().curriculum
     assert not predictors.make("pcmp").train_config().curriculum
     paper = predictors.make("pcmp_paper")
-    assert (paper.cfg.frame, paper.cfg.dynamics, paper.cfg.integrator, paper.cfg.standardize) == \
-        ("world", "paper", "euler", False)
+    assert (paper.cfg.frame, paper.cfg.dynamics, paper.cfg.integrator, paper.cfg.standardize) == (
+        "world",
+        "paper",
+        "euler",
+        False,
+    )
     tc = paper.train_config()
     assert (tc.optimizer, tc.lr, tc.momentum, tc.weight_decay, tc.epochs) == ("sgd", 1e-3, 0.8, 1e-5, 350)
     assert predictors.make("ctrv_paper").cfg.mode == "paper"
@@ -176,6 +198,7 @@ def test_a_user_registered_predictor_works_through_make_and_load(tmp_path):
 # CV and CTRV
 # ---------------------------------------------------------------------------------------------------------
 
+
 def _arc_history(omega, v=5.0, theta0=0.3, n=70, dt=0.01):
     """Exact CTRV motion (B samples of n steps): circles of yaw rate omega at speed v."""
     omega = np.atleast_1d(omega)[:, None]
@@ -215,6 +238,7 @@ def test_least_squares_ctrv_is_robust_to_sensor_noise_the_paper_mode_is_not():
 # PCMP: feasibility, bounds, equivariance
 # ---------------------------------------------------------------------------------------------------------
 
+
 def _random_pcmp(seed=0, **config):
     """An untrained PCMP with large random output weights, so that its controls span their bounds."""
     p = predictors.make("pcmp", n_features=5, context_dim=6, **config)
@@ -235,8 +259,9 @@ def test_pcmp_trajectory_is_the_resimulation_of_its_own_bounded_controls(data, i
     assert np.abs(controls[..., 0]).max() <= steer_max and np.abs(controls[..., 1]).max() <= accel_max
     assert np.abs(controls[..., 0]).max() > 0.8 * steer_max  # the check covers large controls
     deriv = lambda q, u: kinematic_bicycle_derivative(q, u, DEFAULT_PARAMS)  # noqa: E731
-    resim = np_rollout(step, deriv, test.history[:, -1, :4].astype(np.float64), controls.astype(np.float64),
-                       0.01)[:, 1:]
+    resim = np_rollout(step, deriv, test.history[:, -1, :4].astype(np.float64), controls.astype(np.float64), 0.01)[
+        :, 1:
+    ]
     np.testing.assert_allclose(poses, resim, rtol=0, atol=2e-4)  # float32 network vs float64 simulation
     np.testing.assert_allclose(p.predict(test.history, test.context), poses)
 
@@ -250,8 +275,14 @@ def test_pcmp_dynamics_variants_and_wheelbase_are_used(data):
         other.module.load_state_dict(base.module.state_dict())
         p2, c2 = other.predict_with_controls(test.history[:50], test.context[:50])
         np.testing.assert_array_equal(c2, controls)  # same intent network
-        ref = rollout_loop(torch.tensor(test.history[:50, -1, :4], dtype=torch.float64),
-                           torch.tensor(c2, dtype=torch.float64), 0.01, 0.5, None, dynamics).numpy()
+        ref = rollout_loop(
+            torch.tensor(test.history[:50, -1, :4], dtype=torch.float64),
+            torch.tensor(c2, dtype=torch.float64),
+            0.01,
+            0.5,
+            None,
+            dynamics,
+        ).numpy()
         np.testing.assert_allclose(p2, ref, atol=2e-4)
         assert np.abs(p2 - poses).max() > 0.05
 
@@ -300,8 +331,12 @@ def test_last_pose_frame_makes_predictions_equivariant_to_rigid_motions(name):
     np.testing.assert_allclose(b[..., :2], a[..., :2] @ rot.T + shift, atol=2e-4)
     np.testing.assert_allclose(b[..., 2:], a[..., 2:] + [angle, 0.0], atol=2e-5)
     world = predictors.make(name, n_features=5, context_dim=6, frame="world")
-    assert np.abs(world.predict(moved, context)[..., :2] - (world.predict(history, context)[..., :2] @ rot.T
-                                                             + shift)).max() > 1e-2
+    assert (
+        np.abs(
+            world.predict(moved, context)[..., :2] - (world.predict(history, context)[..., :2] @ rot.T + shift)
+        ).max()
+        > 1e-2
+    )
 
 
 @pytest.mark.parametrize("name", ["pcmp", "lstm"])
@@ -355,6 +390,7 @@ def test_weighted_l1_has_autograds_gradient_bit_for_bit():
 # ---------------------------------------------------------------------------------------------------------
 # Training
 # ---------------------------------------------------------------------------------------------------------
+
 
 def test_training_lowers_the_loss_and_pcmp_beats_ctrv(data):
     """Across two seeds, a few epochs: PCMP's ADE is well below CTRV's (measured about 0.09 vs 0.20 m)."""
@@ -423,6 +459,7 @@ def test_fit_rejects_samples_that_do_not_fit(data):
 # Persistence and resume
 # ---------------------------------------------------------------------------------------------------------
 
+
 @pytest.fixture(scope="module")
 def trained(data, tmp_path_factory):
     folder = tmp_path_factory.mktemp("trained")
@@ -463,8 +500,11 @@ def test_a_mismatched_checkpoint_fails_clearly(trained):
     _, path = trained["pcmp"]
     with pytest.raises(CheckpointMismatchError, match=r"mismatching keys: hidden: saved 16 != predictor 32"):
         predictors.make("pcmp", hidden=32).load(path)
-    with pytest.raises(CheckpointMismatchError, match=r"dynamics: saved 'cog' != predictor 'paper'.*"
-                                                      r"integrator: saved 'rk4' != predictor 'euler'"):
+    with pytest.raises(
+        CheckpointMismatchError,
+        match=r"dynamics: saved 'cog' != predictor 'paper'.*"
+        r"integrator: saved 'rk4' != predictor 'euler'",
+    ):
         predictors.make("pcmp", dynamics="paper", integrator="euler").load(path)
     with pytest.raises(CheckpointMismatchError, match="holds a 'pcmp' predictor, not a 'lstm'"):
         predictors.make("lstm").load(path)
@@ -485,12 +525,14 @@ def test_resume_after_an_interruption_equals_an_uninterrupted_run(data, tmp_path
 
     interrupted = predictors.make("pcmp_curriculum")
     with pytest.raises(KeyboardInterrupt):
-        interrupted.fit(train, val, checkpoint_dir=tmp_path / "run", callback=stop_after_epoch_2,
-                        curriculum_every=1, **kw)
+        interrupted.fit(
+            train, val, checkpoint_dir=tmp_path / "run", callback=stop_after_epoch_2, curriculum_every=1, **kw
+        )
     resumed = predictors.make("pcmp_curriculum")
     seen = []
-    log = resumed.fit(train, val, checkpoint_dir=tmp_path / "run", callback=lambda e, _: seen.append(e),
-                      curriculum_every=1, **kw)
+    log = resumed.fit(
+        train, val, checkpoint_dir=tmp_path / "run", callback=lambda e, _: seen.append(e), curriculum_every=1, **kw
+    )
     assert seen == [3, 4]  # epochs 0-2 came from the checkpoint
     straight = predictors.make("pcmp_curriculum")
     ref = straight.fit(train, val, checkpoint_dir=tmp_path / "straight", curriculum_every=1, **kw)
@@ -501,15 +543,17 @@ def test_resume_after_an_interruption_equals_an_uninterrupted_run(data, tmp_path
     assert last["epoch"] == 4 and best["epoch"] == ref.best_epoch
     # a finished run resumes to the same result without training
     again = predictors.make("pcmp_curriculum")
-    again.fit(train, val, checkpoint_dir=tmp_path / "run", callback=lambda e, _: seen.append(e),
-              curriculum_every=1, **kw)
+    again.fit(
+        train, val, checkpoint_dir=tmp_path / "run", callback=lambda e, _: seen.append(e), curriculum_every=1, **kw
+    )
     assert seen == [3, 4] and state_equal(again.module, straight.module)
     # another configuration must not silently continue this run
     with pytest.raises(ValueError, match="another model config, training config or data"):
         predictors.make("pcmp_curriculum").fit(train, val, checkpoint_dir=tmp_path / "run", lr=0.1, **kw)
     with pytest.warns(UserWarning, match="earlier run .* was moved to .*previous-1"):  # starting over keeps it
-        predictors.make("pcmp_curriculum").fit(train, val, checkpoint_dir=tmp_path / "run", resume=False, lr=0.1,
-                                               epochs=1, **FAST)
+        predictors.make("pcmp_curriculum").fit(
+            train, val, checkpoint_dir=tmp_path / "run", resume=False, lr=0.1, epochs=1, **FAST
+        )
     assert (tmp_path / "run" / "previous-1" / "last.pt").is_file()
 
 
@@ -522,8 +566,9 @@ def test_the_predictor_ends_with_the_best_or_the_last_weights(data, keep):
             with torch.no_grad():
                 p.module.head[-1].bias += 8.0
 
-    log = p.fit(data["train"].subset(slice(0, 600)), data["val"], epochs=5, keep=keep,
-                callback=spoil_after_epoch_3, **FAST)
+    log = p.fit(
+        data["train"].subset(slice(0, 600)), data["val"], epochs=5, keep=keep, callback=spoil_after_epoch_3, **FAST
+    )
     assert log.best_epoch < 4 and log.val_loss[-1] > 2 * log.best_val_loss
     weights = torch.tensor(p.train_config().loss_weights)
     final = evaluate(p.module, data["val"], weights, 60)

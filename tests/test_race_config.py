@@ -32,16 +32,33 @@ def test_config_is_frozen_validated_and_replaced_by_keyword():
         config.replace(lapz=3)
 
 
-@pytest.mark.parametrize(("field", "value", "error"), [
-    ("n_cars", 0, ValueError), ("n_cars", 2.5, ValueError), ("n_cars", True, ValueError),
-    ("laps", -1, ValueError), ("max_steps", 0, ValueError), ("steer_delay", -1, ValueError),
-    ("dt", 0.0, ValueError), ("dt", float("nan"), ValueError), ("max_speed", 50.0, ValueError),
-    ("observation", "pixels", ValueError), ("crash_mode", "bounce", ValueError), ("start", "rolling", ValueError),
-    ("integrator", "rk5", ValueError), ("action_type", "torque", ValueError), ("observed_opponents", -1, ValueError),
-    ("opponent_range", 0.0, ValueError), ("curvature_distances", (1.0, -1.0), ValueError),
-    ("start_line", "fast", ValueError), ("reward", {"speed": 1.0}, ValueError), ("reward_fn", 3, TypeError),
-    ("vehicle", "f1tenth", TypeError), ("track", 3, TypeError),
-])
+@pytest.mark.parametrize(
+    ("field", "value", "error"),
+    [
+        ("n_cars", 0, ValueError),
+        ("n_cars", 2.5, ValueError),
+        ("n_cars", True, ValueError),
+        ("laps", -1, ValueError),
+        ("max_steps", 0, ValueError),
+        ("steer_delay", -1, ValueError),
+        ("dt", 0.0, ValueError),
+        ("dt", float("nan"), ValueError),
+        ("max_speed", 50.0, ValueError),
+        ("observation", "pixels", ValueError),
+        ("crash_mode", "bounce", ValueError),
+        ("start", "rolling", ValueError),
+        ("integrator", "rk5", ValueError),
+        ("action_type", "torque", ValueError),
+        ("observed_opponents", -1, ValueError),
+        ("opponent_range", 0.0, ValueError),
+        ("curvature_distances", (1.0, -1.0), ValueError),
+        ("start_line", "fast", ValueError),
+        ("reward", {"speed": 1.0}, ValueError),
+        ("reward_fn", 3, TypeError),
+        ("vehicle", "f1tenth", TypeError),
+        ("track", 3, TypeError),
+    ],
+)
 def test_a_bad_field_raises_naming_it(field, value, error):
     with pytest.raises(error, match=field if field not in ("reward",) else "reward terms"):
         RaceConfig(**{field: value})
@@ -60,8 +77,11 @@ def test_every_field_has_a_docstring():
 
     tree = ast.parse(inspect.getsource(module.RaceConfig))
     body = tree.body[0].body
-    documented = {node.target.id for node, doc in zip(body, body[1:], strict=False)
-                  if isinstance(node, ast.AnnAssign) and isinstance(doc, ast.Expr)}
+    documented = {
+        node.target.id
+        for node, doc in zip(body, body[1:], strict=False)
+        if isinstance(node, ast.AnnAssign) and isinstance(doc, ast.Expr)
+    }
     assert documented == set(FIELD_NAMES)
 
 

@@ -100,6 +100,7 @@ def _edit_meta(**changes):
             else:
                 meta[key] = value
         sidecar.write_text(json.dumps(meta, indent=2))
+
     return damage
 
 
@@ -114,6 +115,7 @@ def _edit_arrays(change):
             arrays = {k: z[k] for k in z.files}
         change(arrays)
         np.savez(npz, **arrays)
+
     return damage
 
 
@@ -124,6 +126,7 @@ def _write(which: str, content: bytes | None):
             file.unlink()
         else:
             file.write_bytes(content)
+
     return damage
 
 
@@ -132,6 +135,7 @@ def _truncate(which: str):
         file = npz if which == "npz" else sidecar
         data = file.read_bytes()
         file.write_bytes(data[: len(data) // 2])
+
     return damage
 
 
@@ -264,6 +268,7 @@ def test_reading_a_damaged_archive_leaves_no_file_open(tmp_path, cache_dir, read
         def read():
             with pytest.raises(CalibrationFileError, match="cal.npz"):
                 ConformalRegions.load(tmp_path / "cal")
+
     npz.write_bytes(ARCHIVE_DAMAGE[damage](npz.read_bytes()))
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always", ResourceWarning)
@@ -278,6 +283,7 @@ def test_reading_a_damaged_archive_leaves_no_file_open(tmp_path, cache_dir, read
 def _torch_file(payload):
     def damage(folder: Path, name: str) -> None:
         torch.save(payload, folder / name)
+
     return damage
 
 
@@ -287,6 +293,7 @@ def _bytes(content: bytes | None):
             (folder / name).unlink()
         else:
             (folder / name).write_bytes(content)
+
     return damage
 
 
@@ -303,33 +310,58 @@ FILE_CASES = [
     # (case, folder, file, damage, expected error, expected error class name)
     ("weights.pt empty", "model", "weights.pt", _bytes(b""), ValueError, "CheckpointFileError"),
     ("weights.pt truncated", "model", "weights.pt", _half, ValueError, "CheckpointFileError"),
-    ("weights.pt garbage", "model", "weights.pt", _bytes(b"not torch at all" * 64), ValueError,
-     "CheckpointFileError"),
-    ("weights.pt a pickle that is not plain weights", "model", "weights.pt",
-     _torch_file({"state_dict": {"x": fractions.Fraction(1, 2)}}), ValueError, "CheckpointFileError"),
-    ("weights.pt without a state_dict", "model", "weights.pt", _torch_file({"weights": 1}), ValueError,
-     "CheckpointFileError"),
+    ("weights.pt garbage", "model", "weights.pt", _bytes(b"not torch at all" * 64), ValueError, "CheckpointFileError"),
+    (
+        "weights.pt a pickle that is not plain weights",
+        "model",
+        "weights.pt",
+        _torch_file({"state_dict": {"x": fractions.Fraction(1, 2)}}),
+        ValueError,
+        "CheckpointFileError",
+    ),
+    (
+        "weights.pt without a state_dict",
+        "model",
+        "weights.pt",
+        _torch_file({"weights": 1}),
+        ValueError,
+        "CheckpointFileError",
+    ),
     ("weights.pt from another save", "model", "weights.pt", _from_other_save, ValueError, "CheckpointFileError"),
     ("weights.pt missing", "model", "weights.pt", _bytes(None), FileNotFoundError, "FileNotFoundError"),
     ("config.json truncated", "model", "config.json", _half, ValueError, "CheckpointFileError"),
     ("config.json empty", "model", "config.json", _bytes(b""), ValueError, "CheckpointFileError"),
     ("config.json not UTF-8", "model", "config.json", _bytes(b"\xff\xfe{\x00}"), ValueError, "CheckpointFileError"),
     ("config.json [1, 2]", "model", "config.json", _bytes(b"[1, 2]"), ValueError, "CheckpointFileError"),
-    ("config.json without kind", "model", "config.json", _bytes(b'{"config": {}}'), ValueError,
-     "CheckpointMismatchError"),
+    (
+        "config.json without kind",
+        "model",
+        "config.json",
+        _bytes(b'{"config": {}}'),
+        ValueError,
+        "CheckpointMismatchError",
+    ),
     ("config.json missing", "model", "config.json", _bytes(None), FileNotFoundError, "FileNotFoundError"),
     ("last.pt empty (resume)", "run", "last.pt", _bytes(b""), ValueError, "CheckpointFileError"),
     ("last.pt truncated (resume)", "run", "last.pt", _half, ValueError, "CheckpointFileError"),
-    ("last.pt without the run's state (resume)", "run", "last.pt", _torch_file({"epoch": 0}), ValueError,
-     "CheckpointFileError"),
+    (
+        "last.pt without the run's state (resume)",
+        "run",
+        "last.pt",
+        _torch_file({"epoch": 0}),
+        ValueError,
+        "CheckpointFileError",
+    ),
     ("best.pt truncated (resume)", "run", "best.pt", _half, ValueError, "CheckpointFileError"),
 ]
 
 
-@pytest.mark.parametrize(("case", "folder", "name", "damage", "error", "error_name"), FILE_CASES,
-                         ids=[c[0] for c in FILE_CASES])
-def test_a_damaged_predictor_file_raises_an_error_naming_it(saved, tmp_path, case, folder, name, damage, error,
-                                                            error_name):
+@pytest.mark.parametrize(
+    ("case", "folder", "name", "damage", "error", "error_name"), FILE_CASES, ids=[c[0] for c in FILE_CASES]
+)
+def test_a_damaged_predictor_file_raises_an_error_naming_it(
+    saved, tmp_path, case, folder, name, damage, error, error_name
+):
     shutil.copytree(saved["root"], tmp_path / "copy")
     target = tmp_path / "copy" / folder
     damage(target, name)
@@ -337,8 +369,7 @@ def test_a_damaged_predictor_file_raises_an_error_naming_it(saved, tmp_path, cas
         if folder == "model":
             predictors.load(target)
         else:
-            predictors.make("lstm", hidden=8, layers=1).fit(TRAIN, VAL, epochs=2, checkpoint_dir=target, seed=0,
-                                                             **FAST)
+            predictors.make("lstm", hidden=8, layers=1).fit(TRAIN, VAL, epochs=2, checkpoint_dir=target, seed=0, **FAST)
     assert type(info.value).__name__ == error_name
 
 
@@ -347,8 +378,14 @@ def test_a_damaged_predictor_file_raises_an_error_naming_it(saved, tmp_path, cas
 SAVE_CASES = [
     # (case, saved first, saved second, overwrite, refused with (match) or None)
     ("another kind", "ctrv", "cv", False, r"already holds a 'ctrv' predictor"),
-    ("another config", "ctrv", "ctrv horizon=30", False, r"another configuration \(horizon: saved 60 != "
-                                                          r"predictor 30\)"),
+    (
+        "another config",
+        "ctrv",
+        "ctrv horizon=30",
+        False,
+        r"another configuration \(horizon: saved 60 != "
+        r"predictor 30\)",
+    ),
     ("an lstm under a ctrv", "ctrv", "lstm", False, r"already holds a 'ctrv' predictor"),
     ("a damaged config.json", "damaged", "ctrv", False, r"config\.json that cannot be read"),
     ("the same predictor again", "ctrv", "ctrv", False, None),
@@ -370,8 +407,9 @@ def _make(spec: str, saved):
     return predictors.make(spec)
 
 
-@pytest.mark.parametrize(("case", "first", "second", "overwrite", "refused"), SAVE_CASES,
-                         ids=[c[0] for c in SAVE_CASES])
+@pytest.mark.parametrize(
+    ("case", "first", "second", "overwrite", "refused"), SAVE_CASES, ids=[c[0] for c in SAVE_CASES]
+)
 def test_save_refuses_to_replace_another_predictor(saved, tmp_path, case, first, second, overwrite, refused):
     folder = tmp_path / "model"
     if first == "damaged":
@@ -403,15 +441,25 @@ def test_save_refuses_to_replace_another_predictor(saved, tmp_path, case, first,
 # A save renames 5 times: the staged weights and config (2 atomic writes), the backup marker, then the
 # weights and the config into place; the last is the commit point.
 SAVE_RENAMES = 5
-INTERRUPT_CASES = [(pair, step, hard) for pair in ("lstm -> lstm retrained", "ctrv -> lstm")
-                   for step in range(1, SAVE_RENAMES + 1) for hard in (False, True)]
+INTERRUPT_CASES = [
+    (pair, step, hard)
+    for pair in ("lstm -> lstm retrained", "ctrv -> lstm")
+    for step in range(1, SAVE_RENAMES + 1)
+    for hard in (False, True)
+]
 
 
-@pytest.mark.parametrize(("pair", "step", "hard"), INTERRUPT_CASES,
-                         ids=[f"{p}, rename {s}, {'crash' if h else 'exception'}" for p, s, h in INTERRUPT_CASES])
+@pytest.mark.parametrize(
+    ("pair", "step", "hard"),
+    INTERRUPT_CASES,
+    ids=[f"{p}, rename {s}, {'crash' if h else 'exception'}" for p, s, h in INTERRUPT_CASES],
+)
 def test_an_interrupted_save_keeps_the_previous_predictor(saved, tmp_path, monkeypatch, pair, step, hard):
-    old, new = (saved["predictor"], saved["other"]) if pair.startswith("lstm") else (predictors.make("ctrv"),
-                                                                                     saved["predictor"])
+    old, new = (
+        (saved["predictor"], saved["other"])
+        if pair.startswith("lstm")
+        else (predictors.make("ctrv"), saved["predictor"])
+    )
     folder = tmp_path / "model"
     old.save(folder)
     calls = []
@@ -456,16 +504,20 @@ def test_fit_without_resume_moves_the_earlier_run_aside(tmp_path):
     earlier = {name: (run / name).read_bytes() for name in ("last.pt", "train_config.json")}
     for n in (1, 2):
         with pytest.warns(UserWarning, match=re.escape(f"moved to {run / f'previous-{n}'}")):
-            predictors.make("lstm", hidden=8, layers=1).fit(_samples(), epochs=1, checkpoint_dir=run, seed=n,
-                                                             resume=False, **FAST)
+            predictors.make("lstm", hidden=8, layers=1).fit(
+                _samples(), epochs=1, checkpoint_dir=run, seed=n, resume=False, **FAST
+            )
     assert {name: (run / "previous-1" / name).read_bytes() for name in earlier} == earlier
     assert (run / "previous-2" / "last.pt").is_file() and (run / "last.pt").is_file()
-    assert torch.load(run / "last.pt", weights_only=True)["fingerprint"] != torch.load(
-        run / "previous-1" / "last.pt", weights_only=True)["fingerprint"]
+    assert (
+        torch.load(run / "last.pt", weights_only=True)["fingerprint"]
+        != torch.load(run / "previous-1" / "last.pt", weights_only=True)["fingerprint"]
+    )
     with warnings.catch_warnings():  # nothing to move in a fresh folder: no warning
         warnings.simplefilter("error")
-        predictors.make("lstm", hidden=8, layers=1).fit(_samples(), epochs=1, checkpoint_dir=tmp_path / "fresh",
-                                                         resume=False, **FAST)
+        predictors.make("lstm", hidden=8, layers=1).fit(
+            _samples(), epochs=1, checkpoint_dir=tmp_path / "fresh", resume=False, **FAST
+        )
 
 
 # --- 3e. atomic_write keeps the mode and writes through symlinks ---------------------------------------
@@ -476,6 +528,7 @@ def _setup_file(mode):
         (tmp / "f.txt").write_text("old")
         os.chmod(tmp / "f.txt", mode)
         return tmp / "f.txt"
+
     return setup
 
 
@@ -493,6 +546,7 @@ def _setup_link(chain: int, dangling: bool = False, other_folder: bool = False):
             nxt.symlink_to(link)
             link = nxt
         return link
+
     return setup
 
 
@@ -568,15 +622,16 @@ def test_the_reliability_page_counts_the_cases():
         "tampered and damaged calibration files": CALIBRATION_CASES,
         "track arguments of a Frenet calibration": TRACK_SPEC_CASES,
         "dataset cache sidecars that are not the expected object": SIDECAR_CASES,
-        "damaged archives read by the cache and by `ConformalRegions.load` (no file left open)":
-            [(reader, damage) for reader in ("cache", "calibration") for damage in ARCHIVE_DAMAGE],
+        "damaged archives read by the cache and by `ConformalRegions.load` (no file left open)": [
+            (reader, damage) for reader in ("cache", "calibration") for damage in ARCHIVE_DAMAGE
+        ],
         "damaged predictor and training files": FILE_CASES,
         "saves into a folder that holds a predictor": SAVE_CASES,
         f"saves interrupted at each of their {SAVE_RENAMES} renames (raised or crashed)": INTERRUPT_CASES,
         "atomic writes over files of other modes and through symlinks": ATOMIC_CASES,
     }
     page = (Path(__file__).resolve().parent.parent / "docs" / "reliability.md").read_text()
-    text = " ".join(page[page.index("## How many bad-input cases"):].split())
+    text = " ".join(page[page.index("## How many bad-input cases") :].split())
     assert f"tries {sum(len(t) for t in tables.values())} bad-input cases" in text
     for label, table in tables.items():
         assert f"{label} {len(table)}" in text, label

@@ -13,8 +13,16 @@ TIMESTEPS = 256
 
 
 def _small_ppo(env, seed=0):
-    return sb3.PPO("MlpPolicy", env, n_steps=64, batch_size=64, n_epochs=2, seed=seed, device="cpu",
-                   policy_kwargs={"net_arch": [32, 32]})
+    return sb3.PPO(
+        "MlpPolicy",
+        env,
+        n_steps=64,
+        batch_size=64,
+        n_epochs=2,
+        seed=seed,
+        device="cpu",
+        policy_kwargs={"net_arch": [32, 32]},
+    )
 
 
 def test_ppo_on_f1race_v0():

@@ -85,8 +85,20 @@ def test_opponents_are_drawn_from_the_seed():
 def test_info_carries_fresh_opponent_states_for_a_predictor():
     env = F1RaceEnv(n_opponents=2)
     _, info0 = env.reset(seed=0)
-    keys = {"lap", "progress", "lap_times", "collided", "off_track", "crashed", "time", "ego_state",
-            "opponent_states", "opponent_poses", "opponent_active", "opponent_progress"}
+    keys = {
+        "lap",
+        "progress",
+        "lap_times",
+        "collided",
+        "off_track",
+        "crashed",
+        "time",
+        "ego_state",
+        "opponent_states",
+        "opponent_poses",
+        "opponent_active",
+        "opponent_progress",
+    }
     assert keys <= set(info0)
     _, _, _, _, info1 = env.step(np.array([0.0, 0.5], np.float32))
     _, _, _, _, info2 = env.step(np.array([0.0, 0.5], np.float32))

@@ -171,9 +171,7 @@ def test_generator_options_and_failure():
 def test_centerline_csv_round_trip(tmp_path: Path):
     rng = np.random.default_rng(1)
     base = load_track("chicane")
-    track = Track(
-        base.points, rng.uniform(0.8, 1.4, len(base.points)), rng.uniform(0.8, 1.4, len(base.points))
-    )
+    track = Track(base.points, rng.uniform(0.8, 1.4, len(base.points)), rng.uniform(0.8, 1.4, len(base.points)))
     path = tmp_path / "loop.csv"
     write_centerline_csv(path, track)
     assert path.read_text().splitlines()[0] == "# x_m, y_m, w_tr_right_m, w_tr_left_m"
@@ -314,9 +312,7 @@ def test_self_intersection_message_names_both_segments(tmp_path: Path):
     text, _, _ = BAD_CENTERLINES["self_intersecting"]
     path = tmp_path / "bowtie.csv"
     path.write_text(text)
-    with pytest.raises(
-        TrackFileError, match="from line 2 to line 3 crosses the segment from line 4 to line 5"
-    ):
+    with pytest.raises(TrackFileError, match="from line 2 to line 3 crosses the segment from line 4 to line 5"):
         read_centerline_csv(path)
 
 

@@ -44,6 +44,7 @@ def ref():
 
 # --------------------------------------------------------------------------------------------- parameters
 
+
 def test_defaults_match_gym_reference(ref):
     for name, value in zip(ref["params_names"], ref["params_values"], strict=True):
         assert getattr(P, str(name)) == value, name
@@ -110,6 +111,7 @@ def test_state_layout():
 
 # --------------------------------------------------------------------------------------------- derivative
 
+
 def test_derivative_matches_gym_reference(ref):
     x, u = ref["deriv_x"], ref["deriv_u"]
     # The reference covers every branch, so a wrong branch or limit cannot hide.
@@ -175,8 +177,7 @@ def test_continuity_across_low_speed_switch():
 
     def states(v, beta_offset=0.0):
         beta, yaw_rate = _kinematic_values(delta, v)
-        return np.column_stack([np.zeros(n), np.zeros(n), delta, np.full(n, v), psi, yaw_rate,
-                                beta + beta_offset])
+        return np.column_stack([np.zeros(n), np.zeros(n), delta, np.full(n, v), psi, yaw_rate, beta + beta_offset])
 
     below = single_track_derivative(states(ks - eps), inputs)
     above = single_track_derivative(states(ks), inputs)
@@ -247,6 +248,7 @@ def test_highlevel_to_raw(delta, v, steer_cmd, speed_cmd, expected):
 
 # --------------------------------------------------------------------------------------------- stepping
 
+
 @pytest.mark.parametrize("method", ["rk4", "euler"])
 def test_closed_loop_rollouts_match_gym_reference(ref, method):
     dt = float(ref["roll_dt"])
@@ -269,8 +271,14 @@ def _fine_reference(x0, inputs, hold_time):
     x = x0.copy()
     for j in range(inputs.shape[1]):
         for i in range(x.shape[0]):
-            sol = solve_ivp(lambda _t, s, u=inputs[i, j]: single_track_derivative(s, u), (0.0, hold_time),
-                            x[i], method="DOP853", rtol=1e-12, atol=1e-12)
+            sol = solve_ivp(
+                lambda _t, s, u=inputs[i, j]: single_track_derivative(s, u),
+                (0.0, hold_time),
+                x[i],
+                method="DOP853",
+                rtol=1e-12,
+                atol=1e-12,
+            )
             x[i] = sol.y[:, -1]
     return x
 
@@ -280,8 +288,15 @@ def test_rk4_step_matches_fine_reference():
     # steering well inside its limits, so no constraint switches on within a step.
     rng = np.random.default_rng(3)
     n, dt, hold, pieces = 6, 0.01, 10, 10
-    x0 = np.column_stack([rng.uniform(-5, 5, (n, 2)), rng.uniform(-0.1, 0.1, n), rng.uniform(3, 6, n),
-                          rng.uniform(-np.pi, np.pi, n), np.zeros((n, 2))])
+    x0 = np.column_stack(
+        [
+            rng.uniform(-5, 5, (n, 2)),
+            rng.uniform(-0.1, 0.1, n),
+            rng.uniform(3, 6, n),
+            rng.uniform(-np.pi, np.pi, n),
+            np.zeros((n, 2)),
+        ]
+    )
     inputs = np.stack([rng.uniform(-0.25, 0.25, (n, pieces)), rng.uniform(-2, 2, (n, pieces))], axis=-1)
     truth = _fine_reference(x0, inputs, hold * dt)
 
@@ -301,17 +316,18 @@ def test_rk4_step_matches_fine_reference():
     assert run("euler", 1).max() > 1e-3  # the comparison is sharp enough to catch a first-order method
 
 
-@pytest.mark.parametrize(("method", "substeps", "lo", "hi"),
-                         [("rk4", (50, 100, 200, 400), 3.7, 4.3),
-                          ("euler", (400, 800, 1600, 3200), 0.9, 1.1)])
+@pytest.mark.parametrize(
+    ("method", "substeps", "lo", "hi"),
+    [("rk4", (50, 100, 200, 400), 3.7, 4.3), ("euler", (400, 800, 1600, 3200), 0.9, 1.1)],
+)
 def test_convergence_order(method, substeps, lo, hi):
     # Smooth manoeuvre: steering ramps 0 -> 0.25 rad while accelerating from 4 m/s, dynamic branch all along.
     x0 = np.array([0.0, 0.0, 0.0, 4.0, 0.3, 0.0, 0.0])
     u = np.array([0.25, 1.0])
-    truth = solve_ivp(lambda _t, s: single_track_derivative(s, u), (0.0, 1.0), x0, method="DOP853",
-                      rtol=1e-13, atol=1e-13).y[:, -1]
-    errors = [np.abs(step_single_track(x0, u, 1.0, substeps=k, method=method) - truth).max()
-              for k in substeps]
+    truth = solve_ivp(
+        lambda _t, s: single_track_derivative(s, u), (0.0, 1.0), x0, method="DOP853", rtol=1e-13, atol=1e-13
+    ).y[:, -1]
+    errors = [np.abs(step_single_track(x0, u, 1.0, substeps=k, method=method) - truth).max() for k in substeps]
     slope = np.polyfit(np.log(1.0 / np.array(substeps)), np.log(errors), 1)[0]
     assert lo <= slope <= hi, (slope, errors)
 
@@ -319,8 +335,16 @@ def test_convergence_order(method, substeps, lo, hi):
 def test_highlevel_step_converts_once_then_holds():
     rng = np.random.default_rng(11)
     n = 50
-    x = np.column_stack([rng.normal(size=(n, 2)), rng.uniform(P.s_min, P.s_max, n), rng.uniform(-1, 8, n),
-                         rng.normal(size=n), rng.normal(scale=0.5, size=n), rng.normal(scale=0.1, size=n)])
+    x = np.column_stack(
+        [
+            rng.normal(size=(n, 2)),
+            rng.uniform(P.s_min, P.s_max, n),
+            rng.uniform(-1, 8, n),
+            rng.normal(size=n),
+            rng.normal(scale=0.5, size=n),
+            rng.normal(scale=0.1, size=n),
+        ]
+    )
     steer, speed = rng.uniform(-0.4, 0.4, n), rng.uniform(0, 8, n)
     for method in ("rk4", "euler"):
         expected = step_single_track(x, highlevel_to_raw(x, steer, speed), 0.02, substeps=3, method=method)
@@ -331,14 +355,19 @@ def test_highlevel_step_converts_once_then_holds():
     np.testing.assert_array_equal(step_single_track_highlevel(x.tolist(), steer.tolist(), speed, 0.01), fast)
     np.testing.assert_array_equal(step_single_track_highlevel(x[4], steer[4], speed[4], 0.01), fast[4])
     x32 = x.astype(np.float32)
-    np.testing.assert_array_equal(step_single_track_highlevel(x32, steer, speed, 0.01),
-                                  step_single_track_highlevel(x32.astype(np.float64), steer, speed, 0.01))
-    np.testing.assert_array_equal(step_single_track_highlevel(x, steer, speed, 1, substeps=np.int64(1)),
-                                  step_single_track_highlevel(x, steer, speed, 1.0))
-    np.testing.assert_array_equal(step_single_track_highlevel(x[:3], 0.1, 2.0, 0.01),
-                                  step_single_track_highlevel(x[:3], np.full(3, 0.1), np.full(3, 2.0), 0.01))
-    np.testing.assert_array_equal(step_single_track(x[4], highlevel_to_raw(x[4], steer[4], speed[4]), 0.01),
-                                  fast[4])
+    np.testing.assert_array_equal(
+        step_single_track_highlevel(x32, steer, speed, 0.01),
+        step_single_track_highlevel(x32.astype(np.float64), steer, speed, 0.01),
+    )
+    np.testing.assert_array_equal(
+        step_single_track_highlevel(x, steer, speed, 1, substeps=np.int64(1)),
+        step_single_track_highlevel(x, steer, speed, 1.0),
+    )
+    np.testing.assert_array_equal(
+        step_single_track_highlevel(x[:3], 0.1, 2.0, 0.01),
+        step_single_track_highlevel(x[:3], np.full(3, 0.1), np.full(3, 2.0), 0.01),
+    )
+    np.testing.assert_array_equal(step_single_track(x[4], highlevel_to_raw(x[4], steer[4], speed[4]), 0.01), fast[4])
 
 
 @pytest.mark.parametrize("fn", ["raw", "highlevel"])
@@ -349,8 +378,7 @@ def test_step_validation(fn):
     def call(states=x, dt=0.01, substeps=1, method="rk4", n=3):
         if fn == "raw":
             return step_single_track(states, np.zeros((n, 2)), dt, substeps=substeps, method=method)
-        return step_single_track_highlevel(states, np.zeros(n), np.ones(n), dt, substeps=substeps,
-                                           method=method)
+        return step_single_track_highlevel(states, np.zeros(n), np.ones(n), dt, substeps=substeps, method=method)
 
     assert call().shape == (3, 7)
     with pytest.raises(ValueError, match="method"):
@@ -382,6 +410,7 @@ def test_yaw_is_continuous_not_wrapped():
 
 # --------------------------------------------------------------------------------------------- kinematic
 
+
 def test_kinematic_bicycle_follows_closed_form_circle():
     # Constant steering and speed: the CoG moves on a circle of radius R = lr / sin(beta), which equals
     # L / (cos(beta) tan(delta)) and sqrt(lr^2 + (L / tan delta)^2); the yaw rate is v / R (signed R).
@@ -403,8 +432,7 @@ def test_kinematic_bicycle_follows_closed_form_circle():
             exact = centre + radius * np.array([math.sin(theta + beta), -math.cos(theta + beta)])
             worst = max(worst, np.abs(pose[0, :2] - exact).max(), abs(pose[0, 2] - theta))
         assert worst < 1e-6
-        np.testing.assert_allclose(pose[0], [1.0, -2.0, theta0 + math.copysign(2.0 * math.pi, delta), v],
-                                   atol=1e-6)
+        np.testing.assert_allclose(pose[0], [1.0, -2.0, theta0 + math.copysign(2.0 * math.pi, delta), v], atol=1e-6)
 
 
 def test_kinematic_bicycle_shapes():
@@ -420,8 +448,9 @@ def test_kinematic_bicycle_shapes():
 
 def test_wrap_angle():
     # nextafter(pi, 4): np.mod rounds up to exactly 2 pi there, so pi - mod(pi - a, 2 pi) alone gives -pi.
-    a = np.array([0.0, np.pi, -np.pi, 3 * np.pi, -3 * np.pi, 2 * np.pi, 1e-17, -1e-17, 7.0, -7.0, 1e6,
-                  np.nextafter(np.pi, 4.0)])
+    a = np.array(
+        [0.0, np.pi, -np.pi, 3 * np.pi, -3 * np.pi, 2 * np.pi, 1e-17, -1e-17, 7.0, -7.0, 1e6, np.nextafter(np.pi, 4.0)]
+    )
     w = wrap_angle(a)
     assert np.all(w > -np.pi) and np.all(w <= np.pi)
     np.testing.assert_allclose(np.cos(w), np.cos(a), atol=1e-9)

@@ -76,11 +76,16 @@ def run_benchmark(options: RunOptions) -> dict:
     cache = out / "cache"
     problems = problems_of(source)
     if problems:
-        print(f"warning: track {source.name!r} has problems (reported in the leaderboard): " + "; ".join(problems),
-              file=sys.stderr)
+        print(
+            f"warning: track {source.name!r} has problems (reported in the leaderboard): " + "; ".join(problems),
+            file=sys.stderr,
+        )
     plan = build_plan(profile, source, tuple(refs))
-    _log(options, f"{len(plan.tasks)} trainings ({len(set(t.train_key() for t in plan.tasks))} distinct) on "
-                  f"{source.name}; output {out}")
+    _log(
+        options,
+        f"{len(plan.tasks)} trainings ({len(set(t.train_key() for t in plan.tasks))} distinct) on "
+        f"{source.name}; output {out}",
+    )
     ds = plan.data.load(progress=options.progress)
     if plan.cross_data is not None:
         plan.cross_data.load(progress=options.progress)
@@ -89,8 +94,9 @@ def run_benchmark(options: RunOptions) -> dict:
     by_key = {t.train_key(): r for t, r in zip(unique, done, strict=True)}
     results = [by_key[t.train_key()] for t in plan.tasks]
     conformal_tasks = _conformal_tasks(plan, profile, cache, results)
-    regions = run_tasks(conformal, conformal_tasks, cache, options.jobs, options.imports, "conformal regions",
-                        options.progress)
+    regions = run_tasks(
+        conformal, conformal_tasks, cache, options.jobs, options.imports, "conformal regions", options.progress
+    )
     conformal_by_label = {t.entry.label: r for t, r in zip(conformal_tasks, regions, strict=True)}
     tables, curves = report.build_tables(plan, cache, results, profile, conformal_by_label)
     payload = {
@@ -98,15 +104,31 @@ def run_benchmark(options: RunOptions) -> dict:
         "track": source.name,
         "command": options.command,
         "commit": _commit(),
-        "machine": {"cpus": os.cpu_count(), "platform": platform.platform(), "python": platform.python_version(),
-                    "jobs": options.jobs},
+        "machine": {
+            "cpus": os.cpu_count(),
+            "platform": platform.platform(),
+            "python": platform.python_version(),
+            "jobs": options.jobs,
+        },
         "started": time.strftime("%Y-%m-%dT%H:%M:%S%z", time.localtime(started)),
         "duration_s": 0.0,
-        "config": {**asdict(profile), "profile_description": profile.description, "n_samples": len(ds),
-                   "duration_s": ds.config.duration, "track_spec": options.track, "predictors": list(refs),
-                   "splits": {name: SPLITS[name].description for name in profile.splits},
-                   **({"cross_train_tracks": list(profile.cross_tracks[0]),
-                       "cross_test_tracks": list(profile.cross_tracks[1])} if plan.cross else {})},
+        "config": {
+            **asdict(profile),
+            "profile_description": profile.description,
+            "n_samples": len(ds),
+            "duration_s": ds.config.duration,
+            "track_spec": options.track,
+            "predictors": list(refs),
+            "splits": {name: SPLITS[name].description for name in profile.splits},
+            **(
+                {
+                    "cross_train_tracks": list(profile.cross_tracks[0]),
+                    "cross_test_tracks": list(profile.cross_tracks[1]),
+                }
+                if plan.cross
+                else {}
+            ),
+        },
         "track_problems": problems,
         "tables": tables,
         "curves": curves,
@@ -119,8 +141,10 @@ def run_benchmark(options: RunOptions) -> dict:
     if options.publish:
         print(f"published {publish(out)}, leaderboard.md and README.md's headline", file=sys.stderr)
     print(report.terminal_summary(payload))
-    print(f"\nwrote {out / RESULTS_FILE}, {out / LEADERBOARD_FILE}" + (f" and {len(figure_paths)} figures in "
-                                                                       f"{out / 'figures'}" if figure_paths else ""))
+    print(
+        f"\nwrote {out / RESULTS_FILE}, {out / LEADERBOARD_FILE}"
+        + (f" and {len(figure_paths)} figures in {out / 'figures'}" if figure_paths else "")
+    )
     return payload
 
 
@@ -145,8 +169,15 @@ def _conformal_tasks(plan: Plan, profile: Profile, cache: Path, results: list[di
     chosen = sorted(ade, key=ade.get)[: profile.conformal_top]
     if "ctrv" in ade and "ctrv" not in chosen:
         chosen.append("ctrv")
-    return [ConformalTask(by[(label, "id", 0)].entry, by[(label, "id", 0)], by[(label, "ood_line", 0)],
-                          fit_fraction=profile.conformal_fit_fraction) for label in chosen]
+    return [
+        ConformalTask(
+            by[(label, "id", 0)].entry,
+            by[(label, "id", 0)],
+            by[(label, "ood_line", 0)],
+            fit_fraction=profile.conformal_fit_fraction,
+        )
+        for label in chosen
+    ]
 
 
 def _figures(options, plan, payload, conformal_tasks, cache, out) -> dict[str, str]:
@@ -161,12 +192,18 @@ def _figures(options, plan, payload, conformal_tasks, cache, out) -> dict[str, s
         best = conformal_tasks[0]
         examples = read_arrays(examples_path(cache, best), {"key": best.key()})
         if examples is not None:
-            add("predictions.png", figures.predictions(examples, plan.data.tracks[0].load(), best.entry.label,
-                                                       folder / "predictions.png"))
-        add("coverage_vs_horizon.png", figures.coverage_vs_horizon(tables["coverage"], best.entry.label,
-                                                                   folder / "coverage_vs_horizon.png"))
-    add("error_vs_horizon.png", figures.error_vs_horizon(curves["horizon"], ("id", "ood"),
-                                                         folder / "error_vs_horizon.png"))
+            add(
+                "predictions.png",
+                figures.predictions(examples, plan.data.tracks[0].load(), best.entry.label, folder / "predictions.png"),
+            )
+        add(
+            "coverage_vs_horizon.png",
+            figures.coverage_vs_horizon(tables["coverage"], best.entry.label, folder / "coverage_vs_horizon.png"),
+        )
+    add(
+        "error_vs_horizon.png",
+        figures.error_vs_horizon(curves["horizon"], ("id", "ood"), folder / "error_vs_horizon.png"),
+    )
     if tables.get("wheelbase"):
         add("wheelbase.png", figures.wheelbase(tables["wheelbase"], folder / "wheelbase.png"))
     if any(log.get("epoch") for log in curves["training"].values()):
@@ -176,10 +213,19 @@ def _figures(options, plan, payload, conformal_tasks, cache, out) -> dict[str, s
 
 def _commit() -> str:
     try:
-        sha = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, check=True,
-                             cwd=Path(__file__).parent).stdout.strip()
-        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], capture_output=True,
-                               text=True, cwd=Path(__file__).parent).stdout.strip()
+        sha = subprocess.run(
+            ["git", "rev-parse", "--short", "HEAD"],
+            capture_output=True,
+            text=True,
+            check=True,
+            cwd=Path(__file__).parent,
+        ).stdout.strip()
+        dirty = subprocess.run(
+            ["git", "status", "--porcelain", "--untracked-files=no"],
+            capture_output=True,
+            text=True,
+            cwd=Path(__file__).parent,
+        ).stdout.strip()
         return sha + ("-dirty" if dirty else "")
     except (OSError, subprocess.CalledProcessError):
         return "unknown"
@@ -192,31 +238,62 @@ def _log(options: RunOptions, message: str) -> None:
 
 def parser() -> argparse.ArgumentParser:
     profiles = "; ".join(f"{p.name}: {p.description}" for p in PROFILES.values())
-    p = argparse.ArgumentParser(prog="python -m benchmarks.run", description=__doc__.splitlines()[0],
-                                epilog=f"Profiles: {profiles}.")
-    p.add_argument("--profile", choices=sorted(PROFILES), default=DEFAULT_PROFILE,
-                   help=f"scale of the run (default: {DEFAULT_PROFILE})")
-    p.add_argument("--track", default=DEFAULT_TRACK, help="built-in name, generated-<seed>, an F1TENTH centerline "
-                   "CSV, or a racetracks folder <Name>/<Name>_centerline.csv (+ <Name>_raceline.csv as the race "
-                   f"line) (default: {DEFAULT_TRACK})")
-    p.add_argument("--predictors", default=None, help="comma-separated registered names or package.module:factory "
-                   "plug-ins (default: the profile's, i.e. every registered predictor for quick and paper)")
-    p.add_argument("--seeds", type=int, default=None, help="training seeds of the paper's tables (default: the "
-                   "profile's)")
-    p.add_argument("--noise-seeds", type=int, default=None, help="noise seeds of every test set (default: the "
-                   "profile's)")
-    p.add_argument("--epochs", type=int, default=None, help="training epochs of every learned predictor "
-                   "(default: the profile's)")
-    p.add_argument("--jobs", type=int, default=DEFAULT_JOBS, help="parallel worker processes, one torch thread "
-                   f"each; the results do not depend on it (default: the number of CPUs, {DEFAULT_JOBS} here)")
+    p = argparse.ArgumentParser(
+        prog="python -m benchmarks.run", description=__doc__.splitlines()[0], epilog=f"Profiles: {profiles}."
+    )
+    p.add_argument(
+        "--profile",
+        choices=sorted(PROFILES),
+        default=DEFAULT_PROFILE,
+        help=f"scale of the run (default: {DEFAULT_PROFILE})",
+    )
+    p.add_argument(
+        "--track",
+        default=DEFAULT_TRACK,
+        help="built-in name, generated-<seed>, an F1TENTH centerline "
+        "CSV, or a racetracks folder <Name>/<Name>_centerline.csv (+ <Name>_raceline.csv as the race "
+        f"line) (default: {DEFAULT_TRACK})",
+    )
+    p.add_argument(
+        "--predictors",
+        default=None,
+        help="comma-separated registered names or package.module:factory "
+        "plug-ins (default: the profile's, i.e. every registered predictor for quick and paper)",
+    )
+    p.add_argument(
+        "--seeds", type=int, default=None, help="training seeds of the paper's tables (default: the profile's)"
+    )
+    p.add_argument(
+        "--noise-seeds", type=int, default=None, help="noise seeds of every test set (default: the profile's)"
+    )
+    p.add_argument(
+        "--epochs", type=int, default=None, help="training epochs of every learned predictor (default: the profile's)"
+    )
+    p.add_argument(
+        "--jobs",
+        type=int,
+        default=DEFAULT_JOBS,
+        help="parallel worker processes, one torch thread "
+        f"each; the results do not depend on it (default: the number of CPUs, {DEFAULT_JOBS} here)",
+    )
     p.add_argument("--out", type=Path, default=None, help="output folder (default runs/<profile>-<track>)")
-    p.add_argument("--import", dest="imports", action="append", default=[], metavar="MODULE",
-                   help="import MODULE first, in every worker too (e.g. one that calls predictors.register); "
-                   "repeatable (default: none)")
+    p.add_argument(
+        "--import",
+        dest="imports",
+        action="append",
+        default=[],
+        metavar="MODULE",
+        help="import MODULE first, in every worker too (e.g. one that calls predictors.register); "
+        "repeatable (default: none)",
+    )
     p.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
-    p.add_argument("--publish", action="store_true", help="make this run the repository's leaderboard: write "
-                   "leaderboard.md, benchmarks/results/ and README.md's headline table")
+    p.add_argument(
+        "--publish",
+        action="store_true",
+        help="make this run the repository's leaderboard: write "
+        "leaderboard.md, benchmarks/results/ and README.md's headline table",
+    )
     return p
 
 
@@ -240,10 +317,18 @@ def main(argv: list[str] | None = None) -> dict:
         if not refs:
             parser().error("--predictors needs at least one name")
     argv_list = sys.argv[1:] if argv is None else list(argv)
-    options = RunOptions(profile=profile.replace(**changes) if changes else profile, track=args.track,
-                         predictors=refs, jobs=args.jobs, out=args.out, figures=not args.no_figures,
-                         imports=tuple(args.imports), progress=not args.no_progress, publish=args.publish,
-                         command=shlex.join(["python", "-m", "benchmarks.run", *argv_list]))
+    options = RunOptions(
+        profile=profile.replace(**changes) if changes else profile,
+        track=args.track,
+        predictors=refs,
+        jobs=args.jobs,
+        out=args.out,
+        figures=not args.no_figures,
+        imports=tuple(args.imports),
+        progress=not args.no_progress,
+        publish=args.publish,
+        command=shlex.join(["python", "-m", "benchmarks.run", *argv_list]),
+    )
     try:
         return run_benchmark(options)
     except ValueError as error:

@@ -48,8 +48,15 @@ class TaskError(RuntimeError):
     """A task of the harness failed; the message names it. Finished tasks stay cached."""
 
 
-def run_tasks(fn: Callable, tasks: Sequence, cache: Path, jobs: int = 1, imports: Sequence[str] = (),
-              desc: str = "tasks", progress: bool = True) -> list:
+def run_tasks(
+    fn: Callable,
+    tasks: Sequence,
+    cache: Path,
+    jobs: int = 1,
+    imports: Sequence[str] = (),
+    desc: str = "tasks",
+    progress: bool = True,
+) -> list:
     """`[fn(task, cache, position) for task in tasks]`, in parallel when `jobs` > 1, with an overall bar."""
     tasks = list(tasks)
     results: list = [None] * len(tasks)
@@ -63,8 +70,9 @@ def run_tasks(fn: Callable, tasks: Sequence, cache: Path, jobs: int = 1, imports
             return results
         context = multiprocessing.get_context("spawn")
         counter = context.Value("i", 0)
-        with ProcessPoolExecutor(max_workers=jobs, mp_context=context, initializer=_init_worker,
-                                 initargs=(tuple(imports), counter)) as pool:
+        with ProcessPoolExecutor(
+            max_workers=jobs, mp_context=context, initializer=_init_worker, initargs=(tuple(imports), counter)
+        ) as pool:
             futures = {pool.submit(_call, fn, task, cache): i for i, task in enumerate(tasks)}
             pending = set(futures)
             while pending:

@@ -43,8 +43,14 @@ def predictions(examples: dict[str, np.ndarray], track, label: str, path: Path) 
             for t in range(9, len(polys), 10):
                 poly = polys[t]
                 if np.isfinite(poly).all():
-                    ax.fill(poly[:, 0], poly[:, 1], color=KIND_COLORS[kind], alpha=0.18, lw=0.6,
-                            label=f"{kind} region (95%)" if t == 9 else None)
+                    ax.fill(
+                        poly[:, 0],
+                        poly[:, 1],
+                        color=KIND_COLORS[kind],
+                        alpha=0.18,
+                        lw=0.6,
+                        label=f"{kind} region (95%)" if t == 9 else None,
+                    )
         ax.plot(hist[:, 0], hist[:, 1], "k.-", ms=3, lw=1, label="observed history (noisy)")
         ax.plot(truth[:, 0], truth[:, 1], color="#2a9d8f", lw=2, label="true future")
         ax.plot(pred[:, 0], pred[:, 1], color="#e76f51", lw=2, ls="--", label=f"{label} prediction")
@@ -58,8 +64,10 @@ def predictions(examples: dict[str, np.ndarray], track, label: str, path: Path) 
     axes[0][0].set_ylabel("y m")
     axes[0][-1].legend(loc="lower right", fontsize=7)
     _save(fig, path)
-    return (f"{label}: predicted (dashed) and true (solid) next 0.6 s of test windows in the sharpest bends, with "
-            "the 95% single-step rectangle and Frenet regions of every 10th step, on the track edges")
+    return (
+        f"{label}: predicted (dashed) and true (solid) next 0.6 s of test windows in the sharpest bends, with "
+        "the 95% single-step rectangle and Frenet regions of every 10th step, on the track edges"
+    )
 
 
 def error_vs_horizon(curves: dict, tables: tuple[str, ...], path: Path) -> str:
@@ -98,11 +106,15 @@ def coverage_vs_horizon(coverage: dict, label: str, path: Path) -> str:
     bottom.set_ylabel("mean region area m²")
     bottom.set_xlabel("horizon s")
     bottom.grid(alpha=0.3)
-    top.set_title(f"{label}: 95% single-step regions, calibrated on center/left/right (solid: their test, "
-                  "dashed: race line)", fontsize=9)
+    top.set_title(
+        f"{label}: 95% single-step regions, calibrated on center/left/right (solid: their test, dashed: race line)",
+        fontsize=9,
+    )
     _save(fig, path)
-    return (f"{label}: coverage (top, target 95% dotted) and mean area (bottom) of the single-step regions at every "
-            "horizon step, in distribution (solid) and on the held-out race line (dashed)")
+    return (
+        f"{label}: coverage (top, target 95% dotted) and mean area (bottom) of the single-step regions at every "
+        "horizon step, in distribution (solid) and on the held-out race line (dashed)"
+    )
 
 
 def wheelbase(table: dict, path: Path) -> str:
@@ -134,6 +146,8 @@ def training(logs: dict, path: Path) -> str:
     ax.legend(fontsize=7)
     ax.grid(alpha=0.3)
     _save(fig, path)
-    return ("Training (thin) and validation (thick) loss per epoch of every learned predictor (paper's split, seed 0); "
-            "a curriculum's training loss covers only its current horizon, and the *_paper presets weight the loss "
-            "as the authors' code (0.5, 0.5, 4 on x, y, theta), so compare curves of one predictor")
+    return (
+        "Training (thin) and validation (thick) loss per epoch of every learned predictor (paper's split, seed 0); "
+        "a curriculum's training loss covers only its current horizon, and the *_paper presets weight the loss "
+        "as the authors' code (0.5, 0.5, 4 on x, y, theta), so compare curves of one predictor"
+    )

@@ -41,12 +41,17 @@ SPLITS: dict[str, SplitSpec] = {
     for s in (
         SplitSpec("id", "all lines, window-interleaved 80/10/10 of every trace (the paper's split)", ("test",)),
         SplitSpec("id_blocks", "all lines, contiguous blocks per trace sharing no recorded step", ("test",)),
-        SplitSpec("ood_line", "trained on center/left/right, tested on them and on the race line",
-                  ("test_id", "test_ood")),
-        SplitSpec("ood_speed", "trained on the slower speed factors, tested on them and on the fastest",
-                  ("test_id", "test_ood")),
-        SplitSpec("tracks", "trained on some tracks, tested on them and on held-out generated tracks",
-                  ("test_id", "test_ood")),
+        SplitSpec(
+            "ood_line", "trained on center/left/right, tested on them and on the race line", ("test_id", "test_ood")
+        ),
+        SplitSpec(
+            "ood_speed",
+            "trained on the slower speed factors, tested on them and on the fastest",
+            ("test_id", "test_ood"),
+        ),
+        SplitSpec(
+            "tracks", "trained on some tracks, tested on them and on held-out generated tracks", ("test_id", "test_ood")
+        ),
     )
 }
 SPLIT_SEED = 0  # the assignment of windows to splits is fixed; training seeds vary the networks
@@ -79,11 +84,14 @@ def track_source(spec: str) -> TrackSource:
         name = path.resolve().name
         centerline = path / f"{name}_centerline.csv"
         if not centerline.is_file():
-            raise ValueError(f"track folder {spec!r} has no {centerline.name} (expected the F1TENTH racetracks "
-                             f"layout <Name>/<Name>_centerline.csv)")
+            raise ValueError(
+                f"track folder {spec!r} has no {centerline.name} (expected the F1TENTH racetracks "
+                f"layout <Name>/<Name>_centerline.csv)"
+            )
         raceline = path / f"{name}_raceline.csv"
-        return TrackSource(spec, name, os.fspath(centerline.resolve()),
-                           os.fspath(raceline.resolve()) if raceline.is_file() else None)
+        return TrackSource(
+            spec, name, os.fspath(centerline.resolve()), os.fspath(raceline.resolve()) if raceline.is_file() else None
+        )
     if path.suffix == ".csv":
         if not path.is_file():
             raise ValueError(f"track file {spec!r} does not exist")
@@ -145,8 +153,12 @@ def split_indices(ds: RacingDataset, split: str, test_tracks: tuple[str, ...] = 
     held = ds.meta["speed"] == speeds.max()
     rest = np.flatnonzero(~held)
     parts = ds.subset(rest).split("id", seed=SPLIT_SEED, mode="blocks")
-    return {"train": rest[parts["train"]], "val": rest[parts["val"]], "test_id": rest[parts["test"]],
-            "test_ood": np.flatnonzero(held)}
+    return {
+        "train": rest[parts["train"]],
+        "val": rest[parts["val"]],
+        "test_id": rest[parts["test"]],
+        "test_ood": np.flatnonzero(held),
+    }
 
 
 # --- predictors --------------------------------------------------------------------------------------------
@@ -187,8 +199,10 @@ def factory_of(ref: str):
             raise ValueError(f"plug-in predictor {ref!r}: {module_name} has no callable {attr!r}")
         return factory
     if ref not in predictors.available():
-        raise ValueError(f"unknown predictor {ref!r}; registered: {', '.join(predictors.available())}; or give "
-                         "a plug-in as package.module:factory")
+        raise ValueError(
+            f"unknown predictor {ref!r}; registered: {', '.join(predictors.available())}; or give "
+            "a plug-in as package.module:factory"
+        )
 
     def make(**config):
         return predictors.make(ref, **config)
@@ -236,8 +250,10 @@ class Task:
         """The task's dataset; raises if it is not the one the run planned with (the code changed meanwhile)."""
         ds = self.data.load()
         if self.data_key and ds.key != self.data_key:
-            raise RuntimeError(f"{self.label}: the dataset's key is {ds.key}, the run was planned with "
-                               f"{self.data_key}: the simulator or dataset code changed during the run; rerun it")
+            raise RuntimeError(
+                f"{self.label}: the dataset's key is {ds.key}, the run was planned with "
+                f"{self.data_key}: the simulator or dataset code changed during the run; rerun it"
+            )
         return ds
 
     @property
@@ -246,16 +262,25 @@ class Task:
 
     def train_identity(self) -> dict:
         """What the training depends on (not the entry's label: equal trainings share one cache entry)."""
-        return {"predictor": self.entry.predictor, "config": self.entry.config, "split": self.split,
-                "seed": self.seed, "epochs": self.epochs, "data": self.data.to_json(), "data_key": self.data_key,
-                "test_tracks": list(self.test_tracks), "code": self.code}
+        return {
+            "predictor": self.entry.predictor,
+            "config": self.entry.config,
+            "split": self.split,
+            "seed": self.seed,
+            "epochs": self.epochs,
+            "data": self.data.to_json(),
+            "data_key": self.data_key,
+            "test_tracks": list(self.test_tracks),
+            "code": self.code,
+        }
 
     def train_key(self) -> str:
         return _digest(self.train_identity())
 
     def eval_key(self) -> str:
-        return _digest({"train": self.train_key(), "noise_seeds": list(self.noise_seeds),
-                        "miss_threshold": self.miss_threshold})
+        return _digest(
+            {"train": self.train_key(), "noise_seeds": list(self.noise_seeds), "miss_threshold": self.miss_threshold}
+        )
 
 
 def _digest(obj) -> str:
@@ -306,8 +331,22 @@ def build_plan(profile, source: TrackSource, refs: tuple[str, ...]) -> Plan:
     def tasks(entries_, split, seeds, data_=data, test_tracks=(), epochs=side_epochs):
         if data_ not in data_keys:
             data_keys[data_] = data_.key()
-        return [Task(e, split, seed, epochs, noise, data_, tuple(test_tracks), profile.miss_threshold,
-                     code[e.predictor], data_keys[data_]) for e in entries_ for seed in range(seeds)]
+        return [
+            Task(
+                e,
+                split,
+                seed,
+                epochs,
+                noise,
+                data_,
+                tuple(test_tracks),
+                profile.miss_threshold,
+                code[e.predictor],
+                data_keys[data_],
+            )
+            for e in entries_
+            for seed in range(seeds)
+        ]
 
     main = []
     for split in profile.splits:
@@ -320,18 +359,27 @@ def build_plan(profile, source: TrackSource, refs: tuple[str, ...]) -> Plan:
     with_pcmp = "pcmp" in refs
     ablations = []
     if profile.ablations and with_pcmp:
-        ablations = tasks([entry(label, "pcmp", "ablation", **cfg) for label, cfg in ABLATIONS], "id",
-                          profile.side_seeds)
+        ablations = tasks(
+            [entry(label, "pcmp", "ablation", **cfg) for label, cfg in ABLATIONS], "id", profile.side_seeds
+        )
     wheelbase = []
     if profile.wheelbases and with_pcmp:
-        wheelbase = tasks([entry(f"pcmp L={w:g} m", "pcmp", "wheelbase", wheelbase=float(w))
-                           for w in profile.wheelbases], "id", profile.side_seeds)
+        wheelbase = tasks(
+            [entry(f"pcmp L={w:g} m", "pcmp", "wheelbase", wheelbase=float(w)) for w in profile.wheelbases],
+            "id",
+            profile.side_seeds,
+        )
     cross, cross_data = [], None
     chosen = [r for r in profile.cross_predictors if r in refs]
     if profile.cross_tracks is not None and chosen:
         train_tracks, test_tracks = profile.cross_tracks
         sources = tuple(track_source(t) for t in (*train_tracks, *test_tracks))
         cross_data = DataSpec(sources, profile.cross_samples)
-        cross = tasks([entry(r, r, "cross") for r in chosen], "tracks", profile.side_seeds, cross_data,
-                      [s.name for s in sources[len(train_tracks):]])
+        cross = tasks(
+            [entry(r, r, "cross") for r in chosen],
+            "tracks",
+            profile.side_seeds,
+            cross_data,
+            [s.name for s in sources[len(train_tracks) :]],
+        )
     return Plan(tuple(main), tuple(ablations), tuple(wheelbase), tuple(cross), entries, data, cross_data)

@@ -77,8 +77,9 @@ class Profile:
             if value is not None and (isinstance(value, bool) or not isinstance(value, int) or value < 1):
                 raise ValueError(f"profile {self.name!r}: {name} must be an integer >= 1 or None, got {value!r}")
         if not 0.0 < self.conformal_fit_fraction < 1.0:
-            raise ValueError(f"profile {self.name!r}: conformal_fit_fraction must lie in (0, 1), got "
-                             f"{self.conformal_fit_fraction!r}")
+            raise ValueError(
+                f"profile {self.name!r}: conformal_fit_fraction must lie in (0, 1), got {self.conformal_fit_fraction!r}"
+            )
         if not self.miss_threshold > 0:
             raise ValueError(f"profile {self.name!r}: miss_threshold must be > 0, got {self.miss_threshold!r}")
         if any(not w > 0 for w in self.wheelbases):

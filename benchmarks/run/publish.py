@@ -27,15 +27,17 @@ def run_name(results: dict) -> str:
 
 def headline(results: dict, source: str) -> str:
     """The README's results block: the in-distribution table and where it comes from."""
-    return "\n".join([
-        HEADLINE_START,
-        f"In distribution, the paper's split (`{results['profile']}` profile, track `{results['track']}`, commit "
-        f"`{results['commit']}`, {results['duration_s'] / 60:.0f} min on {results['machine']['cpus']} CPUs; from "
-        f"[`{source}`]({source})):",
-        "",
-        report.id_table(results),
-        HEADLINE_END,
-    ])
+    return "\n".join(
+        [
+            HEADLINE_START,
+            f"In distribution, the paper's split (`{results['profile']}` profile, track `{results['track']}`, commit "
+            f"`{results['commit']}`, {results['duration_s'] / 60:.0f} min on {results['machine']['cpus']} CPUs; from "
+            f"[`{source}`]({source})):",
+            "",
+            report.id_table(results),
+            HEADLINE_END,
+        ]
+    )
 
 
 def update_readme(text: str, block: str) -> str:

@@ -62,8 +62,10 @@ def build_tables(plan: Plan, cache, results: list[dict], profile, conformal: dic
             row["learned"] = bool(summary[tasks[0].train_key()]["learned"])
             key = name if test in ("test", "test_ood") else f"{name}:id"
             per_sample[(key, label)] = runs
-            curves["horizon"].setdefault(key, {})[label] = {"error_step": runs["error_step"].tolist(),
-                                                            "iou_step": runs["iou_step"].tolist()}
+            curves["horizon"].setdefault(key, {})[label] = {
+                "error_step": runs["error_step"].tolist(),
+                "iou_step": runs["iou_step"].tolist(),
+            }
             if test == "test_id":
                 tables.setdefault(name, {}).setdefault(label, {})["id"] = {m: row[m] for m in ("ade", "fde", "iou")}
                 continue
@@ -79,8 +81,9 @@ def build_tables(plan: Plan, cache, results: list[dict], profile, conformal: dic
         for (label, _), tasks in _group(plan.cross).items():
             runs = _runs(tasks, cache, "test_ood")
             row = _row(runs, len(tasks))
-            row["id"] = {m: v for m, v in _row(_runs(tasks, cache, "test_id"), len(tasks)).items()
-                         if m in ("ade", "fde", "iou")}
+            row["id"] = {
+                m: v for m, v in _row(_runs(tasks, cache, "test_id"), len(tasks)).items() if m in ("ade", "fde", "iou")
+            }
             row["ratio_ade"] = row["ade"]["mean"] / row["id"]["ade"]["mean"]
             row["learned"] = bool(summary[tasks[0].train_key()]["learned"])
             tables.setdefault("tracks", {})[label] = row
@@ -118,8 +121,12 @@ def _paired(tables: dict, per_sample: dict, profile) -> dict:
                     continue
                 b = per_sample[(name, other)]
                 _same_samples(a, b, name, label, other)
-                result = stats.paired_bootstrap(a["ade"].mean(axis=0), b["ade"].mean(axis=0),
-                                                stats.clusters(a["trace"], a["window"]), profile.bootstrap)
+                result = stats.paired_bootstrap(
+                    a["ade"].mean(axis=0),
+                    b["ade"].mean(axis=0),
+                    stats.clusters(a["trace"], a["window"]),
+                    profile.bootstrap,
+                )
                 rows.setdefault(label, {})[f"vs_best_{kind}"] = {"against": other, **result}
         out[name] = rows
     return out
@@ -141,16 +148,22 @@ def _ablations(plan: Plan, cache, tables: dict, per_sample: dict, profile) -> di
         row["epochs"] = tasks[0].epochs
         if label != ABLATION_REFERENCE:
             _same_samples(runs, reference, "ablations", label, "pcmp")
-            row["vs_pcmp"] = stats.paired_bootstrap(runs["ade"].mean(axis=0), reference["ade"].mean(axis=0),
-                                                    stats.clusters(runs["trace"], runs["window"]), profile.bootstrap)
+            row["vs_pcmp"] = stats.paired_bootstrap(
+                runs["ade"].mean(axis=0),
+                reference["ade"].mean(axis=0),
+                stats.clusters(runs["trace"], runs["window"]),
+                profile.bootstrap,
+            )
         out[label] = row
     if "ctrv" in tables.get("id", {}) and "ctrv_paper" in tables.get("id", {}):
         a, b = per_sample[("id", "ctrv_paper")], per_sample[("id", "ctrv")]
         out["ctrv: yaw rate from the last two samples (paper)"] = {
             **{k: tables["id"]["ctrv_paper"][k] for k in ("ade", "fde", "iou", "heading", "miss_rate", "n_samples")},
             "config": {"mode": "paper"},
-            "vs_ctrv": stats.paired_bootstrap(a["ade"].mean(axis=0), b["ade"].mean(axis=0),
-                                              stats.clusters(a["trace"], a["window"]), profile.bootstrap)}
+            "vs_ctrv": stats.paired_bootstrap(
+                a["ade"].mean(axis=0), b["ade"].mean(axis=0), stats.clusters(a["trace"], a["window"]), profile.bootstrap
+            ),
+        }
     return out
 
 
@@ -158,8 +171,9 @@ def _wheelbase(plan: Plan, cache) -> dict:
     points = []
     for (_, _), tasks in _group(plan.wheelbase).items():
         runs = _runs(tasks, cache, "test")
-        points.append({"wheelbase": tasks[0].entry.config["wheelbase"],
-                       **{m: stats.cell(runs[m]) for m in ("ade", "fde", "iou")}})
+        points.append(
+            {"wheelbase": tasks[0].entry.config["wheelbase"], **{m: stats.cell(runs[m]) for m in ("ade", "fde", "iou")}}
+        )
     points.sort(key=lambda p: p["wheelbase"])
     w = [p["wheelbase"] for p in points]
     return {"points": points, "r": {m: stats.pearson(w, [p[m]["mean"] for p in points]) for m in ("ade", "fde", "iou")}}
@@ -200,14 +214,34 @@ def _sorted(table: dict) -> list[str]:
 def id_table(results: dict, name: str = "id") -> str:
     table = results["tables"].get(name, {})
     miss = f"miss rate (FDE > {results['config']['miss_threshold']:g} m)"
-    heads = ["predictor", "ADE m", "FDE m", "IoU", "heading rad", miss, f"paper ADE ({paper.PAPER_TRACK})",
-             "paper FDE", "paper IoU"]
+    heads = [
+        "predictor",
+        "ADE m",
+        "FDE m",
+        "IoU",
+        "heading rad",
+        miss,
+        f"paper ADE ({paper.PAPER_TRACK})",
+        "paper FDE",
+        "paper IoU",
+    ]
     rows = []
     for label in _sorted(table):
         r = table[label]
         ref = paper.ID.get(paper.paper_row(label) or "") if name == "id" else None
-        rows.append([f"`{label}`", _ms(r["ade"]), _ms(r["fde"]), _ms(r["iou"], 3), _ms(r["heading"], 4),
-                     _ms(r["miss_rate"], 3), _p(ref, 0), _p(ref, 1), _p(ref, 2)])
+        rows.append(
+            [
+                f"`{label}`",
+                _ms(r["ade"]),
+                _ms(r["fde"]),
+                _ms(r["iou"], 3),
+                _ms(r["heading"], 4),
+                _ms(r["miss_rate"], 3),
+                _p(ref, 0),
+                _p(ref, 1),
+                _p(ref, 2),
+            ]
+        )
     return _table(heads, rows)
 
 
@@ -220,12 +254,23 @@ def ood_table(results: dict, name: str = "ood") -> str:
     rows = []
     for label in _sorted(table):
         r = table[label]
-        row = [f"`{label}`", _ms(r["id"]["ade"]), _ms(r["id"]["fde"]), _ms(r["id"]["iou"], 3), _ms(r["ade"]),
-               _ms(r["fde"]), _ms(r["iou"], 3), f"{r['ratio_ade']:.2f}"]
+        row = [
+            f"`{label}`",
+            _ms(r["id"]["ade"]),
+            _ms(r["id"]["fde"]),
+            _ms(r["id"]["iou"], 3),
+            _ms(r["ade"]),
+            _ms(r["fde"]),
+            _ms(r["iou"], 3),
+            f"{r['ratio_ade']:.2f}",
+        ]
         if with_paper:
             ref = paper.OOD.get(paper.paper_row(label) or "")
-            row += ["", "", ""] if ref is None else [f"{ref[0][0]:.4f}", f"{ref[1][0]:.4f}",
-                                                     f"{ref[1][0] / ref[0][0]:.2f}"]
+            row += (
+                ["", "", ""]
+                if ref is None
+                else [f"{ref[0][0]:.4f}", f"{ref[1][0]:.4f}", f"{ref[1][0] / ref[0][0]:.2f}"]
+            )
         rows.append(row)
     return _table(heads, rows)
 
@@ -236,8 +281,16 @@ def paired_table(results: dict) -> str:
         for label, comparisons in table.items():
             for kind, c in comparisons.items():
                 verdict = ("better" if c["high"] < 0 else "worse") if c["significant"] else "no clear difference"
-                rows.append([name, f"`{label}`", f"`{c['against']}` (best {kind.removeprefix('vs_best_')})",
-                             f"{c['diff']:+.4f}", f"[{c['low']:+.4f}, {c['high']:+.4f}]", verdict])
+                rows.append(
+                    [
+                        name,
+                        f"`{label}`",
+                        f"`{c['against']}` (best {kind.removeprefix('vs_best_')})",
+                        f"{c['diff']:+.4f}",
+                        f"[{c['low']:+.4f}, {c['high']:+.4f}]",
+                        verdict,
+                    ]
+                )
     return _table(["table", "predictor", "against", "ADE difference m", "95% interval", "verdict"], rows)
 
 
@@ -258,8 +311,17 @@ def coverage_table(results: dict) -> str:
                     else:
                         vals += [f"unbounded (n_cal {c['n_cal']})", "∞"]
                 rows.append([f"`{label}`", kind, f"{level} ({what})", *vals])
-    heads = ["predictor", "region", "level (coverage of)", "all lines %", "area m²", "ID lines %", "area m²",
-             "race line (OOD) %", "area m²"]
+    heads = [
+        "predictor",
+        "region",
+        "level (coverage of)",
+        "all lines %",
+        "area m²",
+        "ID lines %",
+        "area m²",
+        "race line (OOD) %",
+        "area m²",
+    ]
     return _table(heads, rows)
 
 
@@ -267,10 +329,19 @@ def aci_table(results: dict) -> str:
     rows = []
     for label, kinds in results["tables"].get("aci", {}).items():
         for kind, c in kinds.items():
-            rows.append([f"`{label}`", kind, f"{100 * c['static_coverage']:.2f}", f"{100 * c['aci_coverage']:.2f}",
-                         f"{100 * c['unbounded_fraction']:.1f}", "yes" if c["within_bound"] else "NO"])
-    return _table(["predictor", "region (joint level)", "static %", "ACI %", "ACI unbounded %",
-                   "within ACI's bound"], rows)
+            rows.append(
+                [
+                    f"`{label}`",
+                    kind,
+                    f"{100 * c['static_coverage']:.2f}",
+                    f"{100 * c['aci_coverage']:.2f}",
+                    f"{100 * c['unbounded_fraction']:.1f}",
+                    "yes" if c["within_bound"] else "NO",
+                ]
+            )
+    return _table(
+        ["predictor", "region (joint level)", "static %", "ACI %", "ACI unbounded %", "within ACI's bound"], rows
+    )
 
 
 def ablation_table(results: dict) -> str:
@@ -278,10 +349,19 @@ def ablation_table(results: dict) -> str:
     for label, r in results["tables"].get("ablations", {}).items():
         c = r.get("vs_pcmp") or r.get("vs_ctrv")
         ref = "pcmp" if "vs_pcmp" in r else "ctrv"
-        rows.append([label, _ms(r["ade"]), _ms(r["fde"]), _ms(r["iou"], 3),
-                     "" if c is None else f"{c['diff']:+.4f} [{c['low']:+.4f}, {c['high']:+.4f}] vs `{ref}`"])
-    return _table(["variant (same epochs and seeds as its reference)", "ADE m", "FDE m", "IoU",
-                   "ADE difference, 95% interval"], rows)
+        rows.append(
+            [
+                label,
+                _ms(r["ade"]),
+                _ms(r["fde"]),
+                _ms(r["iou"], 3),
+                "" if c is None else f"{c['diff']:+.4f} [{c['low']:+.4f}, {c['high']:+.4f}] vs `{ref}`",
+            ]
+        )
+    return _table(
+        ["variant (same epochs and seeds as its reference)", "ADE m", "FDE m", "IoU", "ADE difference, 95% interval"],
+        rows,
+    )
 
 
 def wheelbase_table(results: dict) -> str:
@@ -292,7 +372,8 @@ def wheelbase_table(results: dict) -> str:
     r = w["r"]
     return _table(["wheelbase m", "ADE m", "FDE m", "IoU"], rows) + (
         f"\n\nPearson R against the wheelbase: ADE {r['ade']:.2f}, FDE {r['fde']:.2f}, IoU {r['iou']:.2f} "
-        "(paper: ADE 0.95, IoU -0.93).")
+        "(paper: ADE 0.95, IoU -0.93)."
+    )
 
 
 def render_leaderboard(results: dict, figures: dict[str, str]) -> str:
@@ -315,23 +396,35 @@ def render_leaderboard(results: dict, figures: dict[str, str]) -> str:
         f"columns are its own numbers on {paper.PAPER_TRACK} (350 epochs, 30 noise seeds).",
     ]
     if results["profile"] != "paper":
-        out += ["", f"**Scale.** This is the `{results['profile']}` profile, not the paper's scale: "
-                f"{c['epochs'] if c['epochs'] is not None else 'default'} epochs where the paper trains 350, "
-                f"{c['train_seeds']} training seed(s) and {c['noise_seeds']} noise seeds where it uses 30. The "
-                "`*_paper` presets (the authors' SGD or Adam at lr 1e-3 on raw world-frame inputs) converge far more "
-                "slowly than the project's defaults, so at this budget their rows say little about the paper's "
-                "method; `python -m benchmarks.run --profile paper` measures them at full length."]
+        out += [
+            "",
+            f"**Scale.** This is the `{results['profile']}` profile, not the paper's scale: "
+            f"{c['epochs'] if c['epochs'] is not None else 'default'} epochs where the paper trains 350, "
+            f"{c['train_seeds']} training seed(s) and {c['noise_seeds']} noise seeds where it uses 30. The "
+            "`*_paper` presets (the authors' SGD or Adam at lr 1e-3 on raw world-frame inputs) converge far more "
+            "slowly than the project's defaults, so at this budget their rows say little about the paper's "
+            "method; `python -m benchmarks.run --profile paper` measures them at full length.",
+        ]
     if results.get("track_problems"):
         out += ["", "**Track problems** (`track_problems`): " + "; ".join(results["track_problems"])]
     sections = [
         ("## In distribution (the paper's split: window-interleaved 80/10/10 of every trace)", id_table(results)),
         ("## Out of distribution: trained on center/left/right, tested on the race line", ood_table(results)),
-        ("## In distribution, step-disjoint blocks (no recorded step shared between splits)",
-         id_table(results, "id_blocks") if tables.get("id_blocks") else ""),
-        ("## Speed shift: trained on speed factors 0.75 and 0.85, tested on 1.0",
-         ood_table(results, "ood_speed") if tables.get("ood_speed") else ""),
-        ("## Across tracks: trained on " + ", ".join(c.get("cross_train_tracks", [])) + "; tested on held-out "
-         + ", ".join(c.get("cross_test_tracks", [])), ood_table(results, "tracks") if tables.get("tracks") else ""),
+        (
+            "## In distribution, step-disjoint blocks (no recorded step shared between splits)",
+            id_table(results, "id_blocks") if tables.get("id_blocks") else "",
+        ),
+        (
+            "## Speed shift: trained on speed factors 0.75 and 0.85, tested on 1.0",
+            ood_table(results, "ood_speed") if tables.get("ood_speed") else "",
+        ),
+        (
+            "## Across tracks: trained on "
+            + ", ".join(c.get("cross_train_tracks", []))
+            + "; tested on held-out "
+            + ", ".join(c.get("cross_test_tracks", [])),
+            ood_table(results, "tracks") if tables.get("tracks") else "",
+        ),
         ("## Paired comparisons (ADE difference on the same test samples, cluster bootstrap)", paired_table(results)),
         ("## Conformal regions at 95% (delta = 0.05)", coverage_table(results) if tables.get("coverage") else ""),
         ("## Adaptive conformal inference on the race-line stream", aci_table(results) if tables.get("aci") else ""),
@@ -342,10 +435,10 @@ def render_leaderboard(results: dict, figures: dict[str, str]) -> str:
         "## Paired comparisons": "A negative difference means the predictor's ADE is lower. Clusters of 10 "
         "consecutive windows of a trace are resampled, since neighbouring windows overlap in time.",
         "## Conformal regions": "Calibrated on the validation windows (a fitting part of "
-        f"{100 * c['conformal_fit_fraction']:.0f}% and a calibration part sharing no recorded step; for \"multi\" "
+        f'{100 * c["conformal_fit_fraction"]:.0f}% and a calibration part sharing no recorded step; for "multi" '
         "the fitting part shrinks so that the calibration part holds the 2,399 windows its union bound needs), "
         "noise seed 0. "
-        "\"all lines\": the model of the paper's split on its test windows. \"ID lines\" and \"race line\": the "
+        '"all lines": the model of the paper\'s split on its test windows. "ID lines" and "race line": the '
         "model trained on center/left/right, calibrated on those lines, evaluated on their test windows and on "
         "the held-out race line. single = every step (union over x/y), multi = the whole trajectory by a union "
         "bound over steps and dims, joint = one max-normalised score per trajectory. Paper (rectangle, "

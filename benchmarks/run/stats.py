@@ -27,8 +27,9 @@ def clusters(trace: np.ndarray, window: np.ndarray, size: int = CLUSTER_WINDOWS)
     return np.unique(keys, axis=0, return_inverse=True)[1].reshape(-1)
 
 
-def paired_bootstrap(a: np.ndarray, b: np.ndarray, cluster: np.ndarray, n_boot: int = 2000, seed: int = 0,
-                     level: float = 0.95) -> dict:
+def paired_bootstrap(
+    a: np.ndarray, b: np.ndarray, cluster: np.ndarray, n_boot: int = 2000, seed: int = 0, level: float = 0.95
+) -> dict:
     """Mean of a - b over samples and its cluster-bootstrap percentile interval at `level`.
 
     `a`, `b`: (N,) per-sample values of the same test samples; `cluster`: (N,) cluster of each sample.
@@ -50,8 +51,14 @@ def paired_bootstrap(a: np.ndarray, b: np.ndarray, cluster: np.ndarray, n_boot: 
     means = (weights @ sums) / (weights @ counts)
     tail = 100.0 * (1.0 - level) / 2.0
     low, high = np.percentile(means, [tail, 100.0 - tail])
-    return {"diff": float(diff.mean()), "low": float(low), "high": float(high), "n_clusters": k,
-            "n_samples": int(len(diff)), "significant": bool(low > 0 or high < 0)}
+    return {
+        "diff": float(diff.mean()),
+        "low": float(low),
+        "high": float(high),
+        "n_clusters": k,
+        "n_samples": int(len(diff)),
+        "significant": bool(low > 0 or high < 0),
+    }
 
 
 def pearson(x, y) -> float:

@@ -54,8 +54,15 @@ def trained(task: Task, cache: Path, ds=None, parts=None, position: int | None =
         if task.epochs is not None:
             fit_kw["epochs"] = task.epochs
         total = task.epochs or _epochs_of(predictor)
-        bar = tqdm(total=total, desc=f"train {task.label}", unit="epoch", position=position, leave=False,
-                   disable=None, mininterval=1.0)
+        bar = tqdm(
+            total=total,
+            desc=f"train {task.label}",
+            unit="epoch",
+            position=position,
+            leave=False,
+            disable=None,
+            mininterval=1.0,
+        )
 
         def advance(epoch, log):
             bar.n = epoch + 1
@@ -66,9 +73,16 @@ def trained(task: Task, cache: Path, ds=None, parts=None, position: int | None =
         bar.close()
         predictor.save(folder / "model")
         learned = len(log) > 0
-        record = {"key": key, "task": task.train_identity(), "learned": learned, "seconds": time.perf_counter() - t0,
-                  "n_parameters": int(getattr(predictor, "n_parameters", 0)), "n_train": len(train),
-                  "n_val": len(val), "log": log.to_dict() if hasattr(log, "to_dict") else {}}
+        record = {
+            "key": key,
+            "task": task.train_identity(),
+            "learned": learned,
+            "seconds": time.perf_counter() - t0,
+            "n_parameters": int(getattr(predictor, "n_parameters", 0)),
+            "n_train": len(train),
+            "n_val": len(val),
+            "log": log.to_dict() if hasattr(log, "to_dict") else {},
+        }
         write_json(folder / "done.json", record)
     predictor = task.entry.make()
     predictor.load(folder / "model")  # evaluate what was saved, whether trained now or earlier
@@ -93,8 +107,14 @@ def train_eval(task: Task, cache: Path, position: int | None = None) -> dict:
         meta = {"key": task.eval_key(), "train_key": task.train_key()}
         if read_arrays(path, meta) is None:
             write_arrays(path, evaluate(predictor, ds, parts, task), meta)
-    return {"train_key": task.train_key(), "eval_key": task.eval_key(), "learned": record["learned"],
-            "seconds": record["seconds"], "n_parameters": record["n_parameters"], "n_train": record["n_train"]}
+    return {
+        "train_key": task.train_key(),
+        "eval_key": task.eval_key(),
+        "learned": record["learned"],
+        "seconds": record["seconds"],
+        "n_parameters": record["n_parameters"],
+        "n_train": record["n_train"],
+    }
 
 
 def evaluate(predictor, ds, parts: dict[str, np.ndarray], task: Task) -> dict[str, np.ndarray]:
@@ -158,49 +178,75 @@ class ConformalTask:
         return f"regions {self.entry.label}"
 
     def key(self) -> str:
-        return _digest({"id": self.id_task.train_key(), "ood": self.ood_task.train_key(),
-                        "config": {k: v for k, v in asdict(self).items() if k not in ("entry", "id_task", "ood_task")},
-                        "code": self.id_task.code})
+        return _digest(
+            {
+                "id": self.id_task.train_key(),
+                "ood": self.ood_task.train_key(),
+                "config": {k: v for k, v in asdict(self).items() if k not in ("entry", "id_task", "ood_task")},
+                "code": self.id_task.code,
+            }
+        )
 
 
 def conformal(task: ConformalTask, cache: Path, position: int | None = None) -> dict:
     """Coverage and size of every region kind and level, ACI on the race-line stream, and example regions."""
     path = Path(cache) / "conformal" / f"{task.key()}.json"
     stored = read_json(path)
-    if stored is not None and stored.get("key") == task.key() and \
-            read_arrays(examples_path(cache, task), {"key": task.key()}) is not None:
+    if (
+        stored is not None
+        and stored.get("key") == task.key()
+        and read_arrays(examples_path(cache, task), {"key": task.key()}) is not None
+    ):
         return stored
     with torch_threads(1), warnings.catch_warnings():
         warnings.simplefilter("ignore", UnboundedRegionWarning)  # reported in the tables instead
         out = {"key": task.key(), "entry": task.entry.label, "coverage": {}, "aci": {}}
         track = None
-        for setting, model_task, tests in (("all_lines", task.id_task, {"all_lines": "test"}),
-                                           ("ood_line", task.ood_task, {"id": "test_id", "ood": "test_ood"})):
+        for setting, model_task, tests in (
+            ("all_lines", task.id_task, {"all_lines": "test"}),
+            ("ood_line", task.ood_task, {"id": "test_id", "ood": "test_ood"}),
+        ):
             ds = model_task.load_data()
             track = model_task.data.tracks[0].load()
             parts = split_indices(ds, model_task.split, model_task.test_tracks)
             predictor, _ = trained(model_task, cache, ds, parts, position)
             val = _trajectories(predictor, ds, parts["val"], task.noise_seed)
-            tested = {name: _trajectories(predictor, ds, parts[split], task.noise_seed)
-                      for name, split in tests.items()}
+            tested = {
+                name: _trajectories(predictor, ds, parts[split], task.noise_seed) for name, split in tests.items()
+            }
             for kind in task.kinds:
                 for level in task.levels:
                     fraction = fit_fraction_for(task, kind, level, len(val))
-                    regions = ConformalRegions.calibrate(None, val, kind=kind, level=level, delta=task.delta,
-                                                         track=track, fit_fraction=fraction, seed=0)
+                    regions = ConformalRegions.calibrate(
+                        None, val, kind=kind, level=level, delta=task.delta, track=track, fit_fraction=fraction, seed=0
+                    )
                     cell = out["coverage"].setdefault(kind, {}).setdefault(level, {})
                     for name, traj in tested.items():
                         cell[name] = {**_report(regions.evaluate(None, traj)), "fit_fraction": fraction}
                 if setting == "ood_line":
-                    joint = ConformalRegions.calibrate(None, val, kind=kind, level="joint", delta=task.delta,
-                                                       track=track, fit_fraction=task.fit_fraction, seed=0)
-                    run = joint.adaptive(gamma=task.aci_gamma).run(_in_time_order(tested["ood"], ds, parts["test_ood"]),
-                                                                   delay=task.aci_delay)
-                    out["aci"][kind] = {"static_coverage": 1.0 - float(np.mean(run.static_errors)),
-                                        "aci_coverage": 1.0 - run.mean_error, "bound": run.bound,
-                                        "within_bound": bool(abs(run.mean_error - run.alpha) <= run.bound),
-                                        "unbounded_fraction": float(np.mean(run.unbounded)),
-                                        "gamma": task.aci_gamma, "delay": task.aci_delay, "n": len(run.errors)}
+                    joint = ConformalRegions.calibrate(
+                        None,
+                        val,
+                        kind=kind,
+                        level="joint",
+                        delta=task.delta,
+                        track=track,
+                        fit_fraction=task.fit_fraction,
+                        seed=0,
+                    )
+                    run = joint.adaptive(gamma=task.aci_gamma).run(
+                        _in_time_order(tested["ood"], ds, parts["test_ood"]), delay=task.aci_delay
+                    )
+                    out["aci"][kind] = {
+                        "static_coverage": 1.0 - float(np.mean(run.static_errors)),
+                        "aci_coverage": 1.0 - run.mean_error,
+                        "bound": run.bound,
+                        "within_bound": bool(abs(run.mean_error - run.alpha) <= run.bound),
+                        "unbounded_fraction": float(np.mean(run.unbounded)),
+                        "gamma": task.aci_gamma,
+                        "delay": task.aci_delay,
+                        "n": len(run.errors),
+                    }
             if setting == "all_lines":
                 examples = _examples(predictor, ds, parts["test"], val, track, task)
         out["track"] = track.name
@@ -233,24 +279,38 @@ def _in_time_order(traj: Trajectories, ds, index: np.ndarray) -> Trajectories:
 
 def _report(report) -> dict:
     promised = report.single if report.level == "single" else report.trajectory
-    return {"coverage": promised, "single": report.single, "trajectory": report.trajectory, "area_m2": report.area,
-            "single_dim": report.single_dim.tolist(), "step": report.step.tolist(),
-            "area_step": [float(a) for a in report.area_step], "unbounded_fraction": report.unbounded_fraction,
-            "n": report.n, "n_cal": report.n_cal, "delta_bar": report.delta_bar, "dims": list(report.dims)}
+    return {
+        "coverage": promised,
+        "single": report.single,
+        "trajectory": report.trajectory,
+        "area_m2": report.area,
+        "single_dim": report.single_dim.tolist(),
+        "step": report.step.tolist(),
+        "area_step": [float(a) for a in report.area_step],
+        "unbounded_fraction": report.unbounded_fraction,
+        "n": report.n,
+        "n_cal": report.n_cal,
+        "delta_bar": report.delta_bar,
+        "dims": list(report.dims),
+    }
 
 
 def _examples(predictor, ds, index: np.ndarray, val: Trajectories, track, task: ConformalTask) -> dict:
     """A few test windows in the sharpest bends, with the prediction and its single-step regions of each kind."""
     sub = ds.subset(index).noisy(task.noise_seed)
     bend = np.abs(sub.context[:, 2])  # curvature 2 m ahead
-    chosen = np.sort(np.argsort(-bend, kind="stable")[: max(1, task.n_examples * 20)][:: 20][: task.n_examples])
+    chosen = np.sort(np.argsort(-bend, kind="stable")[: max(1, task.n_examples * 20)][::20][: task.n_examples])
     pick = sub.subset(chosen)
     prediction = np.asarray(predictor.predict(pick.history, pick.context), dtype=np.float64)
-    arrays = {"history": pick.history[..., :3].astype(np.float64), "truth": pick.future[..., :3].astype(np.float64),
-              "prediction": prediction}
+    arrays = {
+        "history": pick.history[..., :3].astype(np.float64),
+        "truth": pick.future[..., :3].astype(np.float64),
+        "prediction": prediction,
+    }
     for kind in task.kinds:
-        regions = ConformalRegions.calibrate(None, val, kind=kind, level="single", delta=task.delta, track=track,
-                                             fit_fraction=task.fit_fraction, seed=0)
+        regions = ConformalRegions.calibrate(
+            None, val, kind=kind, level="single", delta=task.delta, track=track, fit_fraction=task.fit_fraction, seed=0
+        )
         arrays[f"region.{kind}"] = regions.region(prediction, pick.history[:, -1, :3]).polygons()
     return arrays
 

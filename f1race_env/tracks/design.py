@@ -224,9 +224,7 @@ DESIGNS = {"sweeper": sweeper, "hairpin": hairpin, "chicane": chicane, "speedway
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument(
-        "--check", action="store_true", help="compare with the committed files, write nothing"
-    )
+    parser.add_argument("--check", action="store_true", help="compare with the committed files, write nothing")
     args = parser.parse_args(argv)
     stale = []
     with tempfile.TemporaryDirectory() as tmp:

@@ -82,8 +82,10 @@ def load_errors(track: Track) -> list[str]:
     if overlap is None:
         return []
     gap, s_a, s_b, need = overlap
-    return [f"the track surfaces overlap: the parts at s={s_a:.1f} m and s={s_b:.1f} m are {gap:.2f} m apart, "
-            f"less than their widths towards each other ({need:.2f} m)"]
+    return [
+        f"the track surfaces overlap: the parts at s={s_a:.1f} m and s={s_b:.1f} m are {gap:.2f} m apart, "
+        f"less than their widths towards each other ({need:.2f} m)"
+    ]
 
 
 def check_loaded(track: Track, min_radius: float = MIN_RADIUS, margin: float = 0.5) -> Track:

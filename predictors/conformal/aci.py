@@ -53,8 +53,10 @@ class AdaptiveConformal:
         self.error_sum = 0.0
 
     def __repr__(self) -> str:
-        return (f"AdaptiveConformal(alpha={self.alpha:g}, gamma={self.gamma:g}, alpha_t={self.alpha_t:.4g}, "
-                f"{self.n_updates} updates)")
+        return (
+            f"AdaptiveConformal(alpha={self.alpha:g}, gamma={self.gamma:g}, alpha_t={self.alpha_t:.4g}, "
+            f"{self.n_updates} updates)"
+        )
 
     def update(self, err: float) -> float:
         """Feed the error (in [0, 1]) of one resolved prediction; returns the new alpha_t."""
@@ -116,11 +118,13 @@ class ACIRun:
         return float(1.0 - self.static_errors.mean())
 
     def summary(self) -> str:
-        return (f"ACI (gamma {self.gamma:g}, delay {self.delay}): coverage {100 * self.coverage:.2f}% vs static "
-                f"{100 * self.static_coverage:.2f}% (target {100 * (1 - self.alpha):.1f}%); |mean err - alpha| = "
-                f"{abs(self.mean_error - self.alpha):.4f} <= bound {self.bound:.4f}; alpha_t in "
-                f"[{self.alphas.min():.4f}, {self.alphas.max():.4f}]; {int(self.unbounded.sum())} unbounded, "
-                f"{int(self.empty.sum())} empty regions")
+        return (
+            f"ACI (gamma {self.gamma:g}, delay {self.delay}): coverage {100 * self.coverage:.2f}% vs static "
+            f"{100 * self.static_coverage:.2f}% (target {100 * (1 - self.alpha):.1f}%); |mean err - alpha| = "
+            f"{abs(self.mean_error - self.alpha):.4f} <= bound {self.bound:.4f}; alpha_t in "
+            f"[{self.alphas.min():.4f}, {self.alphas.max():.4f}]; {int(self.unbounded.sum())} unbounded, "
+            f"{int(self.empty.sum())} empty regions"
+        )
 
 
 class AdaptiveRegions:
@@ -137,8 +141,9 @@ class AdaptiveRegions:
         seed: order in which the initial window is taken from the calibration residuals.
     """
 
-    def __init__(self, base, gamma: float = 0.005, alpha_init: float | None = None, window: int | None = None,
-                 seed: int = 0):
+    def __init__(
+        self, base, gamma: float = 0.005, alpha_init: float | None = None, window: int | None = None, seed: int = 0
+    ):
         self.base = base
         self.aci = AdaptiveConformal(base.delta, gamma, alpha_init)
         self.window = check_int("window", window, 1, allow_none=True)
@@ -215,14 +220,32 @@ class AdaptiveRegions:
                 if residuals is not None:
                     self._push(residuals[j : j + 1])
         region = self.base.region(trajectories.prediction, trajectories.last_pose)
-        region = type(region)(region.kind, lowers, uppers, region.prediction, region.last_pose, region.track,
-                              region.prediction_frenet, level=region.level, delta=region.delta)
+        region = type(region)(
+            region.kind,
+            lowers,
+            uppers,
+            region.prediction,
+            region.last_pose,
+            region.track,
+            region.prediction_frenet,
+            level=region.level,
+            delta=region.delta,
+        )
         resolved = errs[: max(n - delay, 0)]
-        return ACIRun(alphas=alphas, errors=errs, static_errors=static_err, unbounded=region.unbounded.any(axis=1),
-                      empty=region.empty.any(axis=1), area=region.area().mean(axis=1), alpha=self.aci.alpha,
-                      gamma=self.aci.gamma, delay=delay, n_updates=len(resolved),
-                      mean_error=float(resolved.mean()) if len(resolved) else float("nan"),
-                      bound=self._bound(a1, len(resolved), delay))
+        return ACIRun(
+            alphas=alphas,
+            errors=errs,
+            static_errors=static_err,
+            unbounded=region.unbounded.any(axis=1),
+            empty=region.empty.any(axis=1),
+            area=region.area().mean(axis=1),
+            alpha=self.aci.alpha,
+            gamma=self.aci.gamma,
+            delay=delay,
+            n_updates=len(resolved),
+            mean_error=float(resolved.mean()) if len(resolved) else float("nan"),
+            bound=self._bound(a1, len(resolved), delay),
+        )
 
     def _bound(self, a1: float, n_updates: int, delay: int) -> float:
         if n_updates == 0:

@@ -125,29 +125,36 @@ class ConformalRegions:
         self.q_high = np.asarray(self.q_high, dtype=np.float64)
         self.residuals = np.asarray(self.residuals, dtype=np.float64)
         if self.q_low.ndim != 2 or self.q_low.shape[1] != len(DIMS[self.kind]) or self.q_high.shape != self.q_low.shape:
-            raise ValueError(f"q_low and q_high must have shape (T, {len(DIMS[self.kind])}), got {self.q_low.shape} "
-                             f"and {self.q_high.shape}")
+            raise ValueError(
+                f"q_low and q_high must have shape (T, {len(DIMS[self.kind])}), got {self.q_low.shape} "
+                f"and {self.q_high.shape}"
+            )
         if self.level == "joint":
             if self.scale is None:
                 raise ValueError("a joint calibration needs its scales")
             self.scale = np.asarray(self.scale, dtype=np.float64)
             if self.scale.shape != (2, *self.q_low.shape):
-                raise ValueError(f"joint scales must have shape (2, T, D) = (2, {self.q_low.shape}), got "
-                                 f"{self.scale.shape}")
+                raise ValueError(
+                    f"joint scales must have shape (2, T, D) = (2, {self.q_low.shape}), got {self.scale.shape}"
+                )
             expect = 1
         else:
             self.scale = None
             expect = 3
         if self.residuals.ndim != expect or (expect == 3 and self.residuals.shape[1:] != self.q_low.shape):
-            raise ValueError(f"residuals of a {self.level!r} calibration must have {expect} axes matching (T, D) = "
-                             f"{self.q_low.shape}, got {self.residuals.shape}")
+            raise ValueError(
+                f"residuals of a {self.level!r} calibration must have {expect} axes matching (T, D) = "
+                f"{self.q_low.shape}, got {self.residuals.shape}"
+            )
         self.one_sided = np.asarray(ONE_SIDED[self.kind], dtype=bool)
         self.lower, self.upper = self.bounds_at(self.delta)
 
     def __repr__(self) -> str:
         state = "UNBOUNDED" if self.unbounded else "bounded"
-        return (f"ConformalRegions({self.kind!r}, level={self.level!r}, delta={self.delta:g}, "
-                f"delta_bar={self.delta_bar:.3g}, n_fit={self.n_fit}, n_cal={self.n_cal}, k={self.k}, {state})")
+        return (
+            f"ConformalRegions({self.kind!r}, level={self.level!r}, delta={self.delta:g}, "
+            f"delta_bar={self.delta_bar:.3g}, n_fit={self.n_fit}, n_cal={self.n_cal}, k={self.k}, {state})"
+        )
 
     # --- derived facts ------------------------------------------------------------------------------
     @property
@@ -236,32 +243,50 @@ class ConformalRegions:
         if fit_data is None:
             labels = base.split_labels(fit_fraction, seed)
             fit, cal = base.subset(np.flatnonzero(labels == 0)), base.subset(np.flatnonzero(labels == 1))
-            info = {"fit": "split", "fit_fraction": float(fit_fraction), "seed": int(seed),
-                    "step_disjoint": base.trace is not None, "n_dropped": int(np.sum(labels < 0))}
+            info = {
+                "fit": "split",
+                "fit_fraction": float(fit_fraction),
+                "seed": int(seed),
+                "step_disjoint": base.trace is not None,
+                "n_dropped": int(np.sum(labels < 0)),
+            }
         else:
             fit, cal = as_trajectories(predictor, fit_data, batch_size), base
             if fit.ids is not None and cal.ids is not None:
                 shared = np.intersect1d(fit.ids, cal.ids)
                 if len(shared):
-                    raise ValueError(f"fit_data and data share {len(shared)} samples (e.g. sample id {shared[0]}): "
-                                     "the fitting and calibration splits must be disjoint")
+                    raise ValueError(
+                        f"fit_data and data share {len(shared)} samples (e.g. sample id {shared[0]}): "
+                        "the fitting and calibration splits must be disjoint"
+                    )
             overlap = None if fit.trace is None or cal.trace is None else int(cal.shares_steps_with(fit).sum())
             info = {"fit": "given", "fit_overlap": overlap}
         if fit.horizon != cal.horizon:
             raise ValueError(f"fitting horizon {fit.horizon} != calibration horizon {cal.horizon}")
         fit_err = signed_errors(kind, fit.prediction, fit.truth, fit.last_pose, track)
         cal_err = signed_errors(kind, cal.prediction, cal.truth, cal.last_pose, track)
-        out = cls.from_errors(fit_err, cal_err, kind=kind, level=level, delta=delta, track=track, info=info,
-                              warn=False)
+        out = cls.from_errors(fit_err, cal_err, kind=kind, level=level, delta=delta, track=track, info=info, warn=False)
         if out.unbounded:
-            warnings.warn(out._unbounded_message() + " " + _advice(out, base, fit_data is None, fit_fraction, seed),
-                          UnboundedRegionWarning, stacklevel=2)
+            warnings.warn(
+                out._unbounded_message() + " " + _advice(out, base, fit_data is None, fit_fraction, seed),
+                UnboundedRegionWarning,
+                stacklevel=2,
+            )
         return out
 
     @classmethod
-    def from_errors(cls, fit_errors: np.ndarray, cal_errors: np.ndarray, *, kind: str = "rectangle",
-                    level: str = "single", delta: float = 0.05, track=None, info: dict | None = None,
-                    warn: bool = True) -> ConformalRegions:
+    def from_errors(
+        cls,
+        fit_errors: np.ndarray,
+        cal_errors: np.ndarray,
+        *,
+        kind: str = "rectangle",
+        level: str = "single",
+        delta: float = 0.05,
+        track=None,
+        info: dict | None = None,
+        warn: bool = True,
+    ) -> ConformalRegions:
         """Calibrate from signed errors (N, T, D) of the kind's score (`scores.signed_errors`)."""
         check_kind(kind)
         check_level(level)
@@ -283,26 +308,42 @@ class ConformalRegions:
         if level == "joint":
             fit_quantiles(fit_errors, delta, one_sided)  # validates the fitting errors
             if not np.isfinite(cal_errors).all():
-                raise ValueError("calibration errors contain non-finite values: a prediction or a target is NaN or "
-                                 "infinite")
+                raise ValueError(
+                    "calibration errors contain non-finite values: a prediction or a target is NaN or infinite"
+                )
             q_low, scale = joint_fit(fit_errors, delta, one_sided)
             q_high = q_low.copy()
             residuals = np.sort(joint_scores(cal_errors, q_low, scale, one_sided))
         else:
             cqr = fit_cqr(fit_errors, cal_errors, delta / divisor, one_sided)
             q_low, q_high, residuals = cqr.q_low, cqr.q_high, cqr.residuals
-        out = cls(kind=kind, level=level, delta=delta, q_low=q_low, q_high=q_high, scale=scale,
-                  residuals=residuals, n_fit=len(fit_errors), track=track, info=dict(info or {}))
+        out = cls(
+            kind=kind,
+            level=level,
+            delta=delta,
+            q_low=q_low,
+            q_high=q_high,
+            scale=scale,
+            residuals=residuals,
+            n_fit=len(fit_errors),
+            track=track,
+            info=dict(info or {}),
+        )
         if warn and out.unbounded:
-            warnings.warn(out._unbounded_message() + f" Pass at least {out.min_calibration_size} calibration "
-                          "errors, or use level 'joint' (whole-trajectory coverage from far fewer).",
-                          UnboundedRegionWarning, stacklevel=2)
+            warnings.warn(
+                out._unbounded_message() + f" Pass at least {out.min_calibration_size} calibration "
+                "errors, or use level 'joint' (whole-trajectory coverage from far fewer).",
+                UnboundedRegionWarning,
+                stacklevel=2,
+            )
         return out
 
     def _unbounded_message(self) -> str:
-        return (f"{self.kind}/{self.level} regions at delta = {self.delta:g} need at least {self.min_calibration_size} "
-                f"calibration trajectories (delta_bar = {self.delta_bar:.3g}), got {self.n_cal}: every region is "
-                "unbounded (inf bounds).")
+        return (
+            f"{self.kind}/{self.level} regions at delta = {self.delta:g} need at least {self.min_calibration_size} "
+            f"calibration trajectories (delta_bar = {self.delta_bar:.3g}), got {self.n_cal}: every region is "
+            "unbounded (inf bounds)."
+        )
 
     # --- bounds at a level ---------------------------------------------------------------------------
     def bounds_at(self, alpha: float, residuals: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
@@ -334,8 +375,15 @@ class ConformalRegions:
         return cqr_residuals(e, self.q_low, self.q_high, self.one_sided)
 
     # --- live use -----------------------------------------------------------------------------------
-    def region(self, prediction: np.ndarray, last_pose: np.ndarray | None = None, *, alpha: float | None = None,
-               residuals: np.ndarray | None = None, prediction_frenet: np.ndarray | None = None) -> Region:
+    def region(
+        self,
+        prediction: np.ndarray,
+        last_pose: np.ndarray | None = None,
+        *,
+        alpha: float | None = None,
+        residuals: np.ndarray | None = None,
+        prediction_frenet: np.ndarray | None = None,
+    ) -> Region:
         """The region of predictions (B, T, >= 2) or (T, >= 2) (world positions, e.g. `predict` output).
 
         Args:
@@ -348,8 +396,10 @@ class ConformalRegions:
         if single:
             pred = pred[None]
         if pred.ndim != 3 or pred.shape[1] != self.horizon:
-            raise ValueError(f"prediction must have shape (B, {self.horizon}, >= 2) or ({self.horizon}, >= 2), "
-                             f"got {np.shape(prediction)}")
+            raise ValueError(
+                f"prediction must have shape (B, {self.horizon}, >= 2) or ({self.horizon}, >= 2), "
+                f"got {np.shape(prediction)}"
+            )
         pose = None
         if self.kind == "rectangle":
             if last_pose is None:
@@ -369,8 +419,19 @@ class ConformalRegions:
             pf = pf[None] if single and pf.ndim == 2 else pf
             if pf.shape != pred.shape:
                 raise ValueError(f"prediction_frenet must have the prediction's shape {pred.shape}, got {pf.shape}")
-        return Region(self.kind, lower[None], upper[None], pred, pose, self.track, pf, level=self.level,
-                      delta=self.delta, alpha=alpha, single=single)
+        return Region(
+            self.kind,
+            lower[None],
+            upper[None],
+            pred,
+            pose,
+            self.track,
+            pf,
+            level=self.level,
+            delta=self.delta,
+            alpha=alpha,
+            single=single,
+        )
 
     def errors(self, trajectories: Trajectories) -> np.ndarray:
         """Signed errors (N, T, D) of trajectories in this calibration's score frame."""
@@ -380,8 +441,9 @@ class ConformalRegions:
     def evaluate(self, predictor, data, batch_size: int = 4096) -> CoverageReport:
         """Coverage, areas and widths of the regions on test `data` (as in `calibrate`; predictor may be None)."""
         t = as_trajectories(predictor, data, batch_size)
-        return coverage_report(self.region(t.prediction, t.last_pose), t.truth, n_cal=self.n_cal, k=self.k,
-                               delta_bar=self.delta_bar)
+        return coverage_report(
+            self.region(t.prediction, t.last_pose), t.truth, n_cal=self.n_cal, k=self.k, delta_bar=self.delta_bar
+        )
 
     def adaptive(self, gamma: float = 0.005, alpha_init: float | None = None, window: int | None = None):
         """An `AdaptiveRegions` (ACI) on top of this calibration, targeting miscoverage `delta`."""
@@ -397,11 +459,22 @@ class ConformalRegions:
     def to_dict(self) -> dict:
         """The JSON description of the calibration (without the arrays)."""
         return {
-            "format": FORMAT_VERSION, "kind": self.kind, "level": self.level, "delta": self.delta,
-            "delta_bar": self.delta_bar, "divisor": self.divisor, "horizon": self.horizon, "dims": list(self.dims),
-            "n_fit": int(self.n_fit), "n_cal": self.n_cal, "k": self.k, "unbounded": self.unbounded,
-            "lower": _json_floats(self.lower), "upper": _json_floats(self.upper),
-            "track": None if self.track is None else track_fingerprint(self.track), "info": self.info,
+            "format": FORMAT_VERSION,
+            "kind": self.kind,
+            "level": self.level,
+            "delta": self.delta,
+            "delta_bar": self.delta_bar,
+            "divisor": self.divisor,
+            "horizon": self.horizon,
+            "dims": list(self.dims),
+            "n_fit": int(self.n_fit),
+            "n_cal": self.n_cal,
+            "k": self.k,
+            "unbounded": self.unbounded,
+            "lower": _json_floats(self.lower),
+            "upper": _json_floats(self.upper),
+            "track": None if self.track is None else track_fingerprint(self.track),
+            "info": self.info,
         }
 
     def save(self, path: str | os.PathLike) -> tuple[Path, Path]:
@@ -413,8 +486,10 @@ class ConformalRegions:
         npz, sidecar = _files(path)
         arrays = self._arrays()
         description = self.to_dict()
-        meta = description | {"sha256": _calibration_hash(description, arrays),
-                              "created": time.strftime("%Y-%m-%dT%H:%M:%S")}
+        meta = description | {
+            "sha256": _calibration_hash(description, arrays),
+            "created": time.strftime("%Y-%m-%dT%H:%M:%S"),
+        }
         atomic_write(npz, lambda fh: np.savez(fh, **arrays))
         atomic_write(sidecar, lambda fh: fh.write((json.dumps(meta, indent=2) + "\n").encode()))
         return npz, sidecar
@@ -433,11 +508,13 @@ class ConformalRegions:
         except (OSError, ValueError) as err:
             raise CalibrationFileError(f"cannot read calibration description {sidecar}: {err}") from err
         if not isinstance(meta, dict):
-            raise CalibrationFileError(f"{sidecar} holds a JSON {type(meta).__name__}, expected the object "
-                                       "written by ConformalRegions.save")
+            raise CalibrationFileError(
+                f"{sidecar} holds a JSON {type(meta).__name__}, expected the object written by ConformalRegions.save"
+            )
         if meta.get("format") != FORMAT_VERSION:
-            raise CalibrationFileError(f"{sidecar} has format {meta.get('format')!r}, expected {FORMAT_VERSION} "
-                                       "(calibrate again and save)")
+            raise CalibrationFileError(
+                f"{sidecar} has format {meta.get('format')!r}, expected {FORMAT_VERSION} (calibrate again and save)"
+            )
         try:
             with open(npz, "rb") as fh, np.load(fh, allow_pickle=False) as z:  # fh: closed even if np.load fails
                 arrays = {name: z[name] for name in z.files}
@@ -445,19 +522,30 @@ class ConformalRegions:
             raise CalibrationFileError(f"cannot read calibration arrays {npz}: {err}") from err
         description = {k: v for k, v in meta.items() if k not in ("sha256", "created")}
         if sorted(arrays) != sorted(_ARRAYS) or _calibration_hash(description, arrays) != meta.get("sha256"):
-            raise CalibrationFileError(f"{sidecar} and {npz} do not match the sha256 recorded at save: the "
-                                       "description (kind, level, delta, divisor, track, ...) or the arrays were "
-                                       "altered or truncated, so the calibration cannot be trusted (calibrate "
-                                       "again)")
+            raise CalibrationFileError(
+                f"{sidecar} and {npz} do not match the sha256 recorded at save: the "
+                "description (kind, level, delta, divisor, track, ...) or the arrays were "
+                "altered or truncated, so the calibration cannot be trusted (calibrate "
+                "again)"
+            )
         saved_track = meta.get("track")
         track = as_track(track)
         if meta["kind"] == "frenet" or (track is not None and saved_track is not None):
             track = _resolve_track(track, saved_track, sidecar)
         scale = arrays["scale"] if meta["level"] == "joint" else None
         try:
-            return cls(kind=meta["kind"], level=meta["level"], delta=meta["delta"], q_low=arrays["q_low"],
-                       q_high=arrays["q_high"], scale=scale, residuals=arrays["residuals"],
-                       n_fit=int(meta["n_fit"]), track=track, info=meta.get("info", {}))
+            return cls(
+                kind=meta["kind"],
+                level=meta["level"],
+                delta=meta["delta"],
+                q_low=arrays["q_low"],
+                q_high=arrays["q_high"],
+                scale=scale,
+                residuals=arrays["residuals"],
+                n_fit=int(meta["n_fit"]),
+                track=track,
+                info=meta.get("info", {}),
+            )
         except (KeyError, TypeError, ValueError) as err:
             raise CalibrationFileError(f"{sidecar} does not describe a usable calibration: {err}") from err
 
@@ -488,8 +576,10 @@ def as_track(track):
     if track is None or hasattr(track, "to_frenet"):
         return track
     if not isinstance(track, str | os.PathLike):
-        raise TypeError(f"track must be a Track or a track spec (a built-in name such as 'hairpin', "
-                        f"'generated-<seed>' or a centerline CSV path), got {track!r}")
+        raise TypeError(
+            f"track must be a Track or a track spec (a built-in name such as 'hairpin', "
+            f"'generated-<seed>' or a centerline CSV path), got {track!r}"
+        )
     from f1race_env.tracks import get_track
 
     return get_track(track)
@@ -499,13 +589,17 @@ def _advice(regions: ConformalRegions, data: Trajectories, split: bool, fit_frac
     """What to do about an unbounded calibration made by `calibrate` (for its warning)."""
     need, n = regions.min_calibration_size, len(data)
     if not split:
-        return (f"All {n} windows of data calibrate already (the quantiles are fitted on fit_data): calibrate on "
-                f"at least {need} windows, or use level 'joint' (whole-trajectory coverage from "
-                f"{min_calibration_size(regions.delta)} windows).")
-    advice = (f"The {n} windows given were split into {regions.n_fit} fitting and {regions.n_cal} calibration "
-              f"windows (fit_fraction={fit_fraction:g}). Pass fit_data=train to fit the quantiles on the training "
-              f"split as the paper does (all {n} windows then calibrate{'' if n >= need else ', still too few'}); or "
-              f"a calibration set of at least {math.ceil(need / (1.0 - fit_fraction))} windows at this fit_fraction")
+        return (
+            f"All {n} windows of data calibrate already (the quantiles are fitted on fit_data): calibrate on "
+            f"at least {need} windows, or use level 'joint' (whole-trajectory coverage from "
+            f"{min_calibration_size(regions.delta)} windows)."
+        )
+    advice = (
+        f"The {n} windows given were split into {regions.n_fit} fitting and {regions.n_cal} calibration "
+        f"windows (fit_fraction={fit_fraction:g}). Pass fit_data=train to fit the quantiles on the training "
+        f"split as the paper does (all {n} windows then calibrate{'' if n >= need else ', still too few'}); or "
+        f"a calibration set of at least {math.ceil(need / (1.0 - fit_fraction))} windows at this fit_fraction"
+    )
     fraction = math.floor(100.0 * (1.0 - need / n)) / 100.0 if n > need else 0.0
     while fraction > 0.0:
         try:
@@ -518,8 +612,10 @@ def _advice(regions: ConformalRegions, data: Trajectories, split: bool, fit_frac
         fraction = round(fraction - 0.01, 2)
     if fraction > 0.0:
         n_cal = int(np.sum(data.split_labels(fraction, seed) == 1))
-        return advice + (f"; or fit_fraction={fraction:g} (the largest multiple of 0.01 that leaves >= {need}: "
-                         f"{n_cal} calibration windows here).")
+        return advice + (
+            f"; or fit_fraction={fraction:g} (the largest multiple of 0.01 that leaves >= {need}: "
+            f"{n_cal} calibration windows here)."
+        )
     return advice + f"; no fit_fraction helps with {n} windows."
 
 
@@ -532,9 +628,13 @@ def _resolve_track(track, saved: dict | None, sidecar: Path):
         try:
             track = get_track(saved["name"])
         except (OSError, ValueError) as err:
-            raise CalibrationFileError(f"{sidecar} was calibrated on track {saved['name']!r}, which cannot be "
-                                       f"loaded by name ({err}): pass track=...") from err
+            raise CalibrationFileError(
+                f"{sidecar} was calibrated on track {saved['name']!r}, which cannot be "
+                f"loaded by name ({err}): pass track=..."
+            ) from err
     if track_fingerprint(track)["sha256"] != saved["sha256"]:
-        raise CalibrationFileError(f"{sidecar} was calibrated on another track ({saved['name']!r}, "
-                                   f"{saved['length']:.1f} m) than {getattr(track, 'name', track)!r}")
+        raise CalibrationFileError(
+            f"{sidecar} was calibrated on another track ({saved['name']!r}, "
+            f"{saved['length']:.1f} m) than {getattr(track, 'name', track)!r}"
+        )
     return track

@@ -32,8 +32,9 @@ def _check_errors(errors, name: str) -> np.ndarray:
     bad = ~np.isfinite(e)
     if bad.any():
         i = int(np.argwhere(bad)[0][0])
-        raise ValueError(f"{name} contain non-finite values (first in sample {i}): a prediction or a target "
-                         "is NaN or infinite")
+        raise ValueError(
+            f"{name} contain non-finite values (first in sample {i}): a prediction or a target is NaN or infinite"
+        )
     return e
 
 
@@ -105,8 +106,9 @@ class CQRFit:
         return lower, self.q_high + self.threshold
 
 
-def fit_cqr(fit_errors: np.ndarray, cal_errors: np.ndarray, delta_bar: float, one_sided=None,
-            fit_level: float | None = None) -> CQRFit:
+def fit_cqr(
+    fit_errors: np.ndarray, cal_errors: np.ndarray, delta_bar: float, one_sided=None, fit_level: float | None = None
+) -> CQRFit:
     """CQR on signed errors (N, T, D): quantiles from `fit_errors`, E from `cal_errors` at 1 - delta_bar.
 
     `fit_level` sets the miscoverage of the fitting quantiles if it should differ from `delta_bar`.
@@ -118,5 +120,13 @@ def fit_cqr(fit_errors: np.ndarray, cal_errors: np.ndarray, delta_bar: float, on
     q_low, q_high = fit_quantiles(fit, delta_bar if fit_level is None else fit_level, one_sided)
     residuals = np.sort(cqr_residuals(cal, q_low, q_high, one_sided), axis=0)
     threshold = conformal_quantile(residuals, delta_bar, axis=0, presorted=True)
-    return CQRFit(q_low=q_low, q_high=q_high, threshold=threshold, residuals=residuals, delta_bar=float(delta_bar),
-                  k=conformal_rank(len(cal), delta_bar), n_fit=len(fit), n_cal=len(cal))
+    return CQRFit(
+        q_low=q_low,
+        q_high=q_high,
+        threshold=threshold,
+        residuals=residuals,
+        delta_bar=float(delta_bar),
+        k=conformal_rank(len(cal), delta_bar),
+        n_fit=len(fit),
+        n_cal=len(cal),
+    )

@@ -98,8 +98,10 @@ class Trajectories:
         self.prediction = np.ascontiguousarray(as_xy(self.prediction, "prediction"))
         self.truth = np.ascontiguousarray(as_xy(self.truth, "truth"))
         if self.prediction.ndim != 3 or self.prediction.shape != self.truth.shape:
-            raise ValueError(f"prediction and truth must both have shape (N, T, >= 2), got "
-                             f"{self.prediction.shape} and {self.truth.shape}")
+            raise ValueError(
+                f"prediction and truth must both have shape (N, T, >= 2), got "
+                f"{self.prediction.shape} and {self.truth.shape}"
+            )
         n = len(self.prediction)
         if self.last_pose is not None:
             self.last_pose = np.ascontiguousarray(as_pose(self.last_pose))
@@ -119,8 +121,9 @@ class Trajectories:
                 raise ValueError(f"trace numbers must be >= 0, got {int(self.trace.min())}")
             if np.any(self.steps[:, 1] <= self.steps[:, 0]):
                 i = int(np.flatnonzero(self.steps[:, 1] <= self.steps[:, 0])[0])
-                raise ValueError(f"steps must be intervals [first, stop) with stop > first, got {self.steps[i]} "
-                                 f"for sample {i}")
+                raise ValueError(
+                    f"steps must be intervals [first, stop) with stop > first, got {self.steps[i]} for sample {i}"
+                )
 
     def __len__(self) -> int:
         return len(self.prediction)
@@ -157,8 +160,9 @@ class Trajectories:
             parts.append(np.asarray(predict(history[i : i + size], c), dtype=np.float64)[..., :2])
         prediction = np.concatenate(parts)
         if prediction.shape != (n, future.shape[1], 2):
-            raise ValueError(f"the predictor returned shape {prediction.shape[:2]} for {n} samples of horizon "
-                             f"{future.shape[1]}")
+            raise ValueError(
+                f"the predictor returned shape {prediction.shape[:2]} for {n} samples of horizon {future.shape[1]}"
+            )
         meta = getattr(data, "meta", None) or {}
         trace = steps = None
         if "trace" in meta and ("start" in meta or "window" in meta):
@@ -169,8 +173,7 @@ class Trajectories:
                 start = np.asarray(meta["window"], np.int64) * stride
             trace = np.asarray(meta["trace"], np.int64)
             steps = np.stack([start, start + history.shape[1] + future.shape[1]], axis=1)
-        return cls(prediction, future[..., :2], history[:, -1, :3], ids=meta.get("sample_id"), trace=trace,
-                   steps=steps)
+        return cls(prediction, future[..., :2], history[:, -1, :3], ids=meta.get("sample_id"), trace=trace, steps=steps)
 
     def subset(self, index) -> Trajectories:
         idx = np.asarray(index)
@@ -178,19 +181,28 @@ class Trajectories:
         def take(a):
             return None if a is None else a[idx]
 
-        return Trajectories(self.prediction[idx], self.truth[idx], take(self.last_pose), take(self.ids),
-                            take(self.trace), take(self.steps))
+        return Trajectories(
+            self.prediction[idx],
+            self.truth[idx],
+            take(self.last_pose),
+            take(self.ids),
+            take(self.trace),
+            take(self.steps),
+        )
 
     def split_labels(self, fraction: float = 0.5, seed: int = 0, blocks: int = FIT_BLOCKS) -> np.ndarray:
         """(N,) labels of `split`: 0 first (fitting) part, 1 second (calibration) part, -1 dropped."""
         labels = split_labels(len(self), fraction, seed, self.trace, self.steps, blocks)
         if not (labels == 0).any() or not (labels == 1).any():
-            raise ValueError(f"cannot split {len(self)} samples into two non-empty parts at fraction {fraction:g}"
-                             + ("" if self.trace is None else " without shared steps"))
+            raise ValueError(
+                f"cannot split {len(self)} samples into two non-empty parts at fraction {fraction:g}"
+                + ("" if self.trace is None else " without shared steps")
+            )
         return labels
 
-    def split(self, fraction: float = 0.5, seed: int = 0,
-              blocks: int = FIT_BLOCKS) -> tuple[Trajectories, Trajectories]:
+    def split(
+        self, fraction: float = 0.5, seed: int = 0, blocks: int = FIT_BLOCKS
+    ) -> tuple[Trajectories, Trajectories]:
         """(first, second): about `fraction` of the samples in `first` (the fitting part), seeded.
 
         With `trace` and `steps`, the parts share no recorded step (module docstring): `blocks` runs of each

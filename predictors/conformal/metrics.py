@@ -52,6 +52,7 @@ class CoverageReport:
 
     def to_dict(self) -> dict:
         """Plain JSON values (arrays as lists; inf as the string "inf")."""
+
         def plain(v):
             if isinstance(v, np.ndarray):
                 return [plain(x) for x in v.tolist()]
@@ -60,20 +61,30 @@ class CoverageReport:
             if isinstance(v, float) and not np.isfinite(v):
                 return str(v)
             return v
+
         return {k: plain(v) for k, v in asdict(self).items()}
 
     def summary(self) -> str:
         dims = ", ".join(f"{d} {100 * c:.2f}%" for d, c in zip(self.dims, self.single_dim, strict=True))
         tdims = ", ".join(f"{d} {100 * c:.2f}%" for d, c in zip(self.dims, self.trajectory_dim, strict=True))
-        return (f"{self.kind}/{self.level} (1 - delta = {1 - self.delta:g}, delta_bar = {self.delta_bar:.3g}, "
-                f"n_cal = {self.n_cal}, k = {self.k}) on {self.n} trajectories: single-step {dims}, joint "
-                f"{100 * self.single:.2f}%; trajectory {tdims}, joint {100 * self.trajectory:.2f}%; mean area "
-                f"{self.area:.3g} m^2 (last step {self.area_step[-1]:.3g}); unbounded "
-                f"{100 * self.unbounded_fraction:.1f}%")
+        return (
+            f"{self.kind}/{self.level} (1 - delta = {1 - self.delta:g}, delta_bar = {self.delta_bar:.3g}, "
+            f"n_cal = {self.n_cal}, k = {self.k}) on {self.n} trajectories: single-step {dims}, joint "
+            f"{100 * self.single:.2f}%; trajectory {tdims}, joint {100 * self.trajectory:.2f}%; mean area "
+            f"{self.area:.3g} m^2 (last step {self.area_step[-1]:.3g}); unbounded "
+            f"{100 * self.unbounded_fraction:.1f}%"
+        )
 
 
-def coverage_report(region, truth: np.ndarray | None, *, n_cal: int = 0, k: int = 0,
-                    delta_bar: float = float("nan"), errors: np.ndarray | None = None) -> CoverageReport:
+def coverage_report(
+    region,
+    truth: np.ndarray | None,
+    *,
+    n_cal: int = 0,
+    k: int = 0,
+    delta_bar: float = float("nan"),
+    errors: np.ndarray | None = None,
+) -> CoverageReport:
     """The `CoverageReport` of a batched `Region` (B, T) against true positions (B, T, >= 2).
 
     `errors`: the signed errors (B, T, D) of the truth in the region's score frame (`scores.signed_errors`),
@@ -91,30 +102,61 @@ def coverage_report(region, truth: np.ndarray | None, *, n_cal: int = 0, k: int 
     step_in = inside.all(axis=-1)
     area = region.area()
     return CoverageReport(
-        kind=region.kind, level=region.level, delta=float(region.delta), delta_bar=float(delta_bar),
-        n_cal=int(n_cal), k=int(k), dims=tuple(region.dims), n=len(inside),
-        step_dim=inside.mean(axis=0), step=step_in.mean(axis=0),
-        single_dim=inside.mean(axis=(0, 1)), single=float(step_in.mean()),
-        trajectory_dim=inside.all(axis=1).mean(axis=0), trajectory=float(step_in.all(axis=1).mean()),
-        area_step=area.mean(axis=0), area=float(area.mean()),
-        width_step=region.widths.mean(axis=0), unbounded_fraction=float(region.unbounded.mean()),
+        kind=region.kind,
+        level=region.level,
+        delta=float(region.delta),
+        delta_bar=float(delta_bar),
+        n_cal=int(n_cal),
+        k=int(k),
+        dims=tuple(region.dims),
+        n=len(inside),
+        step_dim=inside.mean(axis=0),
+        step=step_in.mean(axis=0),
+        single_dim=inside.mean(axis=(0, 1)),
+        single=float(step_in.mean()),
+        trajectory_dim=inside.all(axis=1).mean(axis=0),
+        trajectory=float(step_in.all(axis=1).mean()),
+        area_step=area.mean(axis=0),
+        area=float(area.mean()),
+        width_step=region.widths.mean(axis=0),
+        unbounded_fraction=float(region.unbounded.mean()),
     )
 
 
 def coverage_table(reports: Mapping[str, CoverageReport]) -> str:
     """A markdown table of several reports (one row each, keyed by a label)."""
-    heads = ["region", "level", "delta_bar", "n_cal", "k", "single-step per dim", "single-step joint",
-             "trajectory per dim", "trajectory joint", "mean area m^2", "area at T m^2", "unbounded"]
+    heads = [
+        "region",
+        "level",
+        "delta_bar",
+        "n_cal",
+        "k",
+        "single-step per dim",
+        "single-step joint",
+        "trajectory per dim",
+        "trajectory joint",
+        "mean area m^2",
+        "area at T m^2",
+        "unbounded",
+    ]
     rows = []
     for label, r in reports.items():
-        rows.append([
-            label, r.level, f"{r.delta_bar:.3g}", str(r.n_cal), str(r.k),
-            " / ".join(f"{d} {100 * c:.2f}" for d, c in zip(r.dims, r.single_dim, strict=True)),
-            f"{100 * r.single:.2f}",
-            " / ".join(f"{d} {100 * c:.2f}" for d, c in zip(r.dims, r.trajectory_dim, strict=True)),
-            f"{100 * r.trajectory:.2f}", f"{r.area:.3g}", f"{r.area_step[-1]:.3g}",
-            f"{100 * r.unbounded_fraction:.0f}%",
-        ])
+        rows.append(
+            [
+                label,
+                r.level,
+                f"{r.delta_bar:.3g}",
+                str(r.n_cal),
+                str(r.k),
+                " / ".join(f"{d} {100 * c:.2f}" for d, c in zip(r.dims, r.single_dim, strict=True)),
+                f"{100 * r.single:.2f}",
+                " / ".join(f"{d} {100 * c:.2f}" for d, c in zip(r.dims, r.trajectory_dim, strict=True)),
+                f"{100 * r.trajectory:.2f}",
+                f"{r.area:.3g}",
+                f"{r.area_step[-1]:.3g}",
+                f"{100 * r.unbounded_fraction:.0f}%",
+            ]
+        )
     widths = [max(len(h), *(len(row[i]) for row in rows)) for i, h in enumerate(heads)]
 
     def line(cells: list[str]) -> str:

@@ -59,8 +59,10 @@ class Region:
 
     def __repr__(self) -> str:
         b, t = self.prediction.shape[:2]
-        return (f"Region({self.kind!r}, level={self.level!r}, {b} x {t} steps, alpha={self.alpha:.4g}, "
-                f"{int(self.unbounded.sum())} unbounded)")
+        return (
+            f"Region({self.kind!r}, level={self.level!r}, {b} x {t} steps, alpha={self.alpha:.4g}, "
+            f"{int(self.unbounded.sum())} unbounded)"
+        )
 
     def _out(self, a: np.ndarray) -> np.ndarray:
         return a[0] if self.single else a
@@ -72,8 +74,9 @@ class Region:
     @property
     def bounds(self) -> dict[str, tuple[np.ndarray, np.ndarray]]:
         """{dim: (lower, upper)} with (B, T) arrays ((T,) for a single prediction)."""
-        return {name: (self._out(self.lower[..., j]), self._out(self.upper[..., j]))
-                for j, name in enumerate(self.dims)}
+        return {
+            name: (self._out(self.lower[..., j]), self._out(self.upper[..., j])) for j, name in enumerate(self.dims)
+        }
 
     @property
     def unbounded(self) -> np.ndarray:
@@ -141,9 +144,15 @@ class Region:
         """
         lo, hi = self.lower, self.upper
         if self.kind == "rectangle":
-            corners = np.stack([np.stack([lo[..., 0], lo[..., 1]], -1), np.stack([hi[..., 0], lo[..., 1]], -1),
-                                np.stack([hi[..., 0], hi[..., 1]], -1), np.stack([lo[..., 0], hi[..., 1]], -1)],
-                               axis=2)  # (B, T, 4, 2) offsets in the last-pose frame
+            corners = np.stack(
+                [
+                    np.stack([lo[..., 0], lo[..., 1]], -1),
+                    np.stack([hi[..., 0], lo[..., 1]], -1),
+                    np.stack([hi[..., 0], hi[..., 1]], -1),
+                    np.stack([lo[..., 0], hi[..., 1]], -1),
+                ],
+                axis=2,
+            )  # (B, T, 4, 2) offsets in the last-pose frame
             with np.errstate(invalid="ignore"):
                 poly = self.prediction[:, :, None, :] + rotate_out(corners, self.last_pose[:, 2])
         elif self.kind == "circle":
@@ -166,8 +175,13 @@ class Region:
         if self.kind != "frenet":
             raise ValueError(f"a {self.kind} region has no Frenet box")
         c = self.prediction_frenet
-        return np.stack([np.stack([c[..., 0] + self.lower[..., 0], c[..., 0] + self.upper[..., 0]], -1),
-                         np.stack([c[..., 1] + self.lower[..., 1], c[..., 1] + self.upper[..., 1]], -1)], axis=-2)
+        return np.stack(
+            [
+                np.stack([c[..., 0] + self.lower[..., 0], c[..., 0] + self.upper[..., 0]], -1),
+                np.stack([c[..., 1] + self.lower[..., 1], c[..., 1] + self.upper[..., 1]], -1),
+            ],
+            axis=-2,
+        )
 
     def _frenet_polygons(self, m: int) -> np.ndarray:
         if m < 2:
@@ -179,8 +193,22 @@ class Region:
         u = np.linspace(0.0, 1.0, m, endpoint=False)  # each edge from its start corner, end corner excluded
         ss = s_lo[..., None] + (s_hi - s_lo)[..., None] * u
         dd = d_lo[..., None] + (d_hi - d_lo)[..., None] * u
-        s = np.concatenate([ss, np.broadcast_to(s_hi[..., None], ss.shape), s_hi[..., None] + s_lo[..., None] - ss,
-                            np.broadcast_to(s_lo[..., None], ss.shape)], axis=-1)
-        d = np.concatenate([np.broadcast_to(d_lo[..., None], dd.shape), dd, np.broadcast_to(d_hi[..., None], dd.shape),
-                            d_hi[..., None] + d_lo[..., None] - dd], axis=-1)
+        s = np.concatenate(
+            [
+                ss,
+                np.broadcast_to(s_hi[..., None], ss.shape),
+                s_hi[..., None] + s_lo[..., None] - ss,
+                np.broadcast_to(s_lo[..., None], ss.shape),
+            ],
+            axis=-1,
+        )
+        d = np.concatenate(
+            [
+                np.broadcast_to(d_lo[..., None], dd.shape),
+                dd,
+                np.broadcast_to(d_hi[..., None], dd.shape),
+                d_hi[..., None] + d_lo[..., None] - dd,
+            ],
+            axis=-1,
+        )
         return np.asarray(self.track.to_cartesian(s, d), dtype=np.float64)

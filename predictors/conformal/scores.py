@@ -87,8 +87,9 @@ def signed_errors(
     check_kind(kind)
     pred, true = as_xy(prediction, "prediction"), as_xy(truth, "truth")
     if pred.shape != true.shape or pred.ndim != 3:
-        raise ValueError(f"prediction and truth must both have shape (B, T, >= 2), got {np.shape(prediction)} "
-                         f"and {np.shape(truth)}")
+        raise ValueError(
+            f"prediction and truth must both have shape (B, T, >= 2), got {np.shape(prediction)} and {np.shape(truth)}"
+        )
     if kind == "circle":
         return np.linalg.norm(true - pred, axis=-1)[..., None]
     if kind == "rectangle":

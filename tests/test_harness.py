@@ -206,22 +206,20 @@ def test_help_documents_every_option(env):
     assert "default: quick" in text and "smoke" in text and "paper" in text
 
 
+def failing(env, *args) -> subprocess.CompletedProcess:
+    """A run that must fail: its exit status and stderr."""
+    return subprocess.run(
+        [sys.executable, "-m", "benchmarks.run", "--no-progress", *args],
+        cwd=ROOT,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+
+
 def test_bad_input_is_named(env):
-    proc = subprocess.run(
-        [sys.executable, "-m", "benchmarks.run", "--predictors", "nonesuch", "--no-progress"],
-        cwd=ROOT,
-        env=env,
-        capture_output=True,
-        text=True,
-        timeout=120,
-    )
+    proc = failing(env, "--predictors", "nonesuch")
     assert proc.returncode == 2 and "unknown predictor 'nonesuch'" in proc.stderr
-    proc = subprocess.run(
-        [sys.executable, "-m", "benchmarks.run", "--track", "no/such/file.csv", "--no-progress"],
-        cwd=ROOT,
-        env=env,
-        capture_output=True,
-        text=True,
-        timeout=120,
-    )
+    proc = failing(env, "--track", "no/such/file.csv")
     assert proc.returncode == 2 and "no/such/file.csv" in proc.stderr

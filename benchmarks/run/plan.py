@@ -275,15 +275,16 @@ class Task:
         }
 
     def train_key(self) -> str:
-        return _digest(self.train_identity())
+        return digest(self.train_identity())
 
     def eval_key(self) -> str:
-        return _digest(
+        return digest(
             {"train": self.train_key(), "noise_seeds": list(self.noise_seeds), "miss_threshold": self.miss_threshold}
         )
 
 
-def _digest(obj) -> str:
+def digest(obj) -> str:
+    """A short sha256 of a JSON-able object (sorted keys): the cache key of a stage's inputs."""
     return hashlib.sha256(json.dumps(obj, sort_keys=True).encode()).hexdigest()[:20]
 
 

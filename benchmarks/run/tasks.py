@@ -18,7 +18,7 @@ import numpy as np
 from tqdm.auto import tqdm
 
 from benchmarks.metrics import trajectory_metrics
-from benchmarks.run.plan import SPLITS, DataSpec, Entry, Task, _digest, split_indices
+from benchmarks.run.plan import SPLITS, DataSpec, Entry, Task, digest, split_indices
 from benchmarks.run.store import read_arrays, read_json, write_arrays, write_json
 from predictors.base import HORIZON
 from predictors.conformal import (
@@ -178,7 +178,7 @@ class ConformalTask:
         return f"regions {self.entry.label}"
 
     def key(self) -> str:
-        return _digest(
+        return digest(
             {
                 "id": self.id_task.train_key(),
                 "ood": self.ood_task.train_key(),

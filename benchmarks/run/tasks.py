@@ -18,7 +18,7 @@ import numpy as np
 from tqdm.auto import tqdm
 
 from benchmarks.metrics import trajectory_metrics
-from benchmarks.run.plan import SPLITS, DataSpec, Entry, Task, digest, split_indices
+from benchmarks.run.plan import SPLITS, Entry, Task, digest, split_indices
 from benchmarks.run.store import read_arrays, read_json, write_arrays, write_json
 from predictors.base import HORIZON
 from predictors.conformal import (
@@ -214,26 +214,21 @@ def conformal(task: ConformalTask, cache: Path, position: int | None = None) -> 
             tested = {
                 name: _trajectories(predictor, ds, parts[split], task.noise_seed) for name, split in tests.items()
             }
+            levels = dict.fromkeys([*task.levels, "single", "joint"])  # the ACI and the figure need these two
+            calibrated = {
+                (kind, level): _calibrate(task, val, track, kind, level) for kind in task.kinds for level in levels
+            }
             for kind in task.kinds:
                 for level in task.levels:
-                    fraction = fit_fraction_for(task, kind, level, len(val))
-                    regions = ConformalRegions.calibrate(
-                        None, val, kind=kind, level=level, delta=task.delta, track=track, fit_fraction=fraction, seed=0
-                    )
+                    regions = calibrated[kind, level]
                     cell = out["coverage"].setdefault(kind, {}).setdefault(level, {})
                     for name, traj in tested.items():
-                        cell[name] = {**_report(regions.evaluate(None, traj)), "fit_fraction": fraction}
+                        cell[name] = {
+                            **_report(regions.evaluate(None, traj)),
+                            "fit_fraction": fit_fraction_for(task, kind, level, len(val)),
+                        }
                 if setting == "ood_line":
-                    joint = ConformalRegions.calibrate(
-                        None,
-                        val,
-                        kind=kind,
-                        level="joint",
-                        delta=task.delta,
-                        track=track,
-                        fit_fraction=task.fit_fraction,
-                        seed=0,
-                    )
+                    joint = calibrated[kind, "joint"]
                     run = joint.adaptive(gamma=task.aci_gamma).run(
                         _in_time_order(tested["ood"], ds, parts["test_ood"]), delay=task.aci_delay
                     )
@@ -248,11 +243,21 @@ def conformal(task: ConformalTask, cache: Path, position: int | None = None) -> 
                         "n": len(run.errors),
                     }
             if setting == "all_lines":
-                examples = _examples(predictor, ds, parts["test"], val, track, task)
+                examples = _examples(
+                    predictor, ds, parts["test"], task, {k: calibrated[k, "single"] for k in task.kinds}
+                )
         out["track"] = track.name
         write_arrays(examples_path(cache, task), examples, {"key": task.key()})
         write_json(path, out)
     return out
+
+
+def _calibrate(task: ConformalTask, val: Trajectories, track, kind: str, level: str) -> ConformalRegions:
+    """Regions of (kind, level) calibrated on the validation trajectories `val`."""
+    fraction = fit_fraction_for(task, kind, level, len(val))
+    return ConformalRegions.calibrate(
+        None, val, kind=kind, level=level, delta=task.delta, track=track, fit_fraction=fraction, seed=0
+    )
 
 
 def fit_fraction_for(task: ConformalTask, kind: str, level: str, n_val: int) -> float:
@@ -295,7 +300,7 @@ def _report(report) -> dict:
     }
 
 
-def _examples(predictor, ds, index: np.ndarray, val: Trajectories, track, task: ConformalTask) -> dict:
+def _examples(predictor, ds, index: np.ndarray, task: ConformalTask, single: dict) -> dict:
     """A few test windows in the sharpest bends, with the prediction and its single-step regions of each kind."""
     sub = ds.subset(index).noisy(task.noise_seed)
     bend = np.abs(sub.context[:, 2])  # curvature 2 m ahead
@@ -308,12 +313,5 @@ def _examples(predictor, ds, index: np.ndarray, val: Trajectories, track, task: 
         "prediction": prediction,
     }
     for kind in task.kinds:
-        regions = ConformalRegions.calibrate(
-            None, val, kind=kind, level="single", delta=task.delta, track=track, fit_fraction=task.fit_fraction, seed=0
-        )
-        arrays[f"region.{kind}"] = regions.region(prediction, pick.history[:, -1, :3]).polygons()
+        arrays[f"region.{kind}"] = single[kind].region(prediction, pick.history[:, -1, :3]).polygons()
     return arrays
-
-
-def data_of(task: Task | ConformalTask) -> DataSpec:
-    return task.data if isinstance(task, Task) else task.id_task.data

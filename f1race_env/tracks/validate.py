@@ -116,26 +116,33 @@ def closest_approach(
     (their widths + `margin`) apart in the plane. Returns (distance, s_a, s_b, required distance) of the
     pair with the smallest distance / required ratio.
     """
-    step = max(1, int(spacing / track.ds))
-    idx = np.arange(0, len(track.s_grid), step)
+    idx, a, b = _distant_pairs(track, spacing, margin)
     xy, s = track.xy_grid[idx], track.s_grid[idx]
     half = np.maximum(track.width_left_grid, track.width_right_grid)[idx]
-    radius = 2.0 * float(half.max()) + margin
-    pairs = cKDTree(xy).query_pairs(radius, output_type="ndarray")
-    if len(pairs) == 0:
-        return None
+    dist = np.linalg.norm(xy[a] - xy[b], axis=1)
+    return _worst(dist, half[a] + half[b] + margin, s[a], s[b], strict=False)
+
+
+def _distant_pairs(track: Track, spacing: float, margin: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(grid rows sampled every `spacing` m, pairs a, b of those samples) that lie within twice the widest
+    half-width plus `margin` of each other in the plane but more than twice that apart along the loop."""
+    idx = np.arange(0, len(track.s_grid), max(1, int(spacing / track.ds)))
+    xy, s = track.xy_grid[idx], track.s_grid[idx]
+    radius = 2.0 * float(np.maximum(track.width_left_grid, track.width_right_grid)[idx].max()) + margin
+    pairs = cKDTree(xy).query_pairs(radius, output_type="ndarray").reshape(-1, 2)
     a, b = pairs[:, 0], pairs[:, 1]
     along = np.abs(s[a] - s[b])
-    along = np.minimum(along, track.length - along)
-    far = along > 2.0 * radius
-    a, b = a[far], b[far]
-    dist = np.linalg.norm(xy[a] - xy[b], axis=1)
-    need = half[a] + half[b] + margin
-    bad = np.flatnonzero(dist <= need)
+    far = np.minimum(along, track.length - along) > 2.0 * radius
+    return idx, a[far], b[far]
+
+
+def _worst(dist, need, s_a, s_b, strict: bool) -> tuple[float, float, float, float] | None:
+    """(distance, s_a, s_b, need) of the pair with the smallest distance / need among those too close."""
+    bad = np.flatnonzero(dist < need if strict else dist <= need)
     if len(bad) == 0:
         return None
     k = bad[np.argmin(dist[bad] / need[bad])]
-    return float(dist[k]), float(s[a[k]]), float(s[b[k]]), float(need[k])
+    return float(dist[k]), float(s_a[k]), float(s_b[k]), float(need[k])
 
 
 def overlapping_surfaces(track: Track, spacing: float = 0.1) -> tuple[float, float, float, float] | None:
@@ -144,27 +151,12 @@ def overlapping_surfaces(track: Track, spacing: float = 0.1) -> tuple[float, flo
     Like `closest_approach` with no margin, but each part counts only its width on the side facing the
     other. Returns (distance, s_a, s_b, sum of the facing widths).
     """
-    step = max(1, int(spacing / track.ds))
-    idx = np.arange(0, len(track.s_grid), step)
+    idx, a, b = _distant_pairs(track, spacing, 0.0)
     xy, s = track.xy_grid[idx], track.s_grid[idx]
     left, right = track.width_left_grid[idx], track.width_right_grid[idx]
     normal = track.normal(s)
-    radius = 2.0 * float(np.maximum(left, right).max())
-    pairs = cKDTree(xy).query_pairs(radius, output_type="ndarray")
-    if len(pairs) == 0:
-        return None
-    a, b = pairs[:, 0], pairs[:, 1]
-    along = np.abs(s[a] - s[b])
-    along = np.minimum(along, track.length - along)
-    far = along > 2.0 * radius
-    a, b = a[far], b[far]
     between = xy[b] - xy[a]
     dist = np.linalg.norm(between, axis=1)
     facing_a = np.where(np.einsum("ij,ij->i", between, normal[a]) > 0, left[a], right[a])
     facing_b = np.where(np.einsum("ij,ij->i", -between, normal[b]) > 0, left[b], right[b])
-    need = facing_a + facing_b
-    bad = np.flatnonzero(dist < need)
-    if len(bad) == 0:
-        return None
-    k = bad[np.argmin(dist[bad] / need[bad])]
-    return float(dist[k]), float(s[a[k]]), float(s[b[k]]), float(need[k])
+    return _worst(dist, facing_a + facing_b, s[a], s[b], strict=True)

@@ -14,6 +14,11 @@ Actions (per car, float32 Box of shape (2,)):
 
 Actions outside the Box are clipped into it (as Gymnasium's envs do); a NaN or infinite action raises a
 ValueError.
+
+Control rate: the simulator steps at ``dt`` (100 Hz); each env step holds the action for ``action_repeat``
+simulator steps (a decision every ``action_repeat * dt`` seconds). Scripted cars still act every simulator
+step. Rewards are summed over the held steps, ``max_steps`` counts env steps, and ``metadata["render_fps"]``
+is the decision rate ``1 / (action_repeat * dt)``, so that one frame per env step plays at real speed.
 """
 
 from __future__ import annotations
@@ -91,9 +96,13 @@ class RaceConfig:
     crash_mode: str = "stop"
     """``"stop"`` (a crashed car stays as an obstacle), ``"remove"`` or ``"ignore"`` (see `RaceSim`)."""
     max_steps: int | None = 6000
-    """Steps after which the race is truncated (None: never)."""
+    """Env steps (decisions) after which the race is truncated (None: never); they last
+    ``max_steps * action_repeat * dt`` seconds."""
     dt: float = 0.01
-    """Control period (s), in (0, 2 m / vehicle.v_max] (0.1 s for the F1TENTH car; see `f1race_env.sim.check_dt`)."""
+    """Simulator step (s), in (0, 2 m / vehicle.v_max] (0.1 s for the F1TENTH car; see `f1race_env.sim.check_dt`)."""
+    action_repeat: int = 1
+    """Simulator steps each action is held for: one env step (a decision) lasts ``action_repeat * dt``
+    seconds, and its reward is the sum of the simulator steps' rewards (`RaceCore.step_held`)."""
     steer_delay: int = 2
     """Control periods by which the steering channel of the actions acts late."""
     integrator: str = "rk4"
@@ -148,6 +157,7 @@ class RaceConfig:
         _one_of("crash_mode", self.crash_mode, CRASH_MODES)
         put(self, "max_steps", check_int("max_steps", self.max_steps, 1, allow_none=True))
         put(self, "dt", check_dt(self.dt, self.vehicle))
+        put(self, "action_repeat", check_int("action_repeat", self.action_repeat, 1))
         put(self, "steer_delay", check_int("steer_delay", self.steer_delay, 0))
         _one_of("integrator", self.integrator, INTEGRATORS)
 

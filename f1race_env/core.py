@@ -14,6 +14,7 @@ race is truncated (`max_steps`); then it is no longer `live` and its rewards are
 from __future__ import annotations
 
 import weakref
+from collections.abc import Callable
 from typing import NamedTuple
 
 import numpy as np
@@ -21,6 +22,8 @@ from gymnasium import spaces
 from numba import njit
 
 from f1race_env.config import RaceConfig
+from f1race_env.history import PoseHistory
+from f1race_env.layout import HISTORY_LEN
 from f1race_env.observations import Observer
 from f1race_env.racelines import RaceLine, make_raceline
 from f1race_env.rewards import REWARD_TERMS, Transition
@@ -121,6 +124,11 @@ class RaceCore:
         #: the built-in reward terms of non-zero weight: (name, function, weight)
         self._terms = [(name, term, w) for name, term in REWARD_TERMS.items() if (w := getattr(config.reward, name))]
         self._end_on_crash = config.crash_mode != "ignore"
+        #: simulator steps after which the race is truncated (`max_steps` counts env steps)
+        self._max_sim_steps = None if config.max_steps is None else config.max_steps * config.action_repeat
+        #: the last observed poses of every car, recorded after every simulator step once
+        #: `record_history` was called (the inputs of motion predictors), else None
+        self.history: PoseHistory | None = None
 
     def _new_transition(self) -> Transition:
         sim = self.sim
@@ -186,6 +194,8 @@ class RaceCore:
         self._flags[:] = False
         self._flags_set = False
         self._transition = self._new_transition()  # the simulator's arrays are new
+        if self.history is not None:
+            self.history.fill_past(self.sim)
         inputs = np.zeros((self.n_cars, 2))
         if self.action_type == "highlevel":
             inputs[:, 0] = self.sim.state[:, 2]
@@ -221,7 +231,7 @@ class RaceCore:
                     value[out] = 0.0
             else:
                 terms = {name: value if value is zero else np.where(out, 0.0, value) for name, value in terms.items()}
-        truncated = config.max_steps is not None and sim.step_count >= config.max_steps
+        truncated = self._max_sim_steps is not None and sim.step_count >= self._max_sim_steps
         if truncated:
             self.live[:] = False
             self._n_live = 0
@@ -232,6 +242,51 @@ class RaceCore:
             self._n_live = int(np.count_nonzero(self.live))
             return StepResult(reward, terms, ended, truncated, finished, crashed, n_ended)
         return StepResult(reward, terms, self._nobody, truncated, self._nobody, self._nobody, 0)
+
+    def step_held(
+        self,
+        inputs: np.ndarray,
+        *,
+        drive: Callable[[np.ndarray], None] | None = None,
+        watch: np.ndarray | None = None,
+        retire_finishers: bool = False,
+    ) -> StepResult:
+        """One env step (a decision): hold `inputs` (N, 2) for ``config.action_repeat`` simulator steps.
+
+        Args:
+            drive: called with `inputs` before every simulator step, to rewrite the rows of scripted cars.
+            watch: the cars whose decision this is (default: all); the held steps stop early once none of
+                them is racing, or when the race is truncated.
+            retire_finishers: take cars off the track on the step they finish (the ParallelEnv's rule).
+
+        Returns the steps' `StepResult` summed: rewards and terms added up, ``terminated``, ``finished``
+        and ``crashed`` true where they happened on any step, ``truncated`` of the last step.
+        """
+        watch = slice(None) if watch is None else watch
+        total = None
+        for _ in range(self.config.action_repeat):
+            if drive is not None:
+                drive(inputs)
+            result = self.step(inputs)
+            if retire_finishers and result.n_ended and result.finished.any():
+                self.retire(np.flatnonzero(result.finished))
+            if self.history is not None:
+                self.history.push_sim(self.sim)
+            total = result if total is None else _add_results(total, result)
+            if result.truncated or not self.live[watch].any():
+                break
+        return total
+
+    def record_history(self, length: int = HISTORY_LEN) -> PoseHistory:
+        """Record the last `length` poses of every car from now on (`history`); returns the `PoseHistory`.
+
+        At every reset (and now) the history is filled with the constant-velocity past of each car
+        (`PoseHistory.fill_past`), so that predictions can start on the first step.
+        """
+        if self.history is None or self.history.length != length:
+            self.history = PoseHistory(self.track, self.n_cars, length)
+            self.history.fill_past(self.sim)
+        return self.history
 
     def retire(self, cars) -> None:
         """Take cars off the track (they finished): no more physics, contacts, laps or visibility."""
@@ -292,6 +347,23 @@ def _map_actions(actions, cars, box, scale, offset, out):
                 a = box[1, c]
             out[row, c] = offset[c] + scale[c] * a
     return -1
+
+
+def _add_results(a: StepResult, b: StepResult) -> StepResult:
+    """Two consecutive simulator steps' results as one (see `RaceCore.step_held`)."""
+    terms = {
+        name: a.reward_terms.get(name, 0.0) + b.reward_terms.get(name, 0.0)
+        for name in {**a.reward_terms, **b.reward_terms}
+    }
+    return StepResult(
+        a.reward + b.reward,
+        terms,
+        a.terminated | b.terminated,
+        b.truncated,
+        a.finished | b.finished,
+        a.crashed | b.crashed,
+        a.n_ended + b.n_ended,
+    )
 
 
 def _end_of_race(laps, crashed, live, target_laps, end_on_crash, flags) -> int:

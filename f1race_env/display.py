@@ -8,12 +8,14 @@ the first frame.
 from __future__ import annotations
 
 import importlib.util
+import math
 import warnings
 from collections.abc import Sequence
 
 import numpy as np
 from gymnasium.error import DependencyNotInstalled
 
+from f1race_env.config import RaceConfig
 from f1race_env.core import RaceCore, race_line
 from f1race_env.render import HumanWindow, Renderer
 
@@ -21,14 +23,28 @@ from f1race_env.render import HumanWindow, Renderer
 HAS_PYGAME = importlib.util.find_spec("pygame") is not None
 #: The render modes of the envs: ``"human"`` only where pygame is installed.
 RENDER_MODES = ["human", "rgb_array"] if HAS_PYGAME else ["rgb_array"]
+#: The human window draws at most this many frames a second.
+MAX_WINDOW_FPS = 50
+
+
+def decision_rate(config: RaceConfig) -> float:
+    """Env steps per simulated second, ``1 / (action_repeat * dt)``: an int when it is a whole number."""
+    rate = 1.0 / (config.action_repeat * config.dt)
+    return int(round(rate)) if abs(rate - round(rate)) < 1e-9 else rate
+
+
+def with_render_fps(metadata: dict, config: RaceConfig) -> dict:
+    """A copy of an env class's `metadata` whose ``render_fps`` is the env's `decision_rate`."""
+    return {**metadata, "render_fps": decision_rate(config)}
 
 
 class Display:
     """Rendering for an env: ``"rgb_array"`` frames, a ``"human"`` window, and overlays.
 
-    The simulator runs at 1 / dt (100 Hz by default); frames are shown at `fps` (`render_fps` of the env's
-    metadata), so in human mode every `frame_skip = round(1 / (dt * fps))`-th step is drawn (every second
-    step at 50 fps). `render()` in rgb_array mode returns the current frame whenever it is called.
+    One env step lasts ``action_repeat * dt`` seconds, so one frame per env step plays at real speed at
+    `decision_rate` (the env's ``metadata["render_fps"]``, from `decision_rate`). The human window shows
+    at most `MAX_WINDOW_FPS` frames a second: every `frame_skip`-th env step, at ``fps / frame_skip``.
+    `render()` in rgb_array mode returns the current frame whenever it is called.
 
     Args:
         core: the race to draw.
@@ -46,7 +62,6 @@ class Display:
         core: RaceCore,
         render_mode: str | None,
         render_modes: Sequence[str],
-        fps: int,
         labels: Sequence[str] | None = None,
         lines: Sequence = (),
         size: tuple[int, int] = (800, 800),
@@ -60,8 +75,9 @@ class Display:
             raise ValueError(f"render_mode must be one of {list(render_modes)} or None, got {render_mode!r}")
         self.core = core
         self.render_mode = render_mode
-        self.fps = int(fps)
-        self.frame_skip = max(1, round(1.0 / (core.sim.dt * fps)))
+        self.fps = decision_rate(core.config)
+        self.frame_skip = max(1, math.ceil(self.fps / MAX_WINDOW_FPS - 1e-9))
+        self._steps = 0
         self.labels = list(labels) if labels is not None else None
         self.lines = tuple(lines)
         self.size = (int(size[0]), int(size[1]))
@@ -90,7 +106,7 @@ class Display:
     def show(self) -> None:
         if self._window is None:
             self._window = HumanWindow()
-        self._window.show(self.frame(), self.fps)
+        self._window.show(self.frame(), self.fps / self.frame_skip)
 
     def render(self):
         """The frame (rgb_array), or None after showing it (human) / warning (no render mode)."""
@@ -105,9 +121,16 @@ class Display:
         )
         return None
 
+    def after_reset(self) -> None:
+        """Human mode: draw the start (call after each reset)."""
+        self._steps = 0
+        if self.render_mode == "human":
+            self.show()
+
     def after_step(self) -> None:
-        """Human mode: draw every `frame_skip`-th step (call after each step)."""
-        if self.render_mode == "human" and self.core.sim.step_count % self.frame_skip == 0:
+        """Human mode: draw every `frame_skip`-th env step (call after each step)."""
+        self._steps += 1
+        if self.render_mode == "human" and self._steps % self.frame_skip == 0:
             self.show()
 
     def close(self) -> None:

@@ -65,6 +65,22 @@ class PoseHistory:
         self._s[:] = s
         self.count += 1
 
+    def fill_past(self, sim) -> None:
+        """Restart with `length` steps of made-up past: each car of `sim` (a `RaceSim`) as if it had driven
+        straight at its current speed and heading for ``(length - 1) * sim.dt`` seconds (a car at rest stood
+        still). Used at a reset, where a real history does not exist yet."""
+        poses = sim.poses
+        ago = sim.dt * np.arange(self.length - 1, -1, -1.0)  # oldest first, the last row is now
+        past = np.repeat(poses[None], self.length, axis=0)
+        driven = ago[:, None] * poses[None, :, 3]  # (length, N) metres driven since that row
+        past[:, :, 0] -= driven * np.cos(poses[:, 2])
+        past[:, :, 1] -= driven * np.sin(poses[:, 2])
+        d = self.track.to_frenet(past[:, :, :2].reshape(-1, 2))[1].reshape(self.length, -1)
+        self._rows[:, :, :4] = past
+        self._rows[:, :, 4] = d
+        self._s[:] = sim.s
+        self.count = self.length
+
     def push_sim(self, sim) -> None:
         """Record the current step of a `RaceSim`."""
         self.push(sim.poses, sim.d, sim.s)

@@ -61,6 +61,21 @@ SELF_FEATURES = (
     "room_right",
 )
 OPPONENT_FEATURES = ("present", "dx", "dy", "dheading", "dspeed")
+#: One car's row of the global state (`Observer.global_state`): world position (m), yaw as cos and sin,
+#: speed, yaw rate, slip, steering, Frenet s as a fraction of the lap, offset d (m), still racing (1/0).
+GLOBAL_FEATURES = (
+    "x",
+    "y",
+    "cos_yaw",
+    "sin_yaw",
+    "speed",
+    "yaw_rate",
+    "slip",
+    "steering",
+    "lap_fraction",
+    "offset",
+    "racing",
+)
 DEFAULT_CURVATURE_DISTANCES = (0.0, 1.0, 2.0, 4.0, 8.0)
 YAW_RATE_MAX = 10.0
 SLIP_MAX = 0.5 * math.pi
@@ -214,6 +229,44 @@ class Observer:
         self.features(sim, out)
         out[:, self.n_features :] = scan
         return out
+
+    # --- the global state (centralized critics) -----------------------------------------------
+    def _global_bounds(self) -> np.ndarray:
+        """(2, len(GLOBAL_FEATURES)) bounds of one car's global-state row, float32 values as float64."""
+        v, track = self.vehicle, self.track
+        half = float(max(track.width_left_grid.max(), track.width_right_grid.max())) + OFF_TRACK_ALLOWANCE
+        (x0, y0), (x1, y1) = track.points.min(axis=0) - half, track.points.max(axis=0) + half
+        low = [x0, y0, -1.0, -1.0, v.v_min, -YAW_RATE_MAX, -SLIP_MAX, v.s_min, 0.0, -half, 0.0]
+        high = [x1, y1, 1.0, 1.0, v.v_max, YAW_RATE_MAX, SLIP_MAX, v.s_max, 1.0, half, 1.0]
+        return np.array([low, high], dtype=np.float32).astype(np.float64)
+
+    def make_state_space(self, n_cars: int) -> spaces.Box:
+        """A new space of the global state of `n_cars` cars (`global_state`)."""
+        low, high = np.tile(self._global_bounds(), (1, n_cars)).astype(np.float32)
+        return spaces.Box(low, high, dtype=np.float32)
+
+    def global_state(self, sim, racing: np.ndarray) -> np.ndarray:
+        """The global state of all cars of `sim`, flat float32 (N * len(GLOBAL_FEATURES),), clipped into
+        `make_state_space`: per car, in car order, the `GLOBAL_FEATURES`."""
+        st = sim.state
+        rows = np.stack(
+            [
+                st[:, 0],
+                st[:, 1],
+                np.cos(st[:, 4]),
+                np.sin(st[:, 4]),
+                st[:, 3],
+                st[:, 5],
+                st[:, 6],
+                st[:, 2],
+                np.mod(sim.s, self.track.length) / self.track.length,
+                sim.d,
+                racing.astype(np.float64),
+            ],
+            axis=1,
+        )
+        bounds = self._global_bounds()
+        return np.clip(rows, bounds[0], bounds[1]).astype(np.float32).reshape(-1)
 
     def row(self, batch, i: int):
         """Car i's observation out of an `observe` result (a view: no copy)."""

@@ -10,7 +10,7 @@ from pettingzoo import ParallelEnv
 
 from f1race_env.config import RaceConfig, env_config
 from f1race_env.core import CoreEnvMixin, RaceCore
-from f1race_env.display import RENDER_MODES, Display, DisplayMixin
+from f1race_env.display import RENDER_MODES, Display, DisplayMixin, with_render_fps
 from f1race_env.racelines import RACELINE_KINDS
 
 #: The ParallelEnv's race when no config is given: `RaceConfig()` (sweeper, 2 cars, grid, 1 lap, 6000 steps).
@@ -68,7 +68,10 @@ class RaceParallelEnv(CoreEnvMixin, DisplayMixin, ParallelEnv):
     An agent terminates when it completes ``laps`` laps (its car then leaves the track) or, with
     ``crash_mode`` ``"stop"`` (default: the car stays as a stopped obstacle) or ``"remove"`` (the car is
     taken out), when it hits a wall or another car; ``"ignore"`` only penalises contacts. All remaining
-    agents are truncated after ``max_steps`` steps (default 6000 = 60 s). As PettingZoo requires, a done
+    agents are truncated after ``max_steps`` env steps (default 6000 = 60 s at ``action_repeat=1``; PettingZoo's
+    ``max_cycles=`` is accepted for it). With ``action_repeat=k`` every env step holds the actions for k
+    simulator steps, summing the rewards; a car that ends its race on one of them sits out the rest of the
+    decision. As PettingZoo requires, a done
     agent is reported (terminated / truncated True) in the step's dicts once, then leaves ``agents`` and
     the following steps' dicts.
 
@@ -87,19 +90,28 @@ class RaceParallelEnv(CoreEnvMixin, DisplayMixin, ParallelEnv):
     ``"human"`` only then, and asking for it without pygame raises ``DependencyNotInstalled``) and
     ``render_size`` ((800, 800)).
 
+    ## Global state
+
+    ``state()`` returns one flat float32 vector in ``state_space`` for centralized critics: per car, in agent
+    order, `f1race_env.observations.GLOBAL_FEATURES` (x, y, cos and sin of the yaw, speed, yaw rate, slip,
+    steering, Frenet s as a fraction of the lap, offset d, and 1 while the car is still racing), clipped into
+    the space's bounds (the track's bounding box, widened by its widest half-width + 1 m, for x and y).
+
     ## Rendering
 
     Frames show the track surface and boundaries, the start line, the four standard race lines
     (`f1race_env.racelines.standard_lines`: center, left, right, race; built on the first frame and cached
     per track), a legend, and the cars as oriented boxes labelled with their agent names.
-    ``render_fps`` is 50: the simulator runs at 100 Hz, so human mode draws every second step.
+    ``metadata["render_fps"]`` is the decision rate ``1 / (action_repeat * dt)`` (100 at the default
+    ``action_repeat=1``), so one frame per step plays at real speed; the human window draws at most 50
+    frames a second (every second step at 100 Hz).
     Overlays (objects with ``draw(canvas)``) are added with ``add_overlay`` / ``set_overlays``.
     """
 
     metadata = {
         "name": "f1race_v0",
         "render_modes": RENDER_MODES,
-        "render_fps": 50,
+        "render_fps": 100,
         "is_parallelizable": True,
     }
 
@@ -117,12 +129,14 @@ class RaceParallelEnv(CoreEnvMixin, DisplayMixin, ParallelEnv):
         self._index = {a: k for k, a in enumerate(self.possible_agents)}
         self.observation_spaces = {a: self.core.observer.make_space() for a in self.possible_agents}
         self.action_spaces = {a: self.core.make_action_space() for a in self.possible_agents}
+        #: the space of `state()`, the global state for centralized critics
+        self.state_space = self.core.observer.make_state_space(self.core.n_cars)
         self.render_mode = render_mode
+        self.metadata = with_render_fps(self.metadata, self.core.config)
         self._display = Display(
             self.core,
             render_mode,
             self.metadata["render_modes"],
-            self.metadata["render_fps"],
             labels=self.possible_agents,
             lines=RACELINE_KINDS,
             size=render_size,
@@ -144,6 +158,13 @@ class RaceParallelEnv(CoreEnvMixin, DisplayMixin, ParallelEnv):
 
     def action_space(self, agent: str):
         return self.action_spaces[agent]
+
+    def state(self) -> np.ndarray:
+        """The global state (in `state_space`): every car's row of `f1race_env.observations.GLOBAL_FEATURES`
+        (world pose, speed, yaw rate, slip, steering, lap fraction, offset, still racing), car 0 first."""
+        if self._np_random is None:
+            raise RuntimeError("call reset() before state()")
+        return self.core.observer.global_state(self.core.sim, self.core.live)
 
     @property
     def np_random(self) -> np.random.Generator:
@@ -171,7 +192,7 @@ class RaceParallelEnv(CoreEnvMixin, DisplayMixin, ParallelEnv):
         self._set_agents()
         observations = self._rows(self.core.observe(self._np_random))
         infos = self._infos()
-        self._display.after_step()
+        self._display.after_reset()
         return observations, infos
 
     def step(self, actions: dict):
@@ -187,9 +208,7 @@ class RaceParallelEnv(CoreEnvMixin, DisplayMixin, ParallelEnv):
         if bad >= 0:
             agent = agents[bad]
             raise ValueError(f"action of agent {agent!r} must be finite, got {actions[agent]!r}")
-        result = core.step(self._inputs)
-        if result.n_ended and result.finished.any():
-            core.retire(np.flatnonzero(result.finished))  # finishers leave the track
+        result = core.step_held(self._inputs, retire_finishers=True)  # finishers leave the track
         observations = self._rows(core.observe(self._np_random))
         rewards = dict(zip(agents, self._of_agents(result.reward), strict=True))
         if result.n_ended:

@@ -3,9 +3,9 @@
 - `parallel_env(config, **overrides)`: the PettingZoo `RaceParallelEnv`; `env(config, **overrides)`: its AEC
   form through `pettingzoo.utils.conversions.parallel_to_aec` (which adds PettingZoo's order-enforcing wrapper).
 - `register_envs()`: registers ``F1Race-v0`` with Gymnasium (entry point `f1race_env.single:F1RaceEnv`,
-  ``max_episode_steps=6000``) and ``f1race/F1Race-v0`` in PettingZoo's parallel and AEC registries
-  (``pettingzoo.make("parallel", "f1race/F1Race-v0")``; PettingZoo's ``max_cycles`` becomes our
-  ``max_steps``). Calling it again does nothing. Importing this module calls it.
+  ``max_episode_steps=1200`` decisions = 60 s) and ``f1race/F1Race-v0`` in PettingZoo's parallel and AEC registries
+  (``pettingzoo.make("parallel", "f1race/F1Race-v0")``). PettingZoo's ``max_cycles`` is accepted everywhere
+  as our ``max_steps``. Calling it again does nothing. Importing this module calls it.
 """
 
 from __future__ import annotations
@@ -19,11 +19,18 @@ from f1race_env.parallel import RaceParallelEnv
 
 GYM_ID = "F1Race-v0"
 PETTINGZOO_ID = "f1race/F1Race-v0"
-MAX_EPISODE_STEPS = 6000
+MAX_EPISODE_STEPS = 1200  # decisions at 20 Hz: 60 s
 
 
-def parallel_env(config: RaceConfig | None = None, **overrides) -> RaceParallelEnv:
-    """A `RaceParallelEnv` (PettingZoo ParallelEnv) of `config` with keyword overrides (see its docstring)."""
+def parallel_env(config: RaceConfig | None = None, *, max_cycles: int | None = None, **overrides) -> RaceParallelEnv:
+    """A `RaceParallelEnv` (PettingZoo ParallelEnv) of `config` with keyword overrides (see its docstring).
+
+    ``max_cycles`` is PettingZoo's name for ``max_steps`` (env steps after which every agent is truncated).
+    """
+    if max_cycles is not None:
+        if "max_steps" in overrides:
+            raise TypeError("give max_cycles or max_steps (the same limit), not both")
+        overrides["max_steps"] = max_cycles
     return RaceParallelEnv(config, **overrides)
 
 
@@ -32,21 +39,14 @@ def env(config: RaceConfig | None = None, **overrides):
     return parallel_to_aec(parallel_env(config, **overrides))
 
 
-def _with_max_cycles(factory, kwargs: dict):
-    max_cycles = kwargs.pop("max_cycles", None)
-    if max_cycles is not None:
-        kwargs["max_steps"] = max_cycles
-    return factory(**kwargs)
-
-
 def pettingzoo_parallel_entry(**kwargs):
-    """PettingZoo registry entry point: `parallel_env` with ``max_cycles`` accepted as ``max_steps``."""
-    return _with_max_cycles(parallel_env, kwargs)
+    """PettingZoo registry entry point: `parallel_env` (``max_cycles`` accepted as ``max_steps``)."""
+    return parallel_env(**kwargs)
 
 
 def pettingzoo_aec_entry(**kwargs):
-    """PettingZoo registry entry point: `env` with ``max_cycles`` accepted as ``max_steps``."""
-    return _with_max_cycles(env, kwargs)
+    """PettingZoo registry entry point: `env` (``max_cycles`` accepted as ``max_steps``)."""
+    return env(**kwargs)
 
 
 def register_envs() -> None:

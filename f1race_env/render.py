@@ -506,7 +506,7 @@ class HumanWindow:
         self._screen = None
         self._clock = None
 
-    def show(self, frame: np.ndarray, fps: int) -> None:
+    def show(self, frame: np.ndarray, fps: float) -> None:
         """Show a frame (H, W, 3) uint8 and wait so that frames come at most `fps` per second."""
         frame = np.asarray(frame)
         if frame.ndim != 3 or frame.shape[2] != 3 or frame.dtype != np.uint8:

@@ -10,15 +10,15 @@ import numpy as np
 from f1race_env.config import RaceConfig, env_config
 from f1race_env.controllers import DRIVER_KINDS, SPEED_FACTORS, DriverSpec, ScriptedCars
 from f1race_env.core import CoreEnvMixin, RaceCore, race_line
-from f1race_env.display import RENDER_MODES, Display, DisplayMixin
+from f1race_env.display import RENDER_MODES, Display, DisplayMixin, with_render_fps
 from f1race_env.racelines import RACELINE_KINDS
 from f1race_env.starts import start_states
 from f1race_env.validation import check_int
 from f1race_env.vehicle import highlevel_to_raw
 
-#: The race of F1Race-v0 when no config is given: 3 opponents on a shuffled grid, no step limit of its own
-#: (``gym.make`` adds a ``TimeLimit`` of 6000 steps).
-DEFAULT_CONFIG = RaceConfig(n_cars=4, start="shuffled_grid", max_steps=None)
+#: The race of F1Race-v0 when no config is given: 3 opponents on a shuffled grid, a decision every 5 simulator
+#: steps (20 Hz), no step limit of its own (``gym.make`` adds a ``TimeLimit`` of 1200 decisions = 60 s).
+DEFAULT_CONFIG = RaceConfig(n_cars=4, start="shuffled_grid", max_steps=None, action_repeat=5)
 #: Race lines the opponents pick from by default: all four standard lines (`RACELINE_KINDS`), the
 #: minimum-curvature "race" line included (built once per track and vehicle, in about 0.1 s, then cached).
 DEFAULT_OPPONENT_LINES = RACELINE_KINDS
@@ -44,6 +44,8 @@ class F1RaceEnv(CoreEnvMixin, DisplayMixin, gym.Env):
     ``Box(-1, 1, (2,), float32)``: [steering angle, speed] mapped linearly onto [-0.4189, 0.4189] rad and
     [0, max_speed] m/s (8 by default); ``action_type="raw"``: [steering rate, acceleration] on
     [-3.2, 3.2] rad/s and [-9.51, 9.51] m/s^2. Out-of-range actions are clipped; NaN raises ValueError.
+    Each action is held for ``action_repeat`` (default 5) simulator steps of 0.01 s: one decision every
+    0.05 s (20 Hz); the scripted opponents still act every 0.01 s.
 
     ## Observation Space
 
@@ -55,7 +57,8 @@ class F1RaceEnv(CoreEnvMixin, DisplayMixin, gym.Env):
 
     ## Rewards
 
-    As the ParallelEnv's, the sum of named terms weighted by ``reward`` (`RewardConfig`): ``progress`` (1)
+    As the ParallelEnv's, summed over the held simulator steps of the decision: named terms weighted by
+    ``reward`` (`RewardConfig`): ``progress`` (1)
     x metres of centerline progress this step, ``collision`` (10) x -1 while touching another car,
     ``off_track`` (10) x -1 while a body corner is off the track, ``step`` (0) x -1 every step, ``finish``
     (0) x +1 on completing the race; ``reward_fn`` replaces them (see `f1race_env.rewards`).
@@ -73,8 +76,9 @@ class F1RaceEnv(CoreEnvMixin, DisplayMixin, gym.Env):
     ## Episode End
 
     Terminated when the ego car completes ``laps`` laps (default 1) or, with ``crash_mode`` "stop"
-    (default) or "remove", touches a wall or another car. Truncated by Gymnasium's ``TimeLimit``
-    (``max_episode_steps=6000`` = 60 s for ``gym.make("F1Race-v0")``), or after ``max_steps`` if given.
+    (default) or "remove", touches a wall or another car (the held steps of that decision stop there).
+    Truncated by Gymnasium's ``TimeLimit`` (``max_episode_steps=1200`` decisions = 60 s for
+    ``gym.make("F1Race-v0")``), or after ``max_steps`` decisions if given.
     Crashed opponents stay as obstacles ("stop") or leave ("remove"); the episode goes on.
 
     ## Info
@@ -100,8 +104,9 @@ class F1RaceEnv(CoreEnvMixin, DisplayMixin, gym.Env):
     Frames show the track surface and boundaries, the start line, the race lines the opponents pick from
     (``opponent_lines``: by default all four standard lines) with a legend, and the cars as oriented boxes
     labelled ``ego``, ``opp_1``, ... The lines are built on the first frame (cached per track).
-    ``render_fps`` 50: human mode draws every second 100 Hz step. ``add_overlay`` / ``set_overlays`` add
-    objects with ``draw(canvas)`` to every frame.
+    ``metadata["render_fps"]`` is the decision rate ``1 / (action_repeat * dt)`` (20 by default), so one
+    frame per step (``RecordVideo``) plays at real speed; the human window draws at most 50 frames a
+    second. ``add_overlay`` / ``set_overlays`` add objects with ``draw(canvas)`` to every frame.
     """
 
     metadata = {"render_modes": RENDER_MODES, "render_fps": 50}
@@ -142,13 +147,13 @@ class F1RaceEnv(CoreEnvMixin, DisplayMixin, gym.Env):
         self.observation_space = self.core.observer.make_space()
         self.action_space = self.core.make_action_space()
         self.render_mode = render_mode
+        self.metadata = with_render_fps(self.metadata, self.core.config)
         labels = ["ego"] + [f"opp_{k}" for k in range(1, self.n_opponents + 1)]
         drawn = [kind for kind in RACELINE_KINDS if kind in self.opponent_lines]
         self._display = Display(
             self.core,
             render_mode,
             self.metadata["render_modes"],
-            self.metadata["render_fps"],
             labels=labels,
             lines=drawn,
             size=render_size,
@@ -215,7 +220,7 @@ class F1RaceEnv(CoreEnvMixin, DisplayMixin, gym.Env):
         self._started = True
         observation = core.observer.row(core.observe(rng), 0)
         info = self._info()
-        self._display.after_step()
+        self._display.after_reset()
         return observation, info
 
     def step(self, action):
@@ -231,22 +236,21 @@ class F1RaceEnv(CoreEnvMixin, DisplayMixin, gym.Env):
         inputs = self.inputs
         if core.map_actions(a.reshape(1, 2), _EGO, inputs) >= 0:
             raise ValueError(f"action of the ego car must be finite, got {action!r}")
-        if self.opponents is not None:
-            inputs[1:] = self._opponent_inputs()
-        result = core.step(inputs)
+        drive = None if self.opponents is None else self._drive_opponents
+        result = core.step_held(inputs, drive=drive, watch=_EGO)
         observation = core.observer.row(core.observe(self.np_random), 0)
         info = self._info()
         info["reward_terms"] = {name: float(value[0]) for name, value in result.reward_terms.items()}
         self._display.after_step()
         return observation, float(result.reward[0]), bool(result.terminated[0]), result.truncated, info
 
-    def _opponent_inputs(self) -> np.ndarray:
-        """The scripted opponents' inputs (M, 2) in the env's action type."""
+    def _drive_opponents(self, inputs: np.ndarray) -> None:
+        """Write the scripted opponents' inputs (rows 1..M of `inputs`) in the env's action type."""
         sim = self.core.sim
         cmd = self.opponents.act(sim)
         if self.core.action_type == "raw":
-            return highlevel_to_raw(sim.state[1:], cmd[:, 0], cmd[:, 1], self.core.vehicle)
-        return cmd
+            cmd = highlevel_to_raw(sim.state[1:], cmd[:, 0], cmd[:, 1], self.core.vehicle)
+        inputs[1:] = cmd
 
     def _info(self) -> dict:
         sim = self.core.sim

@@ -100,7 +100,9 @@ def test_metadata():
     env = f1race_env.parallel_env()
     assert env.metadata["name"] == "f1race_v0"
     assert set(env.metadata["render_modes"]) == {"human", "rgb_array"}
-    assert env.metadata["render_fps"] == 50 and env.metadata["is_parallelizable"] is True
+    assert env.metadata["render_fps"] == 100 and env.metadata["is_parallelizable"] is True  # one frame per 0.01 s
+    assert f1race_env.parallel_env(action_repeat=4).metadata["render_fps"] == 25
+    assert type(env).metadata["render_fps"] == 100  # the class's metadata is not changed by an instance
     assert env.possible_agents == ["car_0", "car_1"]
 
 
@@ -470,3 +472,34 @@ def test_observation_kernels_wrap_angles_as_vehicle_wrap_angle():
     wrapped = wrap_each(angles)
     np.testing.assert_array_equal(wrapped, wrap_angle(angles))
     assert np.all((wrapped > -np.pi) & (wrapped <= np.pi))
+
+
+def test_the_global_state_lies_in_its_space_and_tracks_the_cars():
+    par = f1race_env.parallel_env(n_cars=3, start="random", max_cycles=50)
+    with pytest.raises(RuntimeError, match="reset"):
+        par.state()
+    par.reset(seed=4)
+    from f1race_env.observations import GLOBAL_FEATURES
+
+    width = len(GLOBAL_FEATURES)
+    assert par.state_space.shape == (3 * width,)
+    for _ in range(20):
+        par.step({a: np.array([0.0, 0.5], np.float32) for a in par.agents})
+        state = par.state()
+        assert par.state_space.contains(state)
+        rows = state.reshape(3, width)
+        np.testing.assert_allclose(rows[:, :2], par.sim.state[:, :2], rtol=1e-6)
+        np.testing.assert_allclose(np.arctan2(rows[:, 3], rows[:, 2]), par.sim.yaw, atol=1e-5)
+        np.testing.assert_array_equal(rows[:, -1], par.unwrapped.core.live.astype(np.float32))
+
+
+def test_max_cycles_is_max_steps_as_pettingzoo_users_expect():
+    assert f1race_env.parallel_env(max_cycles=9).max_steps == 9
+    assert f1race_env.env(max_cycles=9).unwrapped.max_steps == 9
+    with pytest.raises(TypeError, match="max_cycles or max_steps"):
+        f1race_env.parallel_env(max_cycles=9, max_steps=9)
+    par = f1race_env.parallel_env(max_cycles=4, action_repeat=2)
+    par.reset(seed=0)
+    for _ in range(4):
+        *_, truncations, _ = par.step({a: np.zeros(2, np.float32) for a in par.agents})
+    assert all(truncations.values()) and par.agents == [] and par.sim.step_count == 8

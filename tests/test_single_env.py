@@ -28,7 +28,8 @@ def test_both_ids_make_the_env_with_a_time_limit():
     for env_id in ("F1Race-v0", "f1race_env:F1Race-v0"):
         env = gym.make(env_id)
         assert isinstance(env.unwrapped, F1RaceEnv)
-        assert env.spec.max_episode_steps == 6000
+        assert env.spec.max_episode_steps == 1200  # decisions at 20 Hz: 60 s
+        assert env.unwrapped.config.action_repeat == 5 and env.metadata["render_fps"] == 20
         env.close()
 
 
@@ -109,7 +110,7 @@ def test_info_carries_fresh_opponent_states_for_a_predictor():
         assert not np.shares_memory(info1[key], info2[key])
         assert not np.shares_memory(info2[key], env.sim.state)
     assert info2["opponent_progress"].min() > 0.0  # the scripted opponents drive off
-    assert info2["time"] == pytest.approx(0.02)
+    assert info2["time"] == pytest.approx(2 * 5 * 0.01)  # two decisions of 5 simulator steps
 
 
 @pytest.mark.parametrize("seed", [0, 1, 2, 3])
@@ -213,7 +214,7 @@ def test_ego_crash_terminates_with_penalty():
 
 
 def test_observation_matches_the_parallel_env_core():
-    single = F1RaceEnv(n_opponents=1, start="grid")
+    single = F1RaceEnv(n_opponents=1, start="grid", action_repeat=1)
     par = RaceParallelEnv(n_cars=2, start="grid")
     obs_single, _ = single.reset(seed=0)
     obs_par, _ = par.reset(seed=0, options={"states": single.sim.state})

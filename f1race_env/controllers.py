@@ -303,6 +303,14 @@ class ScriptedCars:
             np.minimum(cmd[:, 1], cap, out=cmd[:, 1])
         return cmd
 
+    def inputs(self, sim, action_type: str) -> np.ndarray:
+        """The scripted cars' inputs (M, 2) in `action_type`: `act`'s commands, or for ``"raw"`` the steering
+        rates and accelerations the F1TENTH controllers turn them into."""
+        cmd = self.act(sim)
+        if action_type == "raw":
+            return highlevel_to_raw(sim.state[self.rows], cmd[:, 0], cmd[:, 1], self.drivers.vehicle)
+        return cmd
+
 
 @njit(cache=True)
 def _merge_caps(s, d, state, active, crashed, rows, line_of, offsets, params, out):

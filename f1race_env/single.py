@@ -11,10 +11,10 @@ from f1race_env.config import RaceConfig, env_config
 from f1race_env.controllers import DRIVER_KINDS, SPEED_FACTORS, DriverSpec, ScriptedCars
 from f1race_env.core import CoreEnvMixin, RaceCore, race_line
 from f1race_env.display import RENDER_MODES, Display, DisplayMixin, with_render_fps
+from f1race_env.overtake import TASKS, OvertakeTask, PassCounter, overtake_start
 from f1race_env.racelines import RACELINE_KINDS
 from f1race_env.starts import start_states
 from f1race_env.validation import check_int
-from f1race_env.vehicle import highlevel_to_raw
 
 #: The race of F1Race-v0 when no config is given: 3 opponents on a shuffled grid, a decision every 5 simulator
 #: steps (20 Hz), no step limit of its own (``gym.make`` adds a ``TimeLimit`` of 1200 decisions = 60 s).
@@ -81,12 +81,21 @@ class F1RaceEnv(CoreEnvMixin, DisplayMixin, gym.Env):
     ``gym.make("F1Race-v0")``), or after ``max_steps`` decisions if given.
     Crashed opponents stay as obstacles ("stop") or leave ("remove"); the episode goes on.
 
+    ## The overtaking task
+
+    ``task="overtake"`` (registered as ``F1RaceOvertake-v0``: speedway, 3 opponents, no finish line, 300
+    decisions = 15 s): a rolling start with the ego car behind 1 to 3 opponents at speed factors 0.7 to 0.9
+    on their own lines (`f1race_env.overtake.OvertakeTask`, ``overtake=``); a pass counts once the ego car
+    has stayed ahead in Frenet progress for 1 s, and the reward gains the term ``overtake`` (+10 per pass,
+    -10 per place lost again). ``info`` adds ``overtakes``, ``places_lost`` and ``opponents_ahead``.
+
     ## Info
 
     ``lap``, ``progress`` (m), ``lap_times`` (s), ``collided``, ``off_track``, ``crashed``, ``time`` (s) of
     the ego car; ``ego_state`` (7,), ``opponent_states`` (M, 7) ``[x, y, delta, v, psi, psi_dot, beta]``,
     ``opponent_poses`` (M, 4) ``[x, y, theta, v]``, ``opponent_active`` (M,), ``opponent_progress`` (M,):
-    new arrays every step, so a predictor can keep them; after a step also ``reward_terms``.
+    new arrays every step, so a predictor can keep them; ``contacts`` (decisions so far that ended touching
+    another car); after a step also ``reward_terms``.
 
     ## Arguments
 
@@ -95,7 +104,8 @@ class F1RaceEnv(CoreEnvMixin, DisplayMixin, gym.Env):
     (documented in `RaceConfig`) replace them, and an unknown keyword raises TypeError. ``n_opponents``
     (default: the config's cars but one; sets ``n_cars = n_opponents + 1``), ``opponent_drivers``
     (pure_pursuit, stanley), ``opponent_lines`` (center, left, right, race), ``opponent_speed_factors``
-    (0.75, 0.85, 1.0), ``opponent_follow`` (True), ``render_mode`` (``"rgb_array"``, or ``"human"`` where
+    (0.75, 0.85, 1.0), ``opponent_follow`` (True), ``task`` ("race" or "overtake"), ``overtake`` (an
+    `OvertakeTask`), ``render_mode`` (``"rgb_array"``, or ``"human"`` where
     pygame is installed; ``metadata["render_modes"]`` lists it only then, so that Gymnasium's
     ``check_env`` passes without pygame) and ``render_size`` ((800, 800)).
 
@@ -120,6 +130,8 @@ class F1RaceEnv(CoreEnvMixin, DisplayMixin, gym.Env):
         opponent_lines: Sequence[str] = DEFAULT_OPPONENT_LINES,
         opponent_speed_factors: Sequence[float] = DEFAULT_SPEED_FACTORS,
         opponent_follow: bool = True,
+        task: str = "race",
+        overtake: OvertakeTask | None = None,
         render_mode: str | None = None,
         render_size: tuple[int, int] = (800, 800),
         **overrides,
@@ -135,6 +147,10 @@ class F1RaceEnv(CoreEnvMixin, DisplayMixin, gym.Env):
             bad = [v for v in values if v not in allowed]
             if not values or bad:
                 raise ValueError(f"{label} must be a non-empty subset of {allowed}, got {list(values)}")
+        if task not in TASKS:
+            raise ValueError(f"task must be one of {TASKS}, got {task!r}")
+        if overtake is not None and not isinstance(overtake, OvertakeTask):
+            raise TypeError(f"overtake must be an OvertakeTask or None, got {overtake!r}")
         factors = [float(f) for f in opponent_speed_factors]
         if not factors or not all(0.0 < f <= 2.0 for f in factors):
             raise ValueError(f"opponent_speed_factors must be non-empty and in (0, 2], got {factors}")
@@ -144,6 +160,14 @@ class F1RaceEnv(CoreEnvMixin, DisplayMixin, gym.Env):
         self.opponent_lines = tuple(opponent_lines)
         self.opponent_speed_factors = tuple(factors)
         self.opponent_follow = bool(opponent_follow)
+        #: ``"race"`` or ``"overtake"`` (`f1race_env.overtake`)
+        self.task = task
+        self.overtake = overtake or OvertakeTask()
+        if task == "overtake" and self.n_opponents < 1:
+            raise ValueError("the overtaking task needs n_opponents >= 1")
+        #: the overtakes of the episode (task "overtake"), else None
+        self.passes: PassCounter | None = None
+        self._head_start = np.zeros(self.n_opponents)  # metres each opponent started ahead of the ego car
         self.observation_space = self.core.observer.make_space()
         self.action_space = self.core.make_action_space()
         self.render_mode = render_mode
@@ -164,6 +188,7 @@ class F1RaceEnv(CoreEnvMixin, DisplayMixin, gym.Env):
         #: physical inputs (M + 1, 2) of the last step, the ego car's first
         self.inputs = np.zeros((self.core.n_cars, 2))
         self._started = False
+        self._contacts = 0
 
     @property
     def max_steps(self) -> int | None:
@@ -192,16 +217,31 @@ class F1RaceEnv(CoreEnvMixin, DisplayMixin, gym.Env):
         states = options.get("states")
         if states is not None:
             core.sim.check_states(states, "options['states']")  # before the opponents are replaced
+        overtaking = self.task == "overtake"
         specs = []
         for _ in range(self.n_opponents):
             kind = self.opponent_drivers[int(rng.integers(len(self.opponent_drivers)))]
             line = self.opponent_lines[int(rng.integers(len(self.opponent_lines)))]
-            factor = self.opponent_speed_factors[int(rng.integers(len(self.opponent_speed_factors)))]
+            if overtaking:
+                factor = float(rng.uniform(*self.overtake.speed_factors))
+            else:
+                factor = self.opponent_speed_factors[int(rng.integers(len(self.opponent_speed_factors)))]
             specs.append(DriverSpec(race_line(core.track, line, core.vehicle), kind, factor))
         opponents = None
         if specs:
             opponents = ScriptedCars(specs, range(1, core.n_cars), core.n_cars, core.vehicle, self.opponent_follow)
-        if states is None:
+        head_start, absent = np.zeros(self.n_opponents), np.zeros(0, dtype=np.int64)
+        if overtaking:
+            task = self.overtake
+            gaps = rng.uniform(*task.gap, size=self.n_opponents)
+            fewest, most = task.opponents[0], min(task.opponents[1], self.n_opponents)
+            present = int(rng.integers(min(fewest, most), most + 1))
+            absent = np.arange(1 + present, core.n_cars)
+            if states is None:
+                s_ego = float(rng.uniform(0.0, core.track.length))
+                factors = np.array([spec.speed_factor for spec in specs])
+                states = overtake_start(core.track, [spec.line for spec in specs], factors, gaps, s_ego)
+        elif states is None:
             states = start_states(
                 options.get("start") or core.config.start,
                 core.track,
@@ -214,7 +254,15 @@ class F1RaceEnv(CoreEnvMixin, DisplayMixin, gym.Env):
             if opponents is not None:  # each opponent starts on its own line, level with its slot: no one swerves
                 states = opponents.on_their_lines(states)
         inputs = core.reset(rng, states=states)  # checks the states, then commits them
+        if overtaking:  # where each opponent starts relative to the ego car, wrapped to within half a lap
+            length = core.track.length
+            head_start = np.mod(core.sim.s[1:] - core.sim.s[0] + 0.5 * length, length) - 0.5 * length
+        if len(absent):
+            core.retire(absent)  # this episode's count of opponents: the others leave the track
         self.opponent_specs, self.opponents, self.inputs = specs, opponents, inputs
+        self.passes = PassCounter(self.n_opponents, self.overtake.hold) if overtaking else None
+        self._head_start = head_start
+        self._contacts = 0
         if opponents is not None:
             opponents.reset(core.sim.state)
         self._started = True
@@ -239,22 +287,31 @@ class F1RaceEnv(CoreEnvMixin, DisplayMixin, gym.Env):
         drive = None if self.opponents is None else self._drive_opponents
         result = core.step_held(inputs, drive=drive, watch=_EGO)
         observation = core.observer.row(core.observe(self.np_random), 0)
+        reward = float(result.reward[0])
+        terms = {name: float(value[0]) for name, value in result.reward_terms.items()}
+        self._contacts += bool(core.sim.collided[0])
+        if self.passes is not None:
+            terms["overtake"] = self._count_passes()
+            reward += terms["overtake"]
         info = self._info()
-        info["reward_terms"] = {name: float(value[0]) for name, value in result.reward_terms.items()}
+        info["reward_terms"] = terms
         self._display.after_step()
-        return observation, float(result.reward[0]), bool(result.terminated[0]), result.truncated, info
+        return observation, reward, bool(result.terminated[0]), result.truncated, info
+
+    def _count_passes(self) -> float:
+        """Update the overtake count after a step; returns the step's ``overtake`` reward term."""
+        sim = self.core.sim
+        racing = sim.active[1:] & ~sim.crashed[1:]
+        gained, lost = self.passes.update(self._lead(), racing, sim.time)
+        return self.overtake.reward * (gained - lost)
 
     def _drive_opponents(self, inputs: np.ndarray) -> None:
         """Write the scripted opponents' inputs (rows 1..M of `inputs`) in the env's action type."""
-        sim = self.core.sim
-        cmd = self.opponents.act(sim)
-        if self.core.action_type == "raw":
-            cmd = highlevel_to_raw(sim.state[1:], cmd[:, 0], cmd[:, 1], self.core.vehicle)
-        inputs[1:] = cmd
+        inputs[1:] = self.opponents.inputs(self.core.sim, self.core.action_type)
 
     def _info(self) -> dict:
         sim = self.core.sim
-        return {
+        info = {
             "lap": int(sim.laps[0]),
             "progress": float(sim.progress[0]),
             "lap_times": list(sim.lap_times[0]),
@@ -267,4 +324,15 @@ class F1RaceEnv(CoreEnvMixin, DisplayMixin, gym.Env):
             "opponent_poses": sim.poses[1:],
             "opponent_active": sim.active[1:].copy(),
             "opponent_progress": sim.progress[1:].copy(),
+            "contacts": self._contacts,
         }
+        if self.passes is not None:
+            info["overtakes"] = self.passes.overtakes
+            info["places_lost"] = self.passes.places_lost
+            info["opponents_ahead"] = int(np.count_nonzero((self._lead() < 0) & sim.active[1:]))
+        return info
+
+    def _lead(self) -> np.ndarray:
+        """(M,) metres of centerline progress by which the ego car is ahead of each opponent (task "overtake")."""
+        sim = self.core.sim
+        return sim.progress[0] - (self._head_start + sim.progress[1:])

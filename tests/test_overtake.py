@@ -1,0 +1,100 @@
+"""The overtaking task: the pass counter on scripted situations, the start, and the env's counts and reward."""
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env
+
+import f1race_env  # noqa: F401 (registers the envs)
+from f1race_env.controllers import DriverSpec, ScriptedCars
+from f1race_env.core import race_line
+from f1race_env.overtake import OvertakeTask, PassCounter
+
+DT = 0.05  # one check per 20 Hz decision
+RACING = np.array([True])
+
+
+def _run(counter, leads, racing=RACING):
+    """Feed a sequence of leads (one per decision); returns the (gained, lost) of every check."""
+    return [counter.update(np.array([lead]), racing, (k + 1) * DT) for k, lead in enumerate(leads)]
+
+
+def test_a_pass_counts_once_after_staying_ahead_for_the_hold_time():
+    counter = PassCounter(1, hold=1.0)
+    events = _run(counter, [-2.0, -1.0] + [0.5] * 60)
+    gained = [g for g, _ in events]
+    assert sum(gained) == 1 and counter.overtakes == 1 and counter.places_lost == 0
+    first_ahead = 2  # the third check is the first one ahead; the pass counts 1 s (20 checks) later
+    assert gained.index(1) == first_ahead + 20
+
+
+def test_a_pass_and_fall_back_within_the_hold_time_counts_nothing():
+    counter = PassCounter(1, hold=1.0)
+    _run(counter, [-1.0] + [0.3] * 19 + [-0.2] * 10 + [0.3] * 19 + [-0.1] * 5)
+    assert counter.overtakes == 0 and counter.places_lost == 0
+
+
+def test_a_lost_place_costs_the_pass_and_a_new_pass_counts_again():
+    counter = PassCounter(1, hold=1.0)
+    _run(counter, [0.5] * 25 + [-0.5] * 3 + [0.5] * 25)
+    assert counter.overtakes == 2 and counter.places_lost == 1
+
+
+def test_crashed_opponents_are_not_places():
+    counter = PassCounter(2, hold=0.5)
+    for k in range(30):
+        counter.update(np.array([1.0, 1.0]), np.array([True, False]), (k + 1) * DT)
+    assert counter.overtakes == 1
+
+
+def test_the_task_is_validated():
+    with pytest.raises(ValueError, match="opponents"):
+        OvertakeTask(opponents=(0, 3))
+    with pytest.raises(ValueError, match="speed_factors"):
+        OvertakeTask(speed_factors=(0.9, 0.7))
+    with pytest.raises(ValueError, match="task must be one of"):
+        gym.make("F1Race-v0", task="drift")
+
+
+def test_the_start_puts_1_to_3_slower_opponents_ahead():
+    env = gym.make("F1RaceOvertake-v0").unwrapped
+    counts = set()
+    for seed in range(20):
+        _, info = env.reset(seed=seed)
+        present = info["opponent_active"]
+        counts.add(int(present.sum()))
+        assert info["opponents_ahead"] == present.sum()
+        lead = env._lead()[present]
+        assert np.all((lead <= -5.0 + 1e-6) & (lead >= -30.0 - 1e-6))
+        factors = np.array([spec.speed_factor for spec in env.opponent_specs])
+        assert np.all((factors >= 0.7) & (factors <= 0.9))
+        ego_speed, ahead_speeds = env.sim.state[0, 3], env.sim.state[1:, 3]
+        assert ego_speed > 0 and ego_speed == pytest.approx(ahead_speeds[np.argmax(lead)], rel=1e-9)
+    assert counts == {1, 2, 3}
+
+
+def test_check_env_passes_on_the_task():
+    check_env(gym.make("F1RaceOvertake-v0").unwrapped, skip_render_check=True)
+
+
+def test_a_faster_car_on_another_line_overtakes_and_is_rewarded_for_it():
+    """The ego car driven by pure pursuit on the centerline at full speed, the opponents on the right line."""
+    env = gym.make("F1RaceOvertake-v0", opponent_lines=("right",), opponent_drivers=("pure_pursuit",))
+    core = env.unwrapped.core
+    line = race_line(core.track, "center", core.vehicle)
+    ego = ScriptedCars([DriverSpec(line, "pure_pursuit", 1.0)], [0], 4, core.vehicle)
+    total_overtakes, overtake_reward = 0, 0.0
+    for seed in range(4):
+        _, info = env.reset(seed=seed)
+        ego.reset(core.sim.state)
+        done = False
+        while not done:
+            action = core.normalize(ego.act(core.sim))[0].astype(np.float32)
+            _, _, terminated, truncated, info = env.step(action)
+            overtake_reward += info["reward_terms"]["overtake"]
+            done = terminated or truncated
+        assert not info["crashed"]
+        total_overtakes += info["overtakes"]
+        assert overtake_reward == pytest.approx(10.0 * (total_overtakes - 0))
+        assert info["places_lost"] == 0
+    assert total_overtakes >= 4  # every episode has at least one slower car ahead, 5 to 10 m away

@@ -50,3 +50,18 @@ def test_ppo_on_the_parallel_env_through_supersuit():
     actions, _ = model.predict(obs, deterministic=True)
     assert actions.shape == (3, 2)
     vec.close()
+
+
+def test_the_multi_agent_example_trains_a_shared_policy_on_predictions():
+    import importlib.util
+    import sys
+    from pathlib import Path
+
+    path = Path(__file__).parents[1] / "examples" / "multiagent_ppo.py"
+    spec = importlib.util.spec_from_file_location("multiagent_ppo", path)
+    example = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = example  # dataclasses look their module up there
+    spec.loader.exec_module(example)
+    model = example.main(["--timesteps", "512", "--cars", "3", "--episode-decisions", "40"])
+    assert model.num_timesteps >= 512
+    assert model.observation_space.shape == (28 + 3 * 6 * 2,)  # the state features plus 3 slots x 6 points

@@ -103,7 +103,7 @@ def run_benchmark(options: RunOptions) -> dict:
         "profile": profile.name,
         "track": source.name,
         "command": options.command,
-        "commit": _commit(),
+        "commit": current_commit(),
         "machine": {
             "cpus": os.cpu_count(),
             "platform": platform.platform(),
@@ -211,7 +211,7 @@ def _figures(options, plan, payload, conformal_tasks, cache, out) -> dict[str, s
     return made
 
 
-def _commit() -> str:
+def current_commit() -> str:
     try:
         sha = subprocess.run(
             ["git", "rev-parse", "--short", "HEAD"],

@@ -19,6 +19,10 @@ ROOT = Path(__file__).resolve().parents[2]
 RESULTS_DIR = ROOT / "benchmarks" / "results"
 HEADLINE_START = "<!-- headline: written by `python -m benchmarks.run --publish` from benchmarks/results -->"
 HEADLINE_END = "<!-- headline end -->"
+#: The markers of the RL benchmark's section of leaderboard.md (`benchmarks.rl --publish` writes it, and a
+#: publish of the harness keeps it).
+RL_START = "<!-- rl: written by `python -m benchmarks.rl --publish` from benchmarks/results -->"
+RL_END = "<!-- rl end -->"
 
 
 def run_name(results: dict) -> str:
@@ -40,13 +44,30 @@ def headline(results: dict, source: str) -> str:
     )
 
 
+def replace_block(text: str, start: str, end: str, block: str, append: bool = False) -> str:
+    """`text` with the part from marker `start` to marker `end` replaced by `block` (which carries both markers);
+    without the markers, `block` is appended (`append`) or ValueError is raised."""
+    if start in text and end in text:
+        before, rest = text.split(start, 1)
+        return before + block + rest.split(end, 1)[1]
+    if append:
+        return text.rstrip("\n") + "\n\n" + block + "\n"
+    raise ValueError(f"no markers {start!r} ... {end!r} to replace")
+
+
+def find_block(text: str, start: str, end: str) -> str | None:
+    """The part of `text` from marker `start` to marker `end`, both included, or None."""
+    if start in text and end in text:
+        return start + text.split(start, 1)[1].split(end, 1)[0] + end
+    return None
+
+
 def update_readme(text: str, block: str) -> str:
-    """`text` with the headline block replaced (or inserted after the placeholder line of a new README)."""
-    if HEADLINE_START in text and HEADLINE_END in text:
-        before, rest = text.split(HEADLINE_START, 1)
-        after = rest.split(HEADLINE_END, 1)[1]
-        return before + block + after
-    raise ValueError(f"README.md has no headline markers ({HEADLINE_START!r} ... {HEADLINE_END!r})")
+    """`text` with the headline block replaced."""
+    try:
+        return replace_block(text, HEADLINE_START, HEADLINE_END, block)
+    except ValueError:
+        raise ValueError(f"README.md has no headline markers ({HEADLINE_START!r} ... {HEADLINE_END!r})") from None
 
 
 def publish(out: Path, root: Path = ROOT) -> Path:
@@ -68,7 +89,10 @@ def publish(out: Path, root: Path = ROOT) -> Path:
     results["figures"] = figures
     target = results_dir / f"{name}.json"
     write_json(target, results)
-    atomic_write_text(root / "leaderboard.md", report.render_leaderboard(results, figures))
+    board = root / "leaderboard.md"
+    kept = find_block(board.read_text(), RL_START, RL_END) if board.exists() else None  # the RL benchmark's section
+    text = report.render_leaderboard(results, figures)
+    atomic_write_text(board, text if kept is None else replace_block(text, RL_START, RL_END, kept, append=True))
     readme = root / "README.md"
     atomic_write_text(readme, update_readme(readme.read_text(), headline(results, target.relative_to(root).as_posix())))
     return target

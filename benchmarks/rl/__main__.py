@@ -1,0 +1,3 @@
+from benchmarks.rl.cli import main
+
+main()

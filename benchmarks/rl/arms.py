@@ -1,0 +1,44 @@
+"""The arms of the RL benchmark: the same overtaking task, seen with different knowledge of the opponents' futures.
+
+=================  ==================================================================================
+arm                what the agent observes besides F1Race-v0's state features
+=================  ==================================================================================
+none               nothing (the opponents' current relative poses only, as every arm)
+oracle             the true next 0.6 s of every opponent in its slots (`TrueFuture`: an upper bound)
+ctrv               constant turn rate and velocity extrapolations (a physics baseline, no learning)
+learned            the harness's best learned predictor (`benchmarks.rl.assets`)
+learned+regions    the same, plus its conformal rectangles' half-widths per observed step
+=================  ==================================================================================
+
+Every arm predicts from the same noisy 10-step histories (`f1race_env.predictions.PredictionObservation`),
+appends six points over the 0.6 s horizon per opponent slot, and trains with the same budget.
+"""
+
+from __future__ import annotations
+
+import gymnasium as gym
+
+import f1race_env  # noqa: F401 (registers F1RaceOvertake-v0)
+import predictors
+from benchmarks.rl.assets import Assets
+from benchmarks.rl.profiles import ARMS
+from f1race_env.predictions import PredictionObservation, TrueFuture
+
+ENV_ID = "F1RaceOvertake-v0"
+
+
+def make_env(arm: str, assets: Assets | None, track: str, timing: bool = False) -> gym.Env:
+    """A new overtaking env on `track` with the observations of `arm`."""
+    if arm not in ARMS:
+        raise ValueError(f"unknown arm {arm!r}; expected one of {ARMS}")
+    env = gym.make(ENV_ID, track=track)
+    if arm == "none":
+        return env
+    if arm == "oracle":
+        return PredictionObservation(env, TrueFuture(), timing=timing)
+    if arm == "ctrv":
+        return PredictionObservation(env, predictors.make("ctrv"), timing=timing)
+    if assets is None:
+        raise ValueError(f"arm {arm!r} needs the learned predictor's assets")
+    regions = assets.load_regions() if arm == "learned+regions" else None
+    return PredictionObservation(env, assets.load_predictor(), regions=regions, timing=timing)

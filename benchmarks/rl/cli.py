@@ -1,0 +1,202 @@
+"""`python -m benchmarks.rl`: does seeing the opponents' predicted trajectories help a PPO agent overtake?
+
+Trains Stable-Baselines3 PPO on `F1RaceOvertake-v0` in every arm (`benchmarks.rl.arms`) with the same budget
+of environment steps and several seeds, evaluates each run on fixed held-out start seeds, and writes
+`results.json`, `rl.md` (the leaderboard section) and the learning curves to `--out`. `--publish` makes the
+run the repository's: `benchmarks/results/rl-<profile>.json`, its figure, and the RL section of
+`leaderboard.md`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import shutil
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+from benchmarks.rl import report
+from benchmarks.rl.assets import ROOT, prepare
+from benchmarks.rl.profiles import ARMS, PROFILES
+from benchmarks.rl.train import RLTask, run
+from benchmarks.run.cli import DEFAULT_TRACK, current_commit
+from benchmarks.run.executor import run_tasks
+from benchmarks.run.publish import RL_END, RL_START, replace_block
+from benchmarks.run.store import read_json, write_json
+from f1race_env.storage import atomic_write_text
+
+
+@dataclass(frozen=True)
+class RLOptions:
+    """The command line of one run (see `--help`)."""
+
+    profile: str = "quick"
+    """Profile name (`benchmarks.rl.profiles.PROFILES`)."""
+    arms: tuple[str, ...] = ARMS
+    """Arms to train."""
+    seeds: int | None = None
+    """Seeds per arm (None: the profile's)."""
+    timesteps: int | None = None
+    """Environment steps per run (None: the profile's)."""
+    predictor: str | None = None
+    """The learned arms' predictor (None: the harness's best learned one)."""
+    jobs: int = os.cpu_count() or 1
+    """Runs trained at once, each in its own process on one torch thread."""
+    out: str | None = None
+    """Output folder (None: runs/rl-<profile>)."""
+    harness_out: str | None = None
+    """The harness run folder whose stage cache trains or holds the predictor (None: runs/<profile>-<track>)."""
+    tensorboard: str | None = None
+    """A TensorBoard log folder (None: no TensorBoard logs)."""
+    progress_bar: bool = False
+    """SB3's own progress bar per training (with jobs 1)."""
+    publish: bool = False
+    """Make the run the repository's RL results (`leaderboard.md`)."""
+
+
+def run_rl(options: RLOptions) -> dict:
+    """Run the benchmark of `options`; returns the results written to `<out>/results.json`."""
+    started = time.time()
+    profile = PROFILES[options.profile]
+    changes = {k: v for k, v in (("seeds", options.seeds), ("timesteps", options.timesteps)) if v is not None}
+    profile = profile.replace(**changes) if changes else profile
+    unknown = [arm for arm in options.arms if arm not in ARMS]
+    if unknown:
+        raise ValueError(f"unknown arms {unknown}; expected some of {ARMS}")
+    track = DEFAULT_TRACK
+    out = Path(options.out or ROOT / "runs" / f"rl-{options.profile}")
+    harness_out = Path(options.harness_out or ROOT / "runs" / f"{profile.harness_profile}-{track}")
+    assets = None
+    if any(arm.startswith("learned") for arm in options.arms):
+        print(f"learned arms: the {profile.harness_profile} harness predictor (cache {harness_out / 'cache'})")
+        assets = prepare(profile.harness_profile, track, harness_out / "cache", out, options.predictor)
+        print(f"learned predictor: {assets.predictor} ({assets.chosen_by})")
+    tasks = [
+        RLTask(arm, seed, profile, track, assets, options.tensorboard, options.progress_bar and options.jobs == 1)
+        for seed in range(profile.seeds)
+        for arm in options.arms
+    ]
+    results = run_tasks(run, tasks, out / "cache", jobs=options.jobs, desc="PPO runs")
+    summary = report.summarize(results)
+    figure = report.curves_figure(results, profile.timesteps, profile.curve_points, out / "rl_learning_curves.png")
+    payload = {
+        "profile": profile.name,
+        "profile_config": {
+            "timesteps": profile.timesteps,
+            "seeds": profile.seeds,
+            "eval_episodes": profile.eval_episodes,
+        },
+        "track": track,
+        "commit": current_commit(),
+        "command": "python -m benchmarks.rl " + f"--profile {options.profile}",
+        "machine": {"cpus": os.cpu_count(), "python": platform.python_version()},
+        "jobs": options.jobs,
+        "duration_s": time.time() - started,
+        "predictor": None if assets is None else {"name": assets.predictor, "chosen_by": assets.chosen_by},
+        "summary": summary,
+        "runs": results,
+        "figure": Path(figure).name,
+    }
+    write_json(out / "results.json", payload)
+    atomic_write_text(out / "rl.md", section(payload, Path(figure).name))
+    print(report.table(summary))
+    print(report.goal_sentence(summary))
+    print(f"wrote {out / 'results.json'}, {out / 'rl.md'}, {figure}")
+    if options.publish:
+        print(f"published {publish(out)}")
+    return payload
+
+
+def section(payload: dict, figure: str) -> str:
+    """The leaderboard's RL section of a run (`figure`: the learning curves' path as linked)."""
+    s = payload["summary"]
+    predictor = payload["predictor"]
+    chosen = "" if predictor is None else f" The learned arms use `{predictor['name']}` ({predictor['chosen_by']})."
+    config = payload["profile_config"]
+    return "\n".join(
+        [
+            RL_START,
+            "## RL: does seeing predicted trajectories help PPO overtake?",
+            "",
+            f"`{payload['command']}` at commit `{payload['commit']}`, {payload['duration_s'] / 60:.0f} min on "
+            f"{payload['machine']['cpus']} CPUs with --jobs {payload['jobs']}. Stable-Baselines3 PPO on "
+            f"`F1RaceOvertake-v0` (speedway, 1 to 3 opponents at 0.7 to 0.9 of their line's speed, 15 s "
+            f"episodes, decisions at 20 Hz), {config['timesteps']:,} environment steps per run, {config['seeds']} "
+            f"seeds per arm, {config['eval_episodes']} evaluation episodes per run on fixed held-out start "
+            f"seeds.{chosen} Cells: mean ± sd over seeds [95% t-interval]; rates are shares of evaluation episodes "
+            "ending in a car contact or off the track; lap time is the track length over the episode's mean "
+            "speed; prediction error is the mean distance (m) between predicted and actual opponent positions "
+            "at 0.05 s steps over 0.6 s, over all predictions and over those of an opponent within 5 m.",
+            "",
+            report.table(s),
+            "",
+            report.goal_sentence(s),
+            "",
+            f"![PPO learning curves]({figure})",
+            RL_END,
+        ]
+    )
+
+
+def publish(out: Path, root: Path = ROOT) -> Path:
+    """Copy the run in `out` to `benchmarks/results/` and write its section into `leaderboard.md`."""
+    payload = read_json(Path(out) / "results.json")
+    if payload is None:
+        raise ValueError(f"{out} holds no results.json to publish")
+    name = f"rl-{payload['profile']}"
+    results_dir = root / "benchmarks" / "results"
+    figure = results_dir / "figures" / name / payload["figure"]
+    figure.parent.mkdir(parents=True, exist_ok=True)
+    shutil.copyfile(Path(out) / payload["figure"], figure)
+    target = results_dir / f"{name}.json"
+    write_json(target, payload)
+    board = root / "leaderboard.md"
+    text = board.read_text() if board.exists() else ""
+    block = section(payload, figure.relative_to(root).as_posix())
+    atomic_write_text(board, replace_block(text, RL_START, RL_END, block, append=True))
+    return target
+
+
+def parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="python -m benchmarks.rl", description=__doc__.split("\n\n")[0])
+    p.add_argument(
+        "--profile",
+        choices=sorted(PROFILES),
+        default="quick",
+        help="; ".join(f"{k}: {v.description}" for k, v in PROFILES.items()) + " (default: quick)",
+    )
+    p.add_argument("--arms", default=",".join(ARMS), help=f"comma-separated arms (default: {','.join(ARMS)})")
+    p.add_argument("--seeds", type=int, help="seeds per arm (default: the profile's)")
+    p.add_argument("--timesteps", type=int, help="environment steps per run (default: the profile's)")
+    p.add_argument("--predictor", help="the learned arms' predictor (default: the harness's best learned one)")
+    p.add_argument("--jobs", type=int, default=os.cpu_count() or 1, help="runs at once (default: CPU count)")
+    p.add_argument("--out", help="output folder (default: runs/rl-<profile>)")
+    p.add_argument(
+        "--harness-out", help="harness run folder holding the predictor's cache (default: runs/<profile>-speedway)"
+    )
+    p.add_argument("--tensorboard", help="write TensorBoard logs to this folder (default: none)")
+    p.add_argument("--progress-bar", action="store_true", help="SB3's progress bar per training (with --jobs 1)")
+    p.add_argument("--publish", action="store_true", help="make this run the repository's RL results")
+    return p
+
+
+def main(argv: list[str] | None = None) -> dict:
+    args = parser().parse_args(argv)
+    if args.jobs < 1:
+        parser().error(f"--jobs must be >= 1, got {args.jobs}")
+    options = RLOptions(
+        profile=args.profile,
+        arms=tuple(a for a in args.arms.split(",") if a),
+        seeds=args.seeds,
+        timesteps=args.timesteps,
+        predictor=args.predictor,
+        jobs=args.jobs,
+        out=args.out,
+        harness_out=args.harness_out,
+        tensorboard=args.tensorboard,
+        progress_bar=args.progress_bar,
+        publish=args.publish,
+    )
+    return run_rl(options)

@@ -1,0 +1,100 @@
+"""The RL benchmark's profiles: how many environment steps, seeds and evaluation episodes a run spends.
+
+`smoke` checks the whole pipeline in CI; `quick` is the default; `paper` is the full study. Pick one with
+`python -m benchmarks.rl --profile NAME`; `--seeds`, `--timesteps` and `--arms` override parts of it.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+
+from f1race_env.validation import check_int
+
+#: The arms of the study: what the agent sees of the opponents' futures (see `benchmarks.rl.arms`).
+ARMS = ("none", "oracle", "ctrv", "learned", "learned+regions")
+
+
+@dataclass(frozen=True)
+class PPOConfig:
+    """Stable-Baselines3 PPO settings, the same for every arm."""
+
+    n_envs: int = 4
+    """Environments stepped together (a `DummyVecEnv` in the training process)."""
+    n_steps: int = 512
+    """Steps per environment between updates."""
+    batch_size: int = 256
+    """Minibatch size."""
+    n_epochs: int = 5
+    """Passes over each rollout."""
+    learning_rate: float = 3e-4
+    """Adam step size."""
+    gamma: float = 0.99
+    """Discount per decision (0.05 s): a horizon of about 5 s."""
+    ent_coef: float = 0.0
+    """Entropy bonus."""
+    net_arch: tuple[int, ...] = (64, 64)
+    """Hidden layers of the policy and value networks."""
+
+
+@dataclass(frozen=True)
+class RLProfile:
+    """What one run of the RL benchmark measures, and at what scale."""
+
+    name: str
+    """Profile name (`--profile`)."""
+    description: str
+    """One line for `--help` and the leaderboard."""
+    timesteps: int
+    """Environment steps (decisions) of PPO training per run: the same budget for every arm."""
+    seeds: int
+    """Training seeds per arm."""
+    eval_episodes: int
+    """Evaluation episodes per run, on the fixed held-out start seeds `EVAL_SEED0` + 0, 1, ..."""
+    harness_profile: str
+    """The `benchmarks.run` profile whose trained predictor (and its cache) the learned arms use."""
+    ppo: PPOConfig = PPOConfig()
+    """PPO settings."""
+    curve_points: int = 40
+    """Points of each learning curve (episodes binned by environment steps)."""
+
+    def __post_init__(self) -> None:
+        for name in ("timesteps", "seeds", "eval_episodes", "curve_points"):
+            object.__setattr__(self, name, check_int(name, getattr(self, name), 1))
+
+    def replace(self, **changes) -> RLProfile:
+        return dataclasses.replace(self, **changes)
+
+
+#: Evaluation episodes start from these seeds on: never used in training (SB3 seeds training envs from the run
+#: seed, 0 .. 99 here).
+EVAL_SEED0 = 1_000_000
+
+PROFILES = {
+    "smoke": RLProfile(
+        name="smoke",
+        description="the whole pipeline on a tiny budget (CI)",
+        timesteps=512,
+        seeds=1,
+        eval_episodes=2,
+        harness_profile="smoke",
+        ppo=PPOConfig(n_envs=2, n_steps=128, batch_size=128, n_epochs=2),
+        curve_points=8,
+    ),
+    "quick": RLProfile(
+        name="quick",
+        description="every arm, 3 seeds, a short training",
+        timesteps=60_000,
+        seeds=3,
+        eval_episodes=20,
+        harness_profile="quick",
+    ),
+    "paper": RLProfile(
+        name="paper",
+        description="every arm, 5 seeds, a long training",
+        timesteps=500_000,
+        seeds=5,
+        eval_episodes=50,
+        harness_profile="paper",
+    ),
+}

@@ -1,0 +1,102 @@
+"""`python -m benchmarks.rl`: the smoke profile end to end, resume, publish, and the report's statistics."""
+
+import json
+import math
+
+import numpy as np
+import pytest
+from scipy import stats
+
+pytest.importorskip("stable_baselines3")
+
+from benchmarks.rl import report  # noqa: E402
+from benchmarks.rl.cli import RLOptions, main, publish, run_rl  # noqa: E402
+from benchmarks.rl.train import episode_scores, prediction_errors  # noqa: E402
+from benchmarks.run.publish import RL_END, RL_START, find_block, replace_block  # noqa: E402
+
+
+@pytest.fixture(scope="module")
+def smoke(tmp_path_factory):
+    root = tmp_path_factory.mktemp("rl")
+    options = RLOptions(profile="smoke", jobs=1, out=str(root / "rl"), harness_out=str(root / "harness"))
+    return options, run_rl(options)
+
+
+def test_the_smoke_profile_trains_and_evaluates_every_arm(smoke):
+    options, payload = smoke
+    arms = payload["summary"]["arms"]
+    assert list(arms) == ["none", "oracle", "ctrv", "learned", "learned+regions"]
+    for arm, row in arms.items():
+        assert row["steps_per_second"] > 0
+        assert 0.0 <= row["scores"]["collision"]["mean"] <= 1.0
+        assert (row["ade_all"] is None) == (arm == "none")
+    assert arms["oracle"]["ade_all"] < arms["ctrv"]["ade_all"]  # the oracle knows the future
+    for run in payload["runs"]:
+        assert run["timesteps"] >= 512 and len(run["episodes"]) == 2
+    assert payload["predictor"]["name"]
+
+
+def test_a_finished_run_is_read_back_not_trained_again(smoke):
+    options, payload = smoke
+    again = run_rl(options)
+    assert again["runs"] == payload["runs"]
+    assert again["duration_s"] < payload["duration_s"]
+
+
+def test_publish_writes_the_rl_section_and_a_harness_publish_keeps_it(smoke, tmp_path):
+    options, payload = smoke
+    (tmp_path / "leaderboard.md").write_text("# Leaderboard\n\nharness tables\n")
+    target = publish(options.out, root=tmp_path)
+    assert json.loads(target.read_text())["summary"] == json.loads(json.dumps(payload["summary"]))
+    board = (tmp_path / "leaderboard.md").read_text()
+    assert board.startswith("# Leaderboard\n\nharness tables\n") and RL_START in board and RL_END in board
+    figure = tmp_path / "benchmarks/results/figures/rl-smoke/rl_learning_curves.png"
+    assert figure.stat().st_size > 1000 and figure.relative_to(tmp_path).as_posix() in board
+    publish(options.out, root=tmp_path)  # a second publish replaces the section
+    assert (tmp_path / "leaderboard.md").read_text().count(RL_START) == 1
+    kept = find_block(board, RL_START, RL_END)
+    assert replace_block("# New harness tables\n", RL_START, RL_END, kept, append=True).endswith(kept + "\n")
+
+
+def test_bad_arguments_are_refused():
+    with pytest.raises(SystemExit):
+        main(["--profile", "huge"])
+    with pytest.raises(ValueError, match="unknown arms"):
+        run_rl(RLOptions(profile="smoke", arms=("telepathy",)))
+
+
+def test_the_interval_is_the_student_t_interval_of_the_seed_means():
+    values = np.array([1.0, 2.0, 4.0])
+    c = report.interval(values)
+    half = stats.t.ppf(0.975, 2) * np.std(values, ddof=1) / math.sqrt(3)
+    assert c["mean"] == pytest.approx(7 / 3) and c["high"] - c["mean"] == pytest.approx(half)
+    assert math.isnan(report.interval(np.array([1.0]))["low"])
+
+
+def _arm(overtakes, collision):
+    return {
+        "scores": {"overtakes": report.interval(np.array(overtakes)), "collision": report.interval(np.array(collision))}
+    }
+
+
+def test_the_goal_check():
+    arms = {"none": _arm([0.0, 0.1, 0.2], [0.2] * 3), "oracle": _arm([1.0, 1.1, 0.9], [0.1] * 3)}
+    met = report.goal({**arms, "learned": _arm([0.8, 0.7, 0.9], [0.1] * 3)})
+    assert met["met"] and met["gap_closed"] == pytest.approx(0.7)
+    assert not report.goal({**arms, "learned": _arm([0.3, 0.5, 0.1], [0.1] * 3)})["met"]  # 20% of the gap
+    assert not report.goal({**arms, "learned": _arm([0.8, 0.7, 0.9], [0.5] * 3)})["met"]  # more collisions
+    assert report.goal(arms) is None
+
+
+def test_episode_scores_and_the_prediction_error_diagnostic():
+    info = {"crashed": True, "collided": True, "off_track": False, "progress": 30.0, "time": 5.0}
+    scores = episode_scores({**info, "overtakes": 1, "places_lost": 0}, 12.0, 300.0)
+    assert scores["collision"] and not scores["off_track"] and scores["lap_time_s"] == pytest.approx(50.0)
+    # one opponent moving 0.05 m per decision along x; a prediction that is 0.1 m ahead of the truth
+    positions = [np.array([[0.0, 0.0], [1.0 + 0.05 * t, 0.0]]) for t in range(20)]
+    steps = np.arange(1, 61)
+    trajectory = np.zeros((1, 60, 4))
+    trajectory[0, :, 0] = 1.0 + 0.01 * steps + 0.1
+    trace = [({"cars": np.array([1]), "trajectories": trajectory}, positions[0])] + [(None, p) for p in positions[1:]]
+    errors = prediction_errors(trace)
+    assert len(errors) == 1 and errors[0][0] == pytest.approx(0.1) and errors[0][1]

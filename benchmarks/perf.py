@@ -3,8 +3,8 @@
 Every figure is the median of `--repeats` timed runs after a warm-up (numba compiles on the first call).
 Sections: physics (batched dynamics throughput), sim (one RaceSim.step), lidar (one scan of 1080 beams),
 env (ParallelEnv steps/s and the first observation of a fresh process), dataset (the paper-size grid
-generated from nothing), predictors (training samples/s and inference latency), metrics (exact box-IoU
-pairs/s on one core).
+generated from nothing), predictors (training samples/s and inference latency), predict_latency (`predict`
+of every registered predictor at B = 1, 3, 8, 64 on one thread), metrics (exact box-IoU pairs/s on one core).
 """
 
 from __future__ import annotations
@@ -27,6 +27,7 @@ SECTIONS: dict[str, Callable[[int], dict]] = {
     "env": perf_env.run,
     "dataset": perf_dataset.run,
     "predictors": perf_predictors.run,
+    "predict_latency": perf_predictors.run_latency,
     "metrics": perf_metrics.run,
 }
 

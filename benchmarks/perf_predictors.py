@@ -6,12 +6,19 @@
   learned predictor; `train_samples_per_s_2_threads` for PCMP with two threads.
 - `paper_epoch_s`: one full epoch of `fit` (34,686 training samples, shuffling, noise, validation on 4,336).
 - `predict_batch1_us` and `predict_batch4096_ms`: `predict` on numpy input, per predictor, with torch's
-  default thread count (`predict` itself runs batches of up to 256 on one thread;
+  default thread count (`predict` runs numba kernels, not torch, so the setting does not matter;
   `predict_batch1_us_1_thread`: PCMP with torch set to one thread).
 - `rollout_fwd_bwd_ms`: the 60-step RK4 rollout at batch 512, fused (analytic backward) vs the step-by-step
   loop through autograd.
 Goals: PCMP training >= 50,000 samples/s (a paper epoch under a second) and one PCMP prediction < 1 ms.
 Run alone with `python -m benchmarks.perf_predictors`.
+
+`run_latency(repeats)` (the section "predict_latency", `python -m benchmarks.perf --only predict_latency`):
+`predict_us[<name>]`, the time of one `predict` call on numpy input at the small batches of live prediction
+and at 64 (B = 1, 3, 8, 64; history (B, 10, 5), context (B, 6)) for every registered predictor, on one torch
+thread, the learned ones with the shape of a trained network (untrained weights, fitted normalisation: the
+time does not depend on the values). Goal: B = 3 (an RL decision with three opponents) under 250 us for every
+predictor, so that a wrapped environment can make 2,000 decisions a second on one core.
 """
 
 from __future__ import annotations
@@ -31,13 +38,15 @@ from f1race_env.layout import DT, HISTORY_LEN, HORIZON, PREDICTION_CURVATURE_DIS
 from f1race_env.vehicle import DEFAULT_PARAMS, kinematic_bicycle_derivative
 from predictors import Samples
 from predictors.bicycle import rollout, rollout_loop
+from predictors.neural import NeuralPredictor
 from predictors.train import TrainConfig, fit_module, make_optimizer, noisy_history, train_step
 
 LEARNED = ("lstm", "pcmp", "pcmp_paper")
 ALL = ("cv", "ctrv", "lstm", "pcmp")
 BATCH = 512
 PAPER_TRAIN, PAPER_VAL = 34_686, 4_336
-GOALS = {"pcmp_train_samples_per_s": 50_000.0, "pcmp_predict_batch1_ms": 1.0}
+GOALS = {"pcmp_train_samples_per_s": 50_000.0, "pcmp_predict_batch1_ms": 1.0, "predict_batch3_us": 250.0}
+LATENCY_BATCHES = {1: 400, 3: 300, 8: 200, 64: 50}  # batch size: calls per timed run
 
 
 def synthetic_samples(n: int, seed: int = 0) -> Samples:
@@ -73,6 +82,12 @@ def _trained_shape(name: str, data: Samples):
         torch.from_numpy(data.history), torch.from_numpy(data.context), torch.from_numpy(data.future)
     )
     return p
+
+
+def _ready(name: str, data: Samples):
+    """A registered predictor that can predict: learned ones with the shape of a trained network."""
+    p = predictors.make(name)
+    return _trained_shape(name, data) if isinstance(p, NeuralPredictor) else p
 
 
 def _train_step_fn(name: str, data: Samples) -> Callable[[], None]:
@@ -177,11 +192,37 @@ def run(repeats: int = 5) -> dict:
     return figures
 
 
+def run_latency(repeats: int = 5) -> dict:
+    """`predict_us[<name>]` per registered predictor and batch size, and the B = 3 goal (module docstring)."""
+    data = synthetic_samples(max(LATENCY_BATCHES), seed=2)
+    latency = {}
+    for name in predictors.available():
+        p = _ready(name, data)
+        cells = {}
+        for batch, inner in LATENCY_BATCHES.items():
+            h, c = data.history[:batch].copy(), data.context[:batch].copy()
+
+            def timed(p=p, h=h, c=c, inner=inner) -> float:
+                return _median_time(lambda: p.predict(h, c), repeats, inner)
+
+            cells[f"B={batch}"] = 1e6 * _with_threads(1, timed)
+        latency[name] = cells
+    worst = max(cells["B=3"] for cells in latency.values())
+    goal = GOALS["predict_batch3_us"]
+    return {
+        "torch_threads": 1,
+        "load_1min": round(os.getloadavg()[0], 2),  # other processes skew every figure
+        **{f"predict_us[{name}]": cells for name, cells in latency.items()},
+        "goals": {"predict_batch3_us_every_predictor": {"goal": goal, "value": worst, "met": worst < goal}},
+    }
+
+
 if __name__ == "__main__":
     import argparse
     import json
 
     parser = argparse.ArgumentParser(description="predictor performance figures")
     parser.add_argument("--repeats", type=int, default=5)
+    parser.add_argument("--latency", action="store_true", help="only the predict latency figures (run_latency)")
     args = parser.parse_args()
-    print(json.dumps(run(args.repeats), indent=2))
+    print(json.dumps((run_latency if args.latency else run)(args.repeats), indent=2))

@@ -33,6 +33,11 @@ Two rollouts integrate a control sequence from an initial pose with the control 
   (figures: docs/performance.md). The slip angle is applied once per step to the stage sums rather than to
   every stage, and the (B, T, 4) output is written component-wise (`predictors.tensor_ops.stack_last`).
 
+`rollout_numpy` is `rollout`'s forward pass as a numba kernel on numpy arrays, one sample and step at a time
+with the same operations in the same order (cumulative sums accumulated in float64 as `torch.cumsum` does on
+CPU): PCMP's `predict` path, where torch's per-op overhead would be most of the time at small batches. It
+equals `rollout` to float32 rounding (tan, sin and cos come from the C library, not torch's).
+
 Everything is batched: poses (B, 4), controls (B, T, 2) -> future poses (B, T, 4) (the initial pose is not
 repeated in the output). Any float dtype; no input limits are applied (bound the controls upstream).
 """
@@ -41,7 +46,9 @@ from __future__ import annotations
 
 from collections.abc import Callable
 
+import numpy as np
 import torch
+from numba import njit
 from torch import Tensor
 
 from f1race_env.integrate import euler_step, rk4_step
@@ -302,6 +309,92 @@ def rollout(
     return _rollout_forward(p0, controls, *args)[0]  # no graph needed: skip the autograd.Function
 
 
+@njit(cache=True, error_model="numpy")
+def _rollout_kernel(p0, controls, consts, variant, rk4, out):
+    """`_rollout_forward` per sample and step; consts = (h, h / L, l_r / L, h / 2, speed offset, RK4's h / 6
+    or Euler's h, 1, 1 / 2, 2) in the dtype of the poses. The cumulative sums run in float64 and are rounded
+    to the output dtype at every step, as `torch.cumsum` on CPU."""
+    h, h_over_l, rear_over_l, half_h, offset, scale = consts[0], consts[1], consts[2], consts[3], consts[4], consts[5]
+    one, half, two = consts[6], consts[7], consts[8]
+    rounded = np.empty(4, dtype=out.dtype)  # the sums rounded to the output dtype
+    for b in range(p0.shape[0]):
+        x0, y0, theta0, v0 = p0[b, 0], p0[b, 1], p0[b, 2], p0[b, 3]
+        sum_a = sum_dtheta = sum_dx = sum_dy = 0.0
+        for t in range(controls.shape[1]):
+            delta, accel = controls[b, t, 0], controls[b, t, 1]
+            sum_a += accel
+            rounded[0] = sum_a
+            v_end = rounded[0] * h + v0
+            v_start = v_end - h * accel
+            tan_d = np.tan(delta)
+            cos_b = sin_b = one
+            if variant == 0:  # "cog"
+                u = tan_d * rear_over_l
+                cos_b = one / np.sqrt(u * u + one)
+                sin_b = u * cos_b
+                hk = (cos_b * tan_d) * h_over_l
+            else:
+                hk = tan_d * h_over_l
+            v_mid = v_start + half_h * accel
+            d_theta = hk * v_mid if rk4 else hk * v_start
+            sum_dtheta += d_theta
+            rounded[1] = sum_dtheta
+            theta_end = rounded[1] + theta0
+            theta_start = theta_end - d_theta
+            if rk4:
+                half_hk = half * hk
+                a1, a2, a3 = theta_start, theta_start + half_hk * v_start, theta_start + half_hk * v_mid
+                w1, w2, w3, w4 = v_start, v_mid, v_mid, v_end
+                if offset != 0.0:
+                    w1, w2, w3, w4 = w1 + offset, w2 + offset, w3 + offset, w4 + offset
+                w1, w2, w3, w4 = w1 * scale, (w2 * two) * scale, (w3 * two) * scale, w4 * scale
+                dx = ((w1 * np.cos(a1) + w2 * np.cos(a2)) + w3 * np.cos(a3)) + w4 * np.cos(theta_end)
+                dy = ((w1 * np.sin(a1) + w2 * np.sin(a2)) + w3 * np.sin(a3)) + w4 * np.sin(theta_end)
+            else:
+                w1 = v_start + offset if offset != 0.0 else v_start
+                w1 = w1 * scale
+                dx, dy = w1 * np.cos(theta_start), w1 * np.sin(theta_start)
+            if variant == 0:  # directions theta + beta
+                dx, dy = cos_b * dx - sin_b * dy, sin_b * dx + cos_b * dy
+            sum_dx += dx
+            sum_dy += dy
+            rounded[2] = sum_dx
+            rounded[3] = sum_dy
+            out[b, t, 0] = rounded[2] + x0
+            out[b, t, 1] = rounded[3] + y0
+            out[b, t, 2] = theta_end
+            out[b, t, 3] = v_end
+
+
+def rollout_numpy(
+    p0: np.ndarray,
+    controls: np.ndarray,
+    dt: float = DT,
+    wheelbase: float = DEFAULT_WHEELBASE,
+    rear_axle: float = DEFAULT_REAR_AXLE,
+    variant: str = "cog",
+    integrator: str = "rk4",
+) -> np.ndarray:
+    """`rollout` on numpy arrays without torch (module docstring): p0 (B, 4), controls (B, T, 2) -> (B, T, 4) in
+    the dtype of p0 (float32 or float64)."""
+    check_variant(variant)
+    rk4 = check_integrator(integrator) == "rk4"
+    p0 = np.ascontiguousarray(p0)
+    if p0.dtype not in (np.float32, np.float64):
+        raise ValueError(f"rollout_numpy needs float32 or float64 poses, got {p0.dtype}")
+    controls = np.ascontiguousarray(controls, dtype=p0.dtype)
+    if p0.ndim != 2 or p0.shape[1] != 4 or controls.ndim != 3 or controls.shape[2] != 2 or len(controls) != len(p0):
+        raise ValueError(f"rollout needs p0 (B, 4) and controls (B, T, 2), got {p0.shape} and {controls.shape}")
+    h = float(dt)
+    offset = 0.5 * wheelbase if variant == "paper" else 0.0
+    consts = np.array(
+        [h, h / wheelbase, rear_axle / wheelbase, 0.5 * h, offset, h / 6.0 if rk4 else h, 1.0, 0.5, 2.0], p0.dtype
+    )
+    out = np.empty(controls.shape[:2] + (4,), dtype=p0.dtype)
+    _rollout_kernel(p0, controls, consts, VARIANTS.index(variant), rk4, out)
+    return out
+
+
 class KinematicBicycle(torch.nn.Module):
     """The rollout as a module with fixed geometry: forward(p0 (B, 4), controls (B, T, 2)) -> (B, T, 4).
 
@@ -335,6 +428,10 @@ class KinematicBicycle(torch.nn.Module):
     def forward(self, p0: Tensor, controls: Tensor) -> Tensor:
         fn = rollout if self.fused else rollout_loop
         return fn(p0, controls, self.dt, self.wheelbase, self.rear_axle, self.variant, self.integrator)
+
+    def rollout_numpy(self, p0: np.ndarray, controls: np.ndarray) -> np.ndarray:
+        """`forward` on numpy arrays with the numba kernel (`rollout_numpy`)."""
+        return rollout_numpy(p0, controls, self.dt, self.wheelbase, self.rear_axle, self.variant, self.integrator)
 
     def extra_repr(self) -> str:
         return (

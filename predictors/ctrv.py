@@ -20,6 +20,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 
 from f1race_env.validation import check_int
 from predictors.base import DT, HORIZON, BasePredictor, config_from_kwargs
@@ -55,29 +56,58 @@ def _check_horizon(horizon: int, dt: float) -> int:
     return check_int("horizon", horizon, 1)
 
 
-def ctrv_poses(x0, y0, theta0, v, omega, horizon: int, dt: float) -> np.ndarray:
-    """Poses (B, horizon, 4) on the CTRV arc from per-sample (B,) start values; omega = 0 is a straight line."""
-    t = dt * np.arange(1, horizon + 1, dtype=np.float64)[None, :]
-    x0, y0, theta0, v, omega = (np.asarray(a, dtype=np.float64)[:, None] for a in (x0, y0, theta0, v, omega))
-    half = 0.5 * omega * t
-    chord = v * t * np.sinc(half / np.pi)  # np.sinc(x) = sin(pi x) / (pi x)
-    mid = theta0 + half
-    out = np.empty((x0.shape[0], horizon, 4))
-    out[..., 0] = x0 + chord * np.cos(mid)
-    out[..., 1] = y0 + chord * np.sin(mid)
-    out[..., 2] = theta0 + omega * t
-    out[..., 3] = v
+@njit(cache=True)
+def _arc_poses(x0, y0, theta0, v, omega, dt, out):
+    """`ctrv_poses` into out (B, n, 4) of any float dtype (computed in float64, rounded on the store)."""
+    for b in range(out.shape[0]):
+        for k in range(out.shape[1]):
+            t = dt * (k + 1)
+            half = 0.5 * omega[b] * t
+            u = half / np.pi  # np.sinc's formula: sin(pi u) / (pi u), with u = 1e-20 standing for 0
+            y = np.pi * (u if u != 0.0 else 1e-20)
+            chord = v[b] * t * (np.sin(y) / y)
+            mid = theta0[b] + half
+            out[b, k, 0] = x0[b] + chord * np.cos(mid)
+            out[b, k, 1] = y0[b] + chord * np.sin(mid)
+            out[b, k, 2] = theta0[b] + omega[b] * t
+            out[b, k, 3] = v[b]
+
+
+def ctrv_poses(x0, y0, theta0, v, omega, horizon: int, dt: float, dtype=np.float64) -> np.ndarray:
+    """Poses (B, horizon, 4) on the CTRV arc from per-sample (B,) start values; omega = 0 is a straight line.
+    Computed in float64 and returned as `dtype`."""
+    x0, y0, theta0, v, omega = (np.ascontiguousarray(a, dtype=np.float64) for a in (x0, y0, theta0, v, omega))
+    out = np.empty((x0.shape[0], horizon, 4), dtype=dtype)
+    _arc_poses(x0, y0, theta0, v, omega, float(dt), out)
     return out
+
+
+@njit(cache=True)
+def _line_fits(values, dt, level, slope):
+    n = values.shape[1]
+    t_mean = dt * (-(n - 1) / 2.0)  # times (k - n + 1) dt, k = 0..n-1
+    tt = 0.0
+    for k in range(n):
+        tc = dt * (k - (n - 1)) - t_mean
+        tt += tc * tc
+    for b in range(values.shape[0]):
+        mean = 0.0
+        for k in range(n):
+            mean += values[b, k]
+        mean /= n
+        st = 0.0
+        for k in range(n):
+            st += (values[b, k] - mean) * (dt * (k - (n - 1)) - t_mean)
+        slope[b] = st / tt
+        level[b] = mean + slope[b] * -t_mean
 
 
 def line_fit_at_end(values: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
     """Least-squares line through (B, l) samples at times (k - l + 1) dt: (value at the last step, slope)."""
-    n = values.shape[1]
-    t = dt * (np.arange(n, dtype=np.float64) - (n - 1))
-    tc = t - t.mean()
-    mean = values.mean(axis=1)
-    slope = (values - mean[:, None]) @ tc / (tc @ tc)
-    return mean + slope * (t[-1] - t.mean()), slope
+    values = np.ascontiguousarray(values, dtype=np.float64)
+    level, slope = np.empty(values.shape[0]), np.empty(values.shape[0])
+    _line_fits(values, float(dt), level, slope)
+    return level, slope
 
 
 class ConstantVelocity(BasePredictor):
@@ -90,10 +120,9 @@ class ConstantVelocity(BasePredictor):
         super().__init__(config_from_kwargs(CVConfig, self.kind, config))
 
     def _predict(self, history: np.ndarray, context: np.ndarray) -> np.ndarray:
-        last = history[:, -1, :4].astype(np.float64)
-        zero = np.zeros(len(last))
-        out = ctrv_poses(last[:, 0], last[:, 1], last[:, 2], last[:, 3], zero, self.cfg.horizon, self.cfg.dt)
-        return out.astype(np.float32)
+        x0, y0, theta0, v = history[:, -1, :4].T
+        zero = np.zeros(len(history))
+        return ctrv_poses(x0, y0, theta0, v, zero, self.cfg.horizon, self.cfg.dt, np.float32)
 
 
 class CTRV(BasePredictor):
@@ -119,5 +148,4 @@ class CTRV(BasePredictor):
 
     def _predict(self, history: np.ndarray, context: np.ndarray) -> np.ndarray:
         s = self.estimate(history)
-        out = ctrv_poses(s["x0"], s["y0"], s["theta0"], s["v"], s["omega"], self.cfg.horizon, self.cfg.dt)
-        return out.astype(np.float32)
+        return ctrv_poses(s["x0"], s["y0"], s["theta0"], s["v"], s["omega"], self.cfg.horizon, self.cfg.dt, np.float32)

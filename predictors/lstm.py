@@ -19,10 +19,13 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any, ClassVar
 
+import numpy as np
 import torch
+from numba import njit
 from torch import Tensor, nn
 
 from predictors.base import DT, HORIZON, POSE_DIM
+from predictors.inference import network_outputs, pack_encoder, pack_mlp
 from predictors.neural import (
     PAPER_INPUTS,
     PAPER_TRAINING,
@@ -96,6 +99,50 @@ class LSTMNet(nn.Module):
             xy = torch.cat([torch.zeros_like(rel[:, :1, :2]), rel[..., :2]], dim=1)
             v = torch.linalg.vector_norm(xy[:, 1:] - xy[:, :-1], dim=-1) / self.dt
         return torch.cat([xyt, v.unsqueeze(-1)], dim=-1)
+
+    def kernel_arrays(self) -> tuple:
+        """The weights as the numba kernels of `forward_numpy` take them (`predictors.inference`)."""
+        target = np.stack([self.target_mean.detach().numpy(), self.target_std.detach().numpy()]).astype(np.float32)
+        return pack_encoder(self.encoder), pack_mlp(self.head), target
+
+    def forward_numpy(self, arrays: tuple, history: np.ndarray, context: np.ndarray) -> tuple[np.ndarray]:
+        """`forward` in eval mode on float32 numpy arrays, by the numba kernels, with the weights of
+        `kernel_arrays()`: (poses (B, n, 4),)."""
+        encoder, head, target = arrays
+        raw = network_outputs(history, context, encoder, head)
+        out = np.empty((len(history), self.horizon, 4), dtype=np.float32)
+        local = self.encoder.frame == "last_pose"
+        _poses_from_offsets(raw, history[:, -1, :4], target, self.encoder.standardize, local, np.float32(self.dt), out)
+        return (out,)
+
+
+@njit(cache=True, error_model="numpy")
+def _poses_from_offsets(raw, last, target, standardize, local, dt, out):
+    """`LSTMNet.forward` after the head, per sample and step: raw (B, n * n_out) offsets from the last poses
+    (B, 4) -> world poses out (B, n, 4); target (2, n, n_out) holds the offsets' mean and std."""
+    steps, n_out = target.shape[1], target.shape[2]
+    rel = np.empty(n_out, np.float32)
+    for b in range(raw.shape[0]):
+        x0, y0, theta0, v0 = last[b, 0], last[b, 1], last[b, 2], last[b, 3]
+        c, s = np.cos(theta0), np.sin(theta0)
+        prev_x = prev_y = np.float32(0.0)
+        for t in range(steps):
+            for k in range(n_out):
+                r = raw[b, t * n_out + k]
+                rel[k] = r * target[1, t, k] + target[0, t, k] if standardize else r
+            if local:  # `from_pose_frame`
+                out[b, t, 0] = x0 + c * rel[0] - s * rel[1]
+                out[b, t, 1] = y0 + s * rel[0] + c * rel[1]
+            else:
+                out[b, t, 0] = x0 + rel[0]
+                out[b, t, 1] = y0 + rel[1]
+            out[b, t, 2] = theta0 + rel[2]
+            if n_out == 4:
+                out[b, t, 3] = v0 + rel[3]
+            else:  # the distance between consecutive predicted offsets over dt
+                dx, dy = rel[0] - prev_x, rel[1] - prev_y
+                out[b, t, 3] = np.sqrt(dx * dx + dy * dy) / dt
+                prev_x, prev_y = rel[0], rel[1]
 
 
 @dataclass

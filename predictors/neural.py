@@ -12,10 +12,12 @@ Inputs, internally (world frame at the interface either way):
 - ``context_mode``: the context is concatenated to every LSTM input step (``"input"``, as in the paper's
   Figure 1) or to the final hidden states (``"head"``), or not used (``"none"``).
 
-`predict` runs without autograd, calls the LSTM op directly (`HistoryEncoder.final_hidden`) and the MLP's
-functional ops in eval mode (`run_mlp`), the same numbers as the modules; batches of up to
-`SINGLE_THREAD_BATCH` samples run on one torch thread (why: docs/performance.md). Predictions are
-bit-identical for any thread count. Training: `predictors.train`.
+`predict` does not run the torch module: numba kernels evaluate it (`predictors.inference`; each network's
+`forward_numpy`), 10-20 times faster than torch at the small batches of live prediction. They give the
+module's numbers to float32 rounding, and every sample's prediction bit for bit whatever the batch it is in
+and the thread settings. The module's forward pass calls the LSTM op directly (`HistoryEncoder.final_hidden`)
+and, in eval mode, the MLP's functional ops (`run_mlp`): the same numbers as the modules, without their
+Python overhead. Training: `predictors.train`.
 """
 
 from __future__ import annotations
@@ -42,13 +44,12 @@ from predictors.base import (
     TrainLog,
     config_from_kwargs,
 )
-from predictors.tensor_ops import tiled, torch_threads
+from predictors.inference import KernelArrays
+from predictors.tensor_ops import tiled
 
 FRAMES = ("last_pose", "world")
 CONTEXT_MODES = ("input", "head", "none")
 STD_FLOOR = 1e-3  # smallest scale used when standardising (a constant feature must not divide by zero)
-PREDICT_CHUNK = 8192  # samples per forward pass in `predict`
-SINGLE_THREAD_BATCH = 256  # `predict` runs batches up to this size on one thread (module docstring)
 
 #: The paper's inputs (world frame, raw values, context at every LSTM step), shared by the "paper" presets.
 PAPER_INPUTS: dict[str, Any] = {"frame": "world", "standardize": False, "context_mode": "input"}
@@ -258,7 +259,9 @@ class NeuralConfig:
 
 class NeuralPredictor(BasePredictor):
     """A torch module behind the `Predictor` interface. Subclasses define `build_module()`,
-    `default_train` (TrainConfig defaults of the kind) and `presets` (named config overrides)."""
+    `default_train` (TrainConfig defaults of the kind) and `presets` (named config overrides). The module
+    trains with its `forward`; `predict` runs its `forward_numpy(kernel_arrays(), history, context)` (numba
+    kernels, `predictors.inference`)."""
 
     default_train: ClassVar[dict[str, Any]] = {}
     presets: ClassVar[dict[str, dict[str, Any]]] = {}
@@ -274,6 +277,7 @@ class NeuralPredictor(BasePredictor):
         super().__init__(config_from_kwargs(self.config_cls, self.kind, config))
         self.module: nn.Module | None = None
         self.log = TrainLog()
+        self._kernel_arrays = KernelArrays()
         if self.cfg.n_features is not None and self.cfg.context_dim is not None:
             self.module = self._build()
 
@@ -382,8 +386,7 @@ class NeuralPredictor(BasePredictor):
             module.eval()
         return module
 
-    def _tensors(self, history: np.ndarray, context: np.ndarray) -> tuple[Tensor, Tensor]:
-        self._require_module()
+    def _check_shapes(self, history: np.ndarray, context: np.ndarray) -> None:
         cfg = self.cfg
         if (
             history.shape[1] != cfg.history_len
@@ -395,23 +398,15 @@ class NeuralPredictor(BasePredictor):
                 f"{cfg.n_features}) and context (B, {cfg.context_dim}), got {history.shape} "
                 f"and {context.shape}"
             )
-        return torch.from_numpy(history), torch.from_numpy(context)
 
     def _predict(self, history: np.ndarray, context: np.ndarray) -> np.ndarray:
-        return self._run_batched(history, context)[0]
+        return self._outputs(history, context)[0]
 
-    def _run_batched(self, history: np.ndarray, context: np.ndarray, with_controls: bool = False):
-        """Network outputs in chunks of `PREDICT_CHUNK` samples (bounded memory for large sets), without
-        autograd, on one thread for batches of up to `SINGLE_THREAD_BATCH` samples (module docstring)."""
-        h, c = self._tensors(history, context)
+    def _outputs(self, history: np.ndarray, context: np.ndarray) -> tuple[np.ndarray, ...]:
+        """The module's outputs in eval mode (`forward_numpy`: numba kernels, no torch ops; module docstring)."""
         module = self._eval_module()
-        run = module.forward_with_controls if with_controls else lambda a, b: (module(a, b),)
-        with torch.inference_mode(), torch_threads(1 if h.shape[0] <= SINGLE_THREAD_BATCH else None):
-            if h.shape[0] <= PREDICT_CHUNK:
-                return [o.numpy() for o in run(h, c)]
-            starts = range(0, h.shape[0], PREDICT_CHUNK)
-            outs = [run(h[s : s + PREDICT_CHUNK], c[s : s + PREDICT_CHUNK]) for s in starts]
-            return [torch.cat(parts).numpy() for parts in zip(*outs, strict=True)]
+        self._check_shapes(history, context)
+        return module.forward_numpy(self._kernel_arrays.get(module), history, context)
 
     # --- persistence ------------------------------------------------------------------------------
     def _save_weights(self, path: Path) -> None:

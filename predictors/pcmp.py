@@ -32,6 +32,7 @@ from torch import Tensor, nn
 from f1race_env.vehicle import DEFAULT_PARAMS
 from predictors.base import DT, HORIZON
 from predictors.bicycle import INTEGRATORS, VARIANTS, KinematicBicycle
+from predictors.inference import network_outputs, pack_encoder, pack_mlp
 from predictors.neural import (
     PAPER_INPUTS,
     PAPER_TRAINING,
@@ -131,6 +132,17 @@ class PCMPNet(nn.Module):
     def forward(self, history: Tensor, context: Tensor) -> Tensor:
         return self.forward_with_controls(history, context)[0]
 
+    def kernel_arrays(self) -> tuple:
+        """The weights as the numba kernels of `forward_numpy` take them (`predictors.inference`)."""
+        return pack_encoder(self.encoder), pack_mlp(self.head), self.bounds.detach().numpy().astype(np.float32)
+
+    def forward_numpy(self, arrays: tuple, history: np.ndarray, context: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """`forward_with_controls` in eval mode on float32 numpy arrays, by the numba kernels, with the weights
+        of `kernel_arrays()`: (poses (B, n, 4), controls (B, n, 2))."""
+        encoder, head, bounds = arrays
+        u = network_outputs(history, context, encoder, head, bounds).reshape(len(history), self.horizon, 2)
+        return self.bicycle.rollout_numpy(history[:, -1, :4], u), u
+
 
 class PCMP(NeuralPredictor):
     """Physics-constrained motion prediction (module docstring). `predict_with_controls` gives the intent."""
@@ -178,5 +190,5 @@ class PCMP(NeuralPredictor):
     ) -> tuple[np.ndarray, np.ndarray]:
         """(poses (B, n, 4), controls (B, n, 2) = [steering angle, acceleration]); one sample gives (n, .)."""
         h, c, single = self.check_inputs(history, context)
-        poses, controls = self._run_batched(h, c, with_controls=True)
+        poses, controls = self._outputs(h, c)
         return (poses[0], controls[0]) if single else (poses, controls)

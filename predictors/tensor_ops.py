@@ -6,8 +6,8 @@ torch's CPU kernels, not arithmetic, set the speed (the measurements: docs/perfo
 - `stack_last` writes the components into an empty (..., 4) tensor instead of `torch.stack(..., dim=-1)`.
 - `tiled` repeats a short vector (e.g. the (4,) loss weights) to a contiguous block, so that an elementwise
   op does not run an unvectorised inner loop over the broadcast last dimension.
-- `torch_threads` lets `predict` run small batches on one thread (parallel regions cost more than they gain
-  at batch 1 and stall when another process holds a core).
+- `torch_threads` runs a block on a given number of torch threads (the harness trains on one: parallel
+  regions cost more than they gain at these sizes and stall when another process holds a core).
 """
 
 from __future__ import annotations

@@ -287,17 +287,15 @@ def test_pcmp_dynamics_variants_and_wheelbase_are_used(data):
         assert np.abs(p2 - poses).max() > 0.05
 
 
-def test_large_inputs_are_predicted_in_chunks_with_the_same_result(data, monkeypatch):
-    import predictors.neural
-
+def test_inputs_predicted_in_pieces_give_the_same_result_bit_for_bit(data):
     p = _random_pcmp()
     test = data["test"]
     poses, controls = p.predict_with_controls(test.history, test.context)
-    monkeypatch.setattr(predictors.neural, "PREDICT_CHUNK", 37)
-    poses2, controls2 = p.predict_with_controls(test.history, test.context)
-    np.testing.assert_allclose(poses2, poses, atol=1e-5)
-    np.testing.assert_allclose(controls2, controls, rtol=1e-5, atol=1e-6)
-    assert poses2.shape == (len(test), 60, 4) and controls2.shape == (len(test), 60, 2)
+    starts = range(0, len(test), 37)
+    pieces = [p.predict_with_controls(test.history[s : s + 37], test.context[s : s + 37]) for s in starts]
+    np.testing.assert_array_equal(np.concatenate([a for a, _ in pieces]), poses)
+    np.testing.assert_array_equal(np.concatenate([b for _, b in pieces]), controls)
+    assert poses.shape == (len(test), 60, 4) and controls.shape == (len(test), 60, 2)
 
 
 def test_fit_accepts_any_object_with_sample_arrays(data):
@@ -341,8 +339,8 @@ def test_last_pose_frame_makes_predictions_equivariant_to_rigid_motions(name):
 
 @pytest.mark.parametrize("name", ["pcmp", "lstm"])
 def test_the_fast_prediction_path_gives_the_modules_numbers_on_any_thread_count(data, trained, name):
-    """`predict` calls the LSTM op and the MLP's functional ops directly and picks its own thread count: bit
-    for bit what the modules give, and the caller's thread setting is left as it was."""
+    """The modules' forward pass calls the LSTM op and the MLP's functional ops directly: bit for bit what the
+    modules give; `predict` gives the same numbers on any thread count and leaves the caller's setting alone."""
     from predictors.neural import run_mlp
 
     p, _ = trained[name]  # trained: the BatchNorm running statistics are not the defaults

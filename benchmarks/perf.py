@@ -29,6 +29,7 @@ SECTIONS: dict[str, Callable[[int], dict]] = {
     "predictors": perf_predictors.run,
     "predict_latency": perf_predictors.run_latency,
     "metrics": perf_metrics.run,
+    "rl": perf_env.run_rl,
 }
 
 

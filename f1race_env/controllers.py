@@ -19,6 +19,7 @@ car of ``python -m f1race_env``).
 
 from __future__ import annotations
 
+import copy
 import weakref
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -130,8 +131,6 @@ class DriverBatch:
                 v.s_max,
             ]
         )
-        self._steer = np.zeros(len(self.specs))
-        self._speed_cmd = np.zeros(len(self.specs))
 
     @property
     def n_cars(self) -> int:
@@ -152,8 +151,15 @@ class DriverBatch:
         """Each car's current arc length on its own line (reference axle), from the last `act`."""
         return self._s.copy()
 
+    def copy(self) -> DriverBatch:
+        """An independent copy: its own warm starts, the same specs, lines and gains."""
+        clone = copy.copy(self)
+        clone._s = self._s.copy()
+        return clone
+
     def act(self, states: np.ndarray) -> np.ndarray:
         """High-level commands (N, 2): [steering angle (rad), speed (m/s)] for states (N, 7)."""
+        commands = np.empty((len(self.specs), 2))
         _drive(
             np.ascontiguousarray(states, dtype=np.float64),
             self._line_id,
@@ -166,10 +172,9 @@ class DriverBatch:
             self._xy,
             self._speed,
             self._gains,
-            self._steer,
-            self._speed_cmd,
+            commands,
         )
-        return np.stack([self._steer, self._speed_cmd], axis=1)
+        return commands
 
     def act_raw(self, states: np.ndarray) -> np.ndarray:
         """Raw inputs (N, 2): [steering rate, acceleration] through the F1TENTH conversion."""
@@ -193,17 +198,20 @@ def follow_speed_limits(states: np.ndarray, active: np.ndarray, rows: np.ndarray
     v_lead is the leader's speed along the follower's heading and gap the bumper-to-bumper distance;
     inf when nothing is ahead; never below 0.
     """
-    x, y, v, psi = states[:, 0], states[:, 1], states[:, 3], states[:, 4]
-    fx, fy, fpsi = x[rows, None], y[rows, None], psi[rows, None]
-    c, s = np.cos(fpsi), np.sin(fpsi)
-    dx, dy = x[None, :] - fx, y[None, :] - fy
-    along = c * dx + s * dy
-    lateral = -s * dx + c * dy
-    ahead = (along > 0.0) & (along < FOLLOW_RANGE) & (np.abs(lateral) < FOLLOW_BAND) & active[None, :]
-    ahead[np.arange(len(rows)), rows] = False
-    lead_speed = v[None, :] * np.cos(psi[None, :] - fpsi)
-    cap = np.where(ahead, lead_speed + FOLLOW_GAIN * (along - car_length - FOLLOW_GAP), np.inf)
-    return np.maximum(cap.min(axis=1), 0.0)
+    rows = np.ascontiguousarray(rows, dtype=np.int64)
+    out = np.empty(len(rows))
+    _follow_caps(
+        np.ascontiguousarray(states, dtype=np.float64),
+        np.ascontiguousarray(active, dtype=np.bool_),
+        rows,
+        _follow_params(car_length),
+        out,
+    )
+    return out
+
+
+def _follow_params(car_length: float) -> np.ndarray:
+    return np.array([car_length, FOLLOW_RANGE, FOLLOW_BAND, FOLLOW_GAIN, FOLLOW_GAP])
 
 
 #: Spacing (m) of the samples along the track at which `merge_speed_limits` compares two lines.
@@ -248,9 +256,13 @@ def merge_speed_limits(
         car_length: bumper-to-bumper correction (m).
     """
     out = np.empty(len(rows))
-    params = np.array([sim.track.ds, car_length, FOLLOW_RANGE, FOLLOW_BAND, FOLLOW_GAIN, FOLLOW_GAP, MERGE_SAMPLE_M])
+    params = _merge_params(sim.track.ds, car_length)
     _merge_caps(sim.s, sim.d, sim.state, sim.active, sim.crashed, rows, line_of, offsets, params, out)
     return out
+
+
+def _merge_params(ds: float, car_length: float) -> np.ndarray:
+    return np.array([ds, car_length, FOLLOW_RANGE, FOLLOW_BAND, FOLLOW_GAIN, FOLLOW_GAP, MERGE_SAMPLE_M])
 
 
 class ScriptedCars:
@@ -277,6 +289,17 @@ class ScriptedCars:
         self._offsets = np.stack([line_offsets(line) for line in self.drivers.lines])
         self._line_of = np.full(int(n_cars), -1, dtype=np.int64)  # cars without a line: -1
         self._line_of[self.rows] = self.drivers._line_id
+        # the cars' states as a view when the rows are consecutive (the env's opponents 1..M), else a copy
+        first, last = int(self.rows[0]), int(self.rows[0]) + len(self.rows)
+        self._select = slice(first, last) if np.array_equal(self.rows, np.arange(first, last)) else self.rows
+        self._follow_params = _follow_params(self.drivers.vehicle.length)
+        self._merge_params = _merge_params(self.drivers.lines[0].track.ds, self.drivers.vehicle.length)
+
+    def copy(self) -> ScriptedCars:
+        """An independent copy (its drivers' warm starts copied; specs, lines and tables shared)."""
+        clone = copy.copy(self)
+        clone.drivers = self.drivers.copy()
+        return clone
 
     def on_their_lines(self, states: np.ndarray) -> np.ndarray:
         """A copy of the states (N, 7) with each scripted car moved onto its line, level with where it is.
@@ -295,12 +318,21 @@ class ScriptedCars:
 
     def act(self, sim) -> np.ndarray:
         """High-level commands (M, 2) [steering angle, speed] of the scripted cars of `sim` (a `RaceSim`)."""
-        cmd = self.drivers.act(sim.state[self.rows])
+        cmd = self.drivers.act(sim.state[self._select])
         if self.follow:
-            length = self.drivers.vehicle.length
-            cap = follow_speed_limits(sim.state, sim.active, self.rows, length)
-            np.minimum(cap, merge_speed_limits(sim, self.rows, self._line_of, self._offsets, length), out=cap)
-            np.minimum(cmd[:, 1], cap, out=cmd[:, 1])
+            _cap_speeds(
+                cmd,
+                sim.s,
+                sim.d,
+                sim.state,
+                sim.active,
+                sim.crashed,
+                self.rows,
+                self._line_of,
+                self._offsets,
+                self._follow_params,
+                self._merge_params,
+            )
         return cmd
 
     def inputs(self, sim, action_type: str) -> np.ndarray:
@@ -310,6 +342,38 @@ class ScriptedCars:
         if action_type == "raw":
             return highlevel_to_raw(sim.state[self.rows], cmd[:, 0], cmd[:, 1], self.drivers.vehicle)
         return cmd
+
+
+@njit(cache=True)
+def _cap_speeds(cmd, s, d, state, active, crashed, rows, line_of, offsets, follow_params, merge_params):
+    """Lower the speed commands cmd[:, 1] of the cars `rows` to their `follow_speed_limits` and
+    `merge_speed_limits` caps, in one call."""
+    follow, merge = np.empty(rows.shape[0]), np.empty(rows.shape[0])
+    _follow_caps(state, active, rows, follow_params, follow)
+    _merge_caps(s, d, state, active, crashed, rows, line_of, offsets, merge_params, merge)
+    for k in range(rows.shape[0]):
+        cmd[k, 1] = min(cmd[k, 1], min(follow[k], merge[k]))
+
+
+@njit(cache=True)
+def _follow_caps(state, active, rows, params, out):
+    """`follow_speed_limits` into `out`: per pair of cars the operations of its former numpy version, in the
+    same order, so that the caps are the same to the bit."""
+    car_length, reach, band, gain, gap0 = params[0], params[1], params[2], params[3], params[4]
+    for k in range(rows.shape[0]):
+        i = rows[k]
+        c, s = np.cos(state[i, 4]), np.sin(state[i, 4])
+        cap = np.inf
+        for j in range(state.shape[0]):
+            if j == i or not active[j]:
+                continue
+            dx, dy = state[j, 0] - state[i, 0], state[j, 1] - state[i, 1]
+            along = c * dx + s * dy
+            lateral = -s * dx + c * dy
+            if along > 0.0 and along < reach and abs(lateral) < band:
+                lead = state[j, 3] * np.cos(state[j, 4] - state[i, 4])
+                cap = min(cap, lead + gain * (along - car_length - gap0))
+        out[k] = max(cap, 0.0)
 
 
 @njit(cache=True)
@@ -346,7 +410,7 @@ def _merge_caps(s, d, state, active, crashed, rows, line_of, offsets, params, ou
 
 
 @njit(cache=True)
-def _drive(states, line_id, kind, factor, s_warm, starts, counts, ds, xy, speed, gains, out_steer, out_speed):
+def _drive(states, line_id, kind, factor, s_warm, starts, counts, ds, xy, speed, gains, out):
     lookahead, lookahead_gain, min_lookahead = gains[0], gains[1], gains[2]
     k_stanley, softening, lf, lr, s_min, s_max = gains[3], gains[4], gains[5], gains[6], gains[7], gains[8]
     wheelbase = lf + lr
@@ -374,8 +438,8 @@ def _drive(states, line_id, kind, factor, s_warm, starts, counts, ds, xy, speed,
             heading_error = np.arctan2(c * hy - s * hx, c * hx + s * hy)
             delta = heading_error - np.arctan(k_stanley * e / (softening + max(v, 0.0)))
         s_warm[i] = s_near
-        out_steer[i] = min(max(delta, s_min), s_max)
-        out_speed[i] = factor[i] * interp_periodic(line_speed, step, s_near)
+        out[i, 0] = min(max(delta, s_min), s_max)
+        out[i, 1] = factor[i] * interp_periodic(line_speed, step, s_near)
 
 
 @njit(cache=True)

@@ -263,8 +263,8 @@ class RaceCore:
         and ``crashed`` true where they happened on any step, ``truncated`` of the last step.
         """
         watch = slice(None) if watch is None else watch
-        total = None
-        for _ in range(self.config.action_repeat):
+        results = []
+        for k in range(self.config.action_repeat):
             if drive is not None:
                 drive(inputs)
             result = self.step(inputs)
@@ -272,10 +272,11 @@ class RaceCore:
                 self.retire(np.flatnonzero(result.finished))
             if self.history is not None:
                 self.history.push_sim(self.sim)
-            total = result if total is None else _add_results(total, result)
-            if result.truncated or not self.live[watch].any():
+            results.append(result)
+            # `live` changes only on a step on which a race ended (or all were truncated): check it then
+            if result.truncated or ((k == 0 or result.n_ended) and not self.live[watch].any()):
                 break
-        return total
+        return results[0] if len(results) == 1 else _add_results(results)
 
     def record_history(self, length: int = HISTORY_LEN) -> PoseHistory:
         """Record the last `length` poses of every car from now on (`history`); returns the `PoseHistory`.
@@ -349,21 +350,25 @@ def _map_actions(actions, cars, box, scale, offset, out):
     return -1
 
 
-def _add_results(a: StepResult, b: StepResult) -> StepResult:
-    """Two consecutive simulator steps' results as one (see `RaceCore.step_held`)."""
-    terms = {
-        name: a.reward_terms.get(name, 0.0) + b.reward_terms.get(name, 0.0)
-        for name in {**a.reward_terms, **b.reward_terms}
-    }
-    return StepResult(
-        a.reward + b.reward,
-        terms,
-        a.terminated | b.terminated,
-        b.truncated,
-        a.finished | b.finished,
-        a.crashed | b.crashed,
-        a.n_ended + b.n_ended,
-    )
+def _add_results(results: list[StepResult]) -> StepResult:
+    """Consecutive simulator steps' results as one (see `RaceCore.step_held`): the sums in step order."""
+    first, last = results[0], results[-1]
+    reward = first.reward + results[1].reward
+    for result in results[2:]:
+        reward += result.reward  # in place: the same sums as (a + b) + c
+    terms = {}
+    for name in dict.fromkeys(name for result in results for name in result.reward_terms):
+        total = first.reward_terms.get(name, 0.0)
+        for result in results[1:]:
+            total = total + result.reward_terms.get(name, 0.0)
+        terms[name] = total
+    flags = ("terminated", "finished", "crashed")
+    n_ended = sum(result.n_ended for result in results)
+    if n_ended:
+        terminated, finished, crashed = (np.logical_or.reduce([getattr(r, flag) for r in results]) for flag in flags)
+    else:  # nothing ended on any step: every flag is False
+        terminated, finished, crashed = (np.zeros(len(reward), dtype=np.bool_) for _ in flags)
+    return StepResult(reward, terms, terminated, last.truncated, finished, crashed, n_ended)
 
 
 def _end_of_race(laps, crashed, live, target_laps, end_on_crash, flags) -> int:

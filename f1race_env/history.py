@@ -89,7 +89,8 @@ class PoseHistory:
         """(history (N, length, 5), context (N, K + 1)) as float32, oldest step first."""
         if not self.ready:
             raise RuntimeError(f"PoseHistory needs {self.length} steps before inputs(), has {self.count}")
-        order = (np.arange(self.length) + self.count) % self.length
-        history = np.ascontiguousarray(self._rows[order].transpose(1, 0, 2), dtype=np.float32)
+        oldest = self.count % self.length  # the ring buffer's row of the oldest step
+        in_order = np.concatenate((self._rows[oldest:], self._rows[:oldest]))
+        history = in_order.transpose(1, 0, 2).astype(np.float32, order="C")
         context = prediction_context(self.track, self._s, self.curvature_distances).astype(np.float32)
         return history, context

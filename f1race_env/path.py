@@ -77,6 +77,7 @@ class ClosedPath:
         s_dense = np.concatenate([[0.0], np.cumsum(_segment_lengths(chord_spline, t_dense))])
         self.length = float(s_dense[-1])
         self._spline = _periodic_spline(s_dense, chord_spline(t_dense[:-1]))
+        self._breaks, self._coeffs = self._spline.x, np.ascontiguousarray(self._spline.c)  # for numba kernels
         # arc-length position of every input vertex (used to place per-vertex data such as widths)
         self.vertex_s = np.interp(t[:-1], t_dense, s_dense)
 
@@ -115,9 +116,14 @@ class ClosedPath:
     def curvature(self, s: np.ndarray | float) -> np.ndarray:
         """Signed curvature in 1/m, positive when the path turns left."""
         s = self.wrap_s(np.asarray(s, dtype=np.float64))
-        d1, d2 = self._spline(s, 1), self._spline(s, 2)
-        cross = d1[..., 0] * d2[..., 1] - d1[..., 1] * d2[..., 0]
-        return cross / np.linalg.norm(d1, axis=-1) ** 3
+        # as (d1 x d2) / |d1|**3 of d1, d2 = self._spline(s, 1), self._spline(s, 2), bit for bit: scipy's
+        # periodic mapping of s, then one numba pass (`_curvature_terms`); the cube is numpy's
+        breaks = self._breaks
+        start, end = breaks[0], breaks[-1]
+        flat = start + (np.ascontiguousarray(s.ravel()) - start) % (end - start)
+        cross, speed = np.empty(len(flat)), np.empty(len(flat))
+        _curvature_terms(self._coeffs, breaks, flat, cross, speed)
+        return (cross / speed**3).reshape(s.shape)
 
     # --- Frenet coordinates -------------------------------------------------------------------------
     def to_cartesian(self, s: np.ndarray | float, d: np.ndarray | float) -> np.ndarray:
@@ -164,6 +170,30 @@ class ClosedPath:
         """Signed shortest arc-length difference s_to - s_from on the loop, in [-length/2, length/2)."""
         half = 0.5 * self.length
         return np.mod(np.asarray(s_to) - np.asarray(s_from) + half, self.length) - half
+
+
+@njit(cache=True)
+def _curvature_terms(c, breaks, s, cross, speed):
+    """The cross product d1 x d2 and the speed |d1| at s (N,) of the first and second derivatives d1, d2 of a
+    planar piecewise cubic with scipy `PPoly` coefficients c (4, m, 2) (highest power first) on `breaks`
+    (m + 1,). Bit for bit as numpy on ``PPoly(s, 1)`` and ``PPoly(s, 2)``: scipy's interval rule (closed on
+    the right at the end, NaN outside) and its `evaluate_poly1` sum term by term (``res + c[3 - kp] *
+    h**(kp - nu) * prefactor``), then ``d1[0] * d2[1] - d1[1] * d2[0]`` and ``sqrt(d1[0]**2 + d1[1]**2)``."""
+    m = breaks.shape[0] - 1
+    for p in range(s.shape[0]):
+        x = s[p]
+        if not (breaks[0] <= x <= breaks[m]):
+            cross[p] = np.nan
+            speed[p] = np.nan
+            continue
+        i = min(np.searchsorted(breaks, x, side="right") - 1, m - 1)  # breaks[i] <= x < breaks[i + 1]
+        h = x - breaks[i]
+        d1x = 0.0 + c[2, i, 0] + c[1, i, 0] * h * 2.0 + c[0, i, 0] * (h * h) * 3.0
+        d1y = 0.0 + c[2, i, 1] + c[1, i, 1] * h * 2.0 + c[0, i, 1] * (h * h) * 3.0
+        d2x = 0.0 + c[1, i, 0] * 2.0 + c[0, i, 0] * h * 6.0
+        d2y = 0.0 + c[1, i, 1] * 2.0 + c[0, i, 1] * h * 6.0
+        cross[p] = d1x * d2y - d1y * d2x
+        speed[p] = np.sqrt(d1x * d1x + d1y * d1y)
 
 
 @njit(cache=True)

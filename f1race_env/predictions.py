@@ -29,16 +29,18 @@ oracle) is asked directly for the cars' futures.
 
 from __future__ import annotations
 
-import copy
 import time
 from dataclasses import dataclass
+from functools import cached_property
 
 import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
+from numba import njit
 from pettingzoo.utils import BaseParallelWrapper
 
 from f1race_env.layout import HISTORY_LEN, HORIZON
+from f1race_env.sim import POSE_COLUMNS
 
 NOISY_FEATURES = 4  # x, y, theta, v: the features the dataset's sensor noise is added to
 
@@ -88,17 +90,50 @@ class PredictionLayout:
     def features(self, me: np.ndarray, futures: np.ndarray, widths: np.ndarray | None, filled: int) -> np.ndarray:
         """The features (size,) float32 of one observing car with pose `me` [x, y, yaw]: `futures` (B, n, 2)
         of its `filled` (= B) slot cars, world frame, nearest first; `widths` (B, n, region_dims) or None."""
-        out = np.zeros((self.slots, len(self.steps), 2 + self.region_dims))
-        out[:, :, 0] = self.reach
-        if filled:
-            rel = futures[:, self.steps, :2] - me[None, None, :2]
-            c, s = np.cos(me[2]), np.sin(me[2])
-            out[:filled, :, 0] = c * rel[..., 0] + s * rel[..., 1]
-            out[:filled, :, 1] = -s * rel[..., 0] + c * rel[..., 1]
-            if self.region_dims:
-                out[:filled, :, 2:] = widths[:, self.steps]
-        low, high = self.bounds()
-        return np.clip(out.reshape(-1), low, high).astype(np.float32)
+        out = np.empty(self.size, dtype=np.float32)
+        me = np.asarray(me, dtype=np.float64)
+        futures = np.asarray(futures, dtype=np.float64)
+        widths = _NO_WIDTHS if widths is None or not self.region_dims else np.asarray(widths, dtype=np.float64)
+        low, high = self._clip_bounds
+        per_step, reach = 2 + self.region_dims, float(self.reach)
+        _slot_features(me, futures, widths, int(filled), self._steps, per_step, reach, low, high, out)
+        return out
+
+    @cached_property
+    def _steps(self) -> np.ndarray:
+        return self.steps
+
+    @cached_property
+    def _clip_bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        return tuple(bound.astype(np.float64) for bound in self.bounds())
+
+
+_NO_WIDTHS = np.zeros((0, 0, 0))
+
+
+@njit(cache=True)
+def _slot_features(me, futures, widths, filled, steps, per_step, reach, low, high, out):
+    """`PredictionLayout.features` into `out` (size,) float32 with numpy's operations in numpy's order: per
+    slot and observed step, (c dx + s dy, -s dx + c dy) of the point's offset (dx, dy) from `me` (c, s: cos
+    and sin of its yaw) and the `per_step - 2` half-widths, or (reach, 0, ...) for an empty slot; each value
+    clipped as `np.clip` does (NaN kept, else raised to `low`, then lowered to `high`), then rounded."""
+    c, s = np.cos(me[2]), np.sin(me[2])
+    n_steps = steps.shape[0]
+    for slot in range(out.shape[0] // (n_steps * per_step)):
+        for k in range(n_steps):
+            at = (slot * n_steps + k) * per_step
+            for j in range(per_step):
+                if slot >= filled:
+                    value = reach if j == 0 else 0.0
+                elif j < 2:
+                    dx, dy = futures[slot, steps[k], 0] - me[0], futures[slot, steps[k], 1] - me[1]
+                    value = c * dx + s * dy if j == 0 else -s * dx + c * dy
+                else:
+                    value = widths[slot, steps[k], j - 2]
+                if not np.isnan(value):
+                    value = value if value > low[at + j] else low[at + j]
+                    value = value if value < high[at + j] else high[at + j]
+                out[at + j] = value
 
 
 def nearest_cars(state: np.ndarray, visible: np.ndarray, me: int, k: int, reach: float) -> np.ndarray:
@@ -324,17 +359,13 @@ class TrueFuture:
     def future_of(self, env, cars: np.ndarray) -> np.ndarray:
         """(B, 60, 4) [x, y, theta, v] of `cars` (rows of the race) over the next `HORIZON` simulator steps."""
         core = env.core
-        memo = {id(core.track): core.track, id(core.vehicle): core.vehicle}
-        if env.opponents is not None:
-            for spec in env.opponent_specs:
-                memo[id(spec.line)] = spec.line
-        sim = copy.deepcopy(core.sim, memo)
-        opponents = copy.deepcopy(env.opponents, memo)
+        sim = core.sim.copy()
+        opponents = None if env.opponents is None else env.opponents.copy()
         inputs = env.inputs.copy()
-        out = np.empty((len(cars), HORIZON, 4))
+        states = np.empty((HORIZON, len(cars), sim.state.shape[1]))
         for k in range(HORIZON):
             if opponents is not None:
                 inputs[1:] = opponents.inputs(sim, core.action_type)
             sim.advance(inputs, core.action_type)
-            out[:, k] = sim.poses[cars]
-        return out
+            states[k] = sim.state[cars]
+        return states.take(POSE_COLUMNS, axis=2).transpose(1, 0, 2).copy()  # (B, n, 4) poses, C order

@@ -16,6 +16,8 @@ every car covers the same distance whatever its grid slot. Lap times are interpo
 
 from __future__ import annotations
 
+import copy
+
 import numpy as np
 from numba import njit
 from scipy.ndimage import minimum_filter1d
@@ -41,6 +43,10 @@ INNER_MARGIN = 0.05
 CRASH_MODES = ("stop", "remove", "ignore")
 ACTION_TYPES = ("highlevel", "raw")
 INTEGRATORS = ("rk4", "euler")
+#: The state columns of a prediction pose [x, y, theta, v].
+POSE_COLUMNS = [0, 1, PSI, V]
+#: The arrays of a `RaceSim` that depend only on its track and vehicle (shared by `RaceSim.copy`).
+_SHARED_ARRAYS = ("_grid", "_wl", "_wr", "_inner")
 
 
 def states_on_path(path: ClosedPath, s: np.ndarray, d: np.ndarray | float = 0.0, v: np.ndarray | float = 0.0):
@@ -238,6 +244,16 @@ class RaceSim:
         self._prev = np.empty_like(self.state)
         self._update_status(first=True)
 
+    def copy(self) -> RaceSim:
+        """An independent copy of the race (states, laps, contacts, steering queue, clock) that steps on its
+        own; the track, the vehicle and the track's fixed grids are shared."""
+        clone = copy.copy(self)
+        for name, value in vars(self).items():
+            if isinstance(value, np.ndarray) and name not in _SHARED_ARRAYS:
+                setattr(clone, name, value.copy())
+        clone.lap_times = [list(times) for times in self.lap_times]
+        return clone
+
     def remove(self, cars: np.ndarray | list[int]) -> None:
         """Take cars out of the race (no physics, contacts or laps from now on)."""
         self.active[cars] = False
@@ -246,7 +262,7 @@ class RaceSim:
     @property
     def poses(self) -> np.ndarray:
         """(N, 4) prediction poses [x, y, theta, v] with continuous (unwrapped) theta."""
-        return self.state[:, [0, 1, PSI, V]].copy()
+        return self.state.take(POSE_COLUMNS, axis=1)
 
     @property
     def yaw(self) -> np.ndarray:

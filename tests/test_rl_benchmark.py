@@ -63,6 +63,11 @@ def test_bad_arguments_are_refused():
         main(["--profile", "huge"])
     with pytest.raises(ValueError, match="unknown arms"):
         run_rl(RLOptions(profile="smoke", arms=("telepathy",)))
+    try:
+        import tensorboard  # noqa: F401
+    except ImportError:
+        with pytest.raises(ValueError, match="tensorboard"):
+            run_rl(RLOptions(profile="smoke", tensorboard="tb"))
 
 
 def test_the_interval_is_the_student_t_interval_of_the_seed_means():

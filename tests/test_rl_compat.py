@@ -65,3 +65,9 @@ def test_the_multi_agent_example_trains_a_shared_policy_on_predictions():
     model = example.main(["--timesteps", "512", "--cars", "3", "--episode-decisions", "40"])
     assert model.num_timesteps >= 512
     assert model.observation_space.shape == (28 + 3 * 6 * 2,)  # the state features plus 3 slots x 6 points
+
+
+def test_sb3s_progress_bar_works_with_the_rl_extra():
+    env = gym.make("F1Race-v0", n_opponents=1, max_episode_steps=50)
+    model = _small_ppo(env).learn(64, progress_bar=True)  # needs rich and tqdm, which the [rl] extra installs
+    assert model.num_timesteps >= 64

@@ -10,6 +10,7 @@ run the repository's: `benchmarks/results/rl-<profile>.json`, its figure, and th
 from __future__ import annotations
 
 import argparse
+import importlib.util
 import os
 import platform
 import shutil
@@ -59,6 +60,11 @@ class RLOptions:
 def run_rl(options: RLOptions) -> dict:
     """Run the benchmark of `options`; returns the results written to `<out>/results.json`."""
     started = time.time()
+    if options.tensorboard and importlib.util.find_spec("tensorboard") is None:
+        raise ValueError(
+            f"--tensorboard {options.tensorboard} needs TensorBoard, which is not installed: "
+            'pip install -e ".[rl,tensorboard]"'
+        )
     profile = PROFILES[options.profile]
     changes = {k: v for k, v in (("seeds", options.seeds), ("timesteps", options.timesteps)) if v is not None}
     profile = profile.replace(**changes) if changes else profile

@@ -141,21 +141,33 @@ def test_profiles_are_validated():
 
 def test_front_page_numbers_come_from_the_committed_results():
     """README.md's headline block and leaderboard.md are exactly what `--publish` renders from the committed
-    results JSON: no number on them is typed by hand."""
+    results JSON (the harness's, plus the RL benchmark's section): no number on them is typed by hand."""
     from benchmarks.run import publish, report
     from benchmarks.run.store import read_json
 
-    files = sorted(publish.RESULTS_DIR.glob("*.json"))
+    files = sorted(f for f in publish.RESULTS_DIR.glob("*.json") if not f.name.startswith("rl-"))
     if not files:
         pytest.skip("no published run yet")
     board = (publish.ROOT / "leaderboard.md").read_text()
     readme = (publish.ROOT / "README.md").read_text()
     block = readme.split(publish.HEADLINE_START, 1)[1].split(publish.HEADLINE_END, 1)[0]
+    rl_section = None
+    if publish.find_block(board, publish.RL_START, publish.RL_END) is not None:
+        from benchmarks.rl.cli import section
+
+        (rl_file,) = publish.RESULTS_DIR.glob("rl-*.json")
+        payload = read_json(rl_file)
+        figure = f"benchmarks/results/figures/{rl_file.stem}/{payload['figure']}"
+        assert (publish.ROOT / figure).is_file(), figure
+        rl_section = section(payload, figure)
     matches = []
     for f in files:
         results = read_json(f)
         rel = f.relative_to(publish.ROOT).as_posix()
-        if report.render_leaderboard(results, results["figures"]) == board:
+        expected = report.render_leaderboard(results, results["figures"])
+        if rl_section is not None:
+            expected = publish.replace_block(expected, publish.RL_START, publish.RL_END, rl_section, append=True)
+        if expected == board:
             matches.append(rel)
             assert publish.HEADLINE_START + block + publish.HEADLINE_END == publish.headline(results, rel)
             for path in results["figures"].values():

@@ -87,7 +87,7 @@ def _arm(overtakes, collision):
 def test_the_goal_check():
     arms = {"none": _arm([0.0, 0.1, 0.2], [0.2] * 3), "oracle": _arm([1.0, 1.1, 0.9], [0.1] * 3)}
     met = report.goal({**arms, "learned": _arm([0.8, 0.7, 0.9], [0.1] * 3)})
-    assert met["met"] and met["gap_closed"] == pytest.approx(0.7)
+    assert met["met"] and met["gap_closed"] == pytest.approx((0.8 - 0.1) / (1.0 - 0.1))
     assert not report.goal({**arms, "learned": _arm([0.3, 0.5, 0.1], [0.1] * 3)})["met"]  # 20% of the gap
     assert not report.goal({**arms, "learned": _arm([0.8, 0.7, 0.9], [0.5] * 3)})["met"]  # more collisions
     assert report.goal(arms) is None

@@ -128,7 +128,7 @@ def run(task: RLTask, cache: Path, position: int | None = None) -> dict:
         "predictor_seconds_per_decision": cost,
     }
     write_json(path, result)
-    return result
+    return read_json(path)  # the stored form (JSON values), the same as a later run reads back
 
 
 def evaluate(model: PPO, vec: VecNormalize, task: RLTask) -> tuple[list[dict], dict | None, float | None]:

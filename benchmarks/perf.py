@@ -4,7 +4,8 @@ Every figure is the median of `--repeats` timed runs after a warm-up (numba comp
 Sections: physics (batched dynamics throughput), sim (one RaceSim.step), lidar (one scan of 1080 beams),
 env (ParallelEnv steps/s and the first observation of a fresh process), dataset (the paper-size grid
 generated from nothing), predictors (training samples/s and inference latency), predict_latency (`predict`
-of every registered predictor at B = 1, 3, 8, 64 on one thread), metrics (exact box-IoU pairs/s on one core).
+of every registered predictor at B = 1, 3, 8, 64 on one thread), metrics (exact box-IoU pairs/s on one core),
+rl (decisions/s of F1RaceOvertake-v0 unwrapped and with CV, CTRV, PCMP and TrueFuture predictions).
 """
 
 from __future__ import annotations

@@ -91,6 +91,9 @@ def test_the_goal_check():
     assert not report.goal({**arms, "learned": _arm([0.3, 0.5, 0.1], [0.1] * 3)})["met"]  # 20% of the gap
     assert not report.goal({**arms, "learned": _arm([0.8, 0.7, 0.9], [0.5] * 3)})["met"]  # more collisions
     assert report.goal(arms) is None
+    stuck = {arm: _arm([0.0, 0.0, 0.0], [0.0] * 3) for arm in ("none", "oracle", "learned")}
+    assert "no arm overtook" in report.goal_sentence({"arms": stuck, "goal": report.goal(stuck)})
+    assert "Goal met" in report.goal_sentence({"arms": arms, "goal": met})
 
 
 def test_episode_scores_and_the_prediction_error_diagnostic():

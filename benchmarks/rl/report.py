@@ -115,10 +115,18 @@ def goal_sentence(summary: dict) -> str:
     if g is None:
         return "The goal check needs the none, oracle and learned arms."
     if not g["oracle_beats_none"]:
+        most = max(row["scores"]["overtakes"]["mean"] for row in summary["arms"].values())
+        if most == 0.0:
+            return (
+                "**Goal not measurable here:** no arm overtook a single car in evaluation, the oracle included. "
+                "At this budget PPO learns to drive behind the slower opponents without contact rather than to "
+                "pass them, so there is no gap between the no-prediction and the oracle arm for predictions to "
+                "close (see the learning curves)."
+            )
         return (
             "**Goal not measurable here:** the oracle arm did not overtake more than the no-prediction arm, so "
             "there is no gap for the learned predictor to close; at this budget PPO has not learned to use "
-            "future information at all (see the learning curves)."
+            "future information (see the learning curves)."
         )
     verdict = "**Goal met.**" if g["met"] else "**Goal missed.**"
     return (

@@ -94,8 +94,9 @@ class F1RaceEnv(CoreEnvMixin, DisplayMixin, gym.Env):
     ``lap``, ``progress`` (m), ``lap_times`` (s), ``collided``, ``off_track``, ``crashed``, ``time`` (s) of
     the ego car; ``ego_state`` (7,), ``opponent_states`` (M, 7) ``[x, y, delta, v, psi, psi_dot, beta]``,
     ``opponent_poses`` (M, 4) ``[x, y, theta, v]``, ``opponent_active`` (M,), ``opponent_progress`` (M,):
-    new arrays every step, so a predictor can keep them; ``contacts`` (decisions so far that ended touching
-    another car); after a step also ``reward_terms``.
+    new arrays every step, so a predictor can keep them; ``contacts`` and ``off_track_decisions`` (decisions
+    so far that ended touching another car, or with a body corner off the track); after a step also
+    ``reward_terms``.
 
     ## Arguments
 
@@ -189,6 +190,7 @@ class F1RaceEnv(CoreEnvMixin, DisplayMixin, gym.Env):
         self.inputs = np.zeros((self.core.n_cars, 2))
         self._started = False
         self._contacts = 0
+        self._off_track_decisions = 0
 
     @property
     def max_steps(self) -> int | None:
@@ -263,6 +265,7 @@ class F1RaceEnv(CoreEnvMixin, DisplayMixin, gym.Env):
         self.passes = PassCounter(self.n_opponents, self.overtake.hold) if overtaking else None
         self._head_start = head_start
         self._contacts = 0
+        self._off_track_decisions = 0
         if opponents is not None:
             opponents.reset(core.sim.state)
         self._started = True
@@ -290,6 +293,7 @@ class F1RaceEnv(CoreEnvMixin, DisplayMixin, gym.Env):
         reward = float(result.reward[0])
         terms = {name: float(value[0]) for name, value in result.reward_terms.items()}
         self._contacts += bool(core.sim.collided[0])
+        self._off_track_decisions += bool(core.sim.off_track[0])
         if self.passes is not None:
             terms["overtake"] = self._count_passes()
             reward += terms["overtake"]
@@ -325,6 +329,7 @@ class F1RaceEnv(CoreEnvMixin, DisplayMixin, gym.Env):
             "opponent_active": sim.active[1:].copy(),
             "opponent_progress": sim.progress[1:].copy(),
             "contacts": self._contacts,
+            "off_track_decisions": self._off_track_decisions,
         }
         if self.passes is not None:
             info["overtakes"] = self.passes.overtakes

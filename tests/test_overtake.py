@@ -64,6 +64,7 @@ def test_the_start_puts_1_to_3_slower_opponents_ahead():
         present = info["opponent_active"]
         counts.add(int(present.sum()))
         assert info["opponents_ahead"] == present.sum()
+        assert info["contacts"] == 0 and info["off_track_decisions"] == 0
         lead = env._lead()[present]
         assert np.all((lead <= -5.0 + 1e-6) & (lead >= -30.0 - 1e-6))
         factors = np.array([spec.speed_factor for spec in env.opponent_specs])
@@ -93,8 +94,16 @@ def test_a_faster_car_on_another_line_overtakes_and_is_rewarded_for_it():
             _, _, terminated, truncated, info = env.step(action)
             overtake_reward += info["reward_terms"]["overtake"]
             done = terminated or truncated
-        assert not info["crashed"]
+        assert not info["crashed"] and info["contacts"] == 0 and info["off_track_decisions"] == 0
         total_overtakes += info["overtakes"]
         assert overtake_reward == pytest.approx(10.0 * (total_overtakes - 0))
         assert info["places_lost"] == 0
     assert total_overtakes >= 4  # every episode has at least one slower car ahead, 5 to 10 m away
+
+
+def test_contacts_and_off_track_decisions_are_counted():
+    env = gym.make("F1Race-v0", n_opponents=0, track="hairpin", crash_mode="ignore").unwrapped
+    env.reset(seed=0)
+    for _ in range(200):
+        *_, info = env.step(np.array([1.0, 1.0], np.float32))  # full lock at full speed: off the track
+    assert info["off_track_decisions"] > 0 and info["contacts"] == 0

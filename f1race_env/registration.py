@@ -23,8 +23,10 @@ OVERTAKE_ID = "F1RaceOvertake-v0"
 #: The overtaking task's episode: 15 s of 20 Hz decisions.
 OVERTAKE_EPISODE_STEPS = 300
 #: Its defaults: the harness's default track (where the benchmark's predictors are trained), up to 3
-#: opponents, no finish line.
-OVERTAKE_KWARGS = {"task": "overtake", "track": "speedway", "n_opponents": 3, "laps": 0}
+#: opponents, no finish line, and contacts and leaving the track penalised but not ending the episode
+#: (``crash_mode="ignore"``): with episodes that end at the first contact, PPO learns to hang back and never
+#: discovers a pass (benchmarks.rl, docs/rl.md).
+OVERTAKE_KWARGS = {"task": "overtake", "track": "speedway", "n_opponents": 3, "laps": 0, "crash_mode": "ignore"}
 PETTINGZOO_ID = "f1race/F1Race-v0"
 MAX_EPISODE_STEPS = 1200  # decisions at 20 Hz: 60 s
 

@@ -84,7 +84,8 @@ class F1RaceEnv(CoreEnvMixin, DisplayMixin, gym.Env):
     ## The overtaking task
 
     ``task="overtake"`` (registered as ``F1RaceOvertake-v0``: speedway, 3 opponents, no finish line, 300
-    decisions = 15 s): a rolling start with the ego car behind 1 to 3 opponents at speed factors 0.7 to 0.9
+    decisions = 15 s, ``crash_mode="ignore"``: contacts and leaving the track are penalised, not fatal): a
+    rolling start with the ego car behind 1 to 3 opponents at speed factors 0.7 to 0.9
     on their own lines (`f1race_env.overtake.OvertakeTask`, ``overtake=``); a pass counts once the ego car
     has stayed ahead in Frenet progress for 1 s, and the reward gains the term ``overtake`` (+10 per pass,
     -10 per place lost again). ``info`` adds ``overtakes``, ``places_lost`` and ``opponents_ahead``.

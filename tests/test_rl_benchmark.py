@@ -97,7 +97,7 @@ def test_the_goal_check():
 
 
 def test_episode_scores_and_the_prediction_error_diagnostic():
-    info = {"crashed": True, "collided": True, "off_track": False, "progress": 30.0, "time": 5.0}
+    info = {"contacts": 2, "off_track_decisions": 0, "progress": 30.0, "time": 5.0}
     scores = episode_scores({**info, "overtakes": 1, "places_lost": 0}, 12.0, 300.0)
     assert scores["collision"] and not scores["off_track"] and scores["lap_time_s"] == pytest.approx(50.0)
     # one opponent moving 0.05 m per decision along x; a prediction that is 0.1 m ahead of the truth

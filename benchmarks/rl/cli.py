@@ -129,12 +129,14 @@ def section(payload: dict, figure: str) -> str:
             f"`{payload['command']}` at commit `{payload['commit']}`, {payload['duration_s'] / 60:.0f} min on "
             f"{payload['machine']['cpus']} CPUs with --jobs {payload['jobs']}. Stable-Baselines3 PPO on "
             f"`F1RaceOvertake-v0` (speedway, 1 to 3 opponents at 0.7 to 0.9 of their line's speed, 15 s "
-            f"episodes, decisions at 20 Hz), {config['timesteps']:,} environment steps per run, {config['seeds']} "
+            "episodes, decisions at 20 Hz; a contact or a corner off the track costs 10 per 0.01 s but does not "
+            f"end the episode), {config['timesteps']:,} environment steps per run, {config['seeds']} "
             f"seeds per arm, {config['eval_episodes']} evaluation episodes per run on fixed held-out start "
-            f"seeds.{chosen} Cells: mean ± sd over seeds [95% t-interval]; rates are shares of evaluation episodes "
-            "ending in a car contact or off the track; lap time is the track length over the episode's mean "
-            "speed; prediction error is the mean distance (m) between predicted and actual opponent positions "
-            "at 0.05 s steps over 0.6 s, over all predictions and over those of an opponent within 5 m.",
+            f"seeds.{chosen} Cells: mean ± sd over seeds [95% t-interval]; rates are shares of evaluation "
+            "episodes with at least one car contact, or with a corner off the track; lap time is the track "
+            "length over the episode's mean speed; prediction error is the mean distance (m) between predicted "
+            "and actual opponent positions at 0.05 s steps over 0.6 s, over all predictions and over those of an "
+            "opponent within 5 m.",
             "",
             report.table(s),
             "",

@@ -83,8 +83,8 @@ PROFILES = {
     ),
     "quick": RLProfile(
         name="quick",
-        description="every arm, 3 seeds, a short training",
-        timesteps=60_000,
+        description="every arm, 3 seeds, 250k steps each",
+        timesteps=250_000,
         seeds=3,
         eval_episodes=20,
         harness_profile="quick",

@@ -153,15 +153,15 @@ def evaluate(model: PPO, vec: VecNormalize, task: RLTask) -> tuple[list[dict], d
 
 
 def episode_scores(info: dict, total: float, track_length: float) -> dict:
-    """The scores of one evaluation episode from its last info."""
-    crashed = bool(info["crashed"])
+    """The scores of one evaluation episode from its last info: a collision (off track) is an episode with at
+    least one decision that ended touching another car (with a body corner off the track)."""
     speed = info["progress"] / info["time"] if info["time"] > 0 else 0.0
     return {
         "return": total,
         "overtakes": info["overtakes"],
         "places_lost": info["places_lost"],
-        "collision": crashed and bool(info["collided"]),
-        "off_track": crashed and not info["collided"],
+        "collision": info["contacts"] > 0,
+        "off_track": info["off_track_decisions"] > 0,
         "progress_m": float(info["progress"]),
         "time_s": float(info["time"]),
         "lap_time_s": track_length / speed if speed > 0 else float("inf"),

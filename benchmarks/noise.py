@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
-NOISY_FEATURES = 4  # noise goes on the first four history features: x, y, theta, v
+from f1race_env.layout import NOISY_FEATURES  # noise goes on the first four history features: x, y, theta, v
 
 
 def sensor_noise(seed: int, sigma: float, sample_id: np.ndarray, base_size: int, steps: int) -> np.ndarray:

@@ -15,6 +15,7 @@ __all__ = [
     "HISTORY_FEATURES",
     "HISTORY_LEN",
     "HORIZON",
+    "NOISY_FEATURES",
     "PREDICTION_CURVATURE_DISTANCES",
     "SAMPLE_LAYOUT",
     "STRIDE",
@@ -41,6 +42,8 @@ class SampleLayout:
     """F: the pose (theta continuous) and the lateral offset d from the centerline."""
     future_features: tuple[str, ...] = ("x", "y", "theta", "v")
     """The predicted pose."""
+    noisy_features: int = 4
+    """The sensor noise goes on the first this many history features (x, y, theta, v; not the offset d)."""
 
 
 SAMPLE_LAYOUT = SampleLayout()
@@ -51,3 +54,4 @@ DT = SAMPLE_LAYOUT.dt
 PREDICTION_CURVATURE_DISTANCES = SAMPLE_LAYOUT.curvature_distances
 HISTORY_FEATURES = SAMPLE_LAYOUT.history_features
 FUTURE_FEATURES = SAMPLE_LAYOUT.future_features
+NOISY_FEATURES = SAMPLE_LAYOUT.noisy_features

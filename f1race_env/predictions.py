@@ -39,10 +39,8 @@ from gymnasium import spaces
 from numba import njit
 from pettingzoo.utils import BaseParallelWrapper
 
-from f1race_env.layout import HISTORY_LEN, HORIZON
+from f1race_env.layout import HISTORY_LEN, HORIZON, NOISY_FEATURES
 from f1race_env.sim import POSE_COLUMNS
-
-NOISY_FEATURES = 4  # x, y, theta, v: the features the dataset's sensor noise is added to
 
 
 @dataclass(frozen=True)

@@ -13,6 +13,9 @@ from f1race_env.validation import check_int
 
 #: The arms of the study: what the agent sees of the opponents' futures (see `benchmarks.rl.arms`).
 ARMS = ("none", "oracle", "ctrv", "learned", "learned+regions")
+#: Episode fields Monitor copies into each training episode's row of the learning curve (after the step count
+#: and the return).
+CURVE_FIELDS = ("overtakes", "places_lost", "crashed")
 
 
 @dataclass(frozen=True)

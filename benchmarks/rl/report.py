@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 from scipy import stats
 
-from benchmarks.rl.profiles import ARMS
+from benchmarks.rl.profiles import ARMS, CURVE_FIELDS
 
 #: Per-episode scores reported for every arm: (key, column head, digits).
 SCORES = (
@@ -162,7 +162,7 @@ def curves_figure(results: list[dict], timesteps: int, points: int, path: Path) 
             continue
         returns, overtakes = [], []
         for run in runs:
-            rows = np.array(run["curve"], dtype=float).reshape(-1, 5)  # steps, return, overtakes, lost, crashed
+            rows = np.array(run["curve"], dtype=float).reshape(-1, 2 + len(CURVE_FIELDS))  # steps, return, fields
             returns.append(_binned(rows[:, 0], rows[:, 1], edges))
             overtakes.append(_binned(rows[:, 0], rows[:, 2], edges))
         label = f"{arm} ({len(runs)} seeds)"

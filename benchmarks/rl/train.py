@@ -22,13 +22,11 @@ from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
 
 from benchmarks.rl.arms import make_env
 from benchmarks.rl.assets import Assets
-from benchmarks.rl.profiles import EVAL_SEED0, RLProfile
+from benchmarks.rl.profiles import CURVE_FIELDS, EVAL_SEED0, RLProfile
 from benchmarks.run.plan import digest
 from benchmarks.run.store import read_json, write_json
 from f1race_env.layout import HORIZON
 
-#: Episode fields Monitor copies into the learning curve.
-CURVE_FIELDS = ("overtakes", "places_lost", "crashed")
 #: Every how many decisions the diagnostic compares predictions with what happened (action_repeat 5: the
 #: predicted steps 5, 10, ..., 60).
 DECISION_STEPS = 5

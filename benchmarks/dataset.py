@@ -127,8 +127,10 @@ from benchmarks.windows import (  # noqa: F401 (re-exported)
 from f1race_env.controllers import DRIVER_KINDS
 from f1race_env.layout import SAMPLE_LAYOUT
 from f1race_env.racelines import DEFAULT_OFFSET, RACELINE_KINDS, load_raceline
+from f1race_env.sim import check_dt
 from f1race_env.track import Track
 from f1race_env.validation import check_int
+from f1race_env.vehicle import VehicleParams
 
 #: Default track and laps: chosen so the default grid has about the paper's 43,358 samples (see the card).
 DEFAULT_TRACK = "speedway"
@@ -160,7 +162,8 @@ class DatasetConfig:
         lines, drivers, speeds: the scenario grid (race line kinds, controller kinds, speed factors).
         history, horizon, stride: input steps, target steps, and steps between window starts.
         curvature_distances: metres ahead of the last input point at which the context samples curvature.
-        dt: control period (s); 0.01 records at 100 Hz.
+        dt: control period (s); 0.01 records at 100 Hz. At most the simulator's limit (`f1race_env.sim.check_dt`:
+            0.1 s for the F1TENTH car).
         integrator: "rk4" or "euler".
         offset: distance (m) of the left and right lines from the centerline.
         noise_sigma: default standard deviation of the read-time sensor noise.
@@ -204,8 +207,7 @@ class DatasetConfig:
             if isinstance(self.duration, bool) or not (np.isfinite(self.duration) and self.duration > 0):
                 raise ValueError(f"duration must be a number of seconds > 0 or None, got {self.duration!r}")
             object.__setattr__(self, "duration", float(self.duration))
-        if not (np.isfinite(self.dt) and self.dt > 0):
-            raise ValueError(f"dt must be a finite number > 0, got {self.dt!r}")
+        object.__setattr__(self, "dt", check_dt(self.dt, VehicleParams()))  # the simulator's own limits
         if self.integrator not in ("rk4", "euler"):
             raise ValueError(f"integrator must be 'rk4' or 'euler', got {self.integrator!r}")
         if not (np.isfinite(self.offset) and self.offset >= 0):

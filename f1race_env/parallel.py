@@ -143,6 +143,7 @@ class RaceParallelEnv(CoreEnvMixin, DisplayMixin, ParallelEnv):
         )
         self._np_random: np.random.Generator | None = None
         self._np_random_seed: int | None = None
+        self._has_reset = False  # reading np_random before reset() creates a generator, not a race
         self._live_rows: list[int] = []
         self._live_idx = np.zeros(0, dtype=np.int64)
         self._inputs = np.zeros((self.core.n_cars, 2))
@@ -162,7 +163,7 @@ class RaceParallelEnv(CoreEnvMixin, DisplayMixin, ParallelEnv):
     def state(self) -> np.ndarray:
         """The global state (in `state_space`): every car's row of `f1race_env.observations.GLOBAL_FEATURES`
         (world pose, speed, yaw rate, slip, steering, lap fraction, offset, still racing), car 0 first."""
-        if self._np_random is None:
+        if not self._has_reset:
             raise RuntimeError("call reset() before state()")
         return self.core.observer.global_state(self.core.sim, self.core.live)
 
@@ -189,6 +190,7 @@ class RaceParallelEnv(CoreEnvMixin, DisplayMixin, ParallelEnv):
             rng.bit_generator.state = saved
             raise
         self._np_random, self._np_random_seed = rng, rng_seed
+        self._has_reset = True
         self._set_agents()
         observations = self._rows(self.core.observe(self._np_random))
         infos = self._infos()
@@ -198,7 +200,7 @@ class RaceParallelEnv(CoreEnvMixin, DisplayMixin, ParallelEnv):
     def step(self, actions: dict):
         agents = self.agents
         if not agents:
-            if self._np_random is None:
+            if not self._has_reset:
                 raise RuntimeError("call reset() before step()")
             return {}, {}, {}, {}, {}  # everyone is done (PettingZoo wrappers may still step once)
         core = self.core

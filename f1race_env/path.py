@@ -209,11 +209,11 @@ def project_point_local(grid_xy, ds, px, py, s_guess, max_steps):
 
     Walks vertex by vertex towards the point (at most `max_steps` vertices), then projects onto the four
     segments around the nearest vertex found. Correct while the point is closer to the polyline than its
-    radius of curvature and the guess is within `max_steps` vertices: true for cars on a track.
+    radius of curvature and the guess is within `max_steps` vertices: true for cars on a track (inside a bend
+    tighter than that, the walk can stop at a local minimum: see `project_point_window`).
     Returns (s, d) with d positive to the left of the polyline's direction.
     """
     n = grid_xy.shape[0]
-    length = n * ds
     i = int(np.floor(s_guess / ds)) % n
     best = _dist2_to_vertex(grid_xy, i, px, py)
     for _ in range(max_steps):
@@ -226,6 +226,30 @@ def project_point_local(grid_xy, ds, px, py, s_guess, max_steps):
             i, best = (i - 1) % n, backward
             continue
         break
+    return _project_near_vertex(grid_xy, ds, px, py, i)
+
+
+@njit(cache=True)
+def project_point_window(grid_xy, ds, px, py, s_center, half_steps):
+    """Like `project_point_local`, but the nearest vertex is searched exhaustively among the 2 `half_steps` + 1
+    vertices around s_center / ds: the global answer within that window even where the distance along the
+    polyline has several local minima (a point on the inside of a bend tighter than its distance)."""
+    n = grid_xy.shape[0]
+    centre = int(np.floor(s_center / ds))
+    i = centre % n
+    best = _dist2_to_vertex(grid_xy, i, px, py)
+    for k in range(-half_steps, half_steps + 1):
+        j = (centre + k) % n
+        dist2 = _dist2_to_vertex(grid_xy, j, px, py)
+        if dist2 < best:
+            i, best = j, dist2
+    return _project_near_vertex(grid_xy, ds, px, py, i)
+
+
+@njit(cache=True)
+def _project_near_vertex(grid_xy, ds, px, py, i):
+    """(s, d) of the nearest point to (px, py) on the four polyline segments around vertex i."""
+    n = grid_xy.shape[0]
     best = 1e300
     best_s = 0.0
     best_d = 0.0
@@ -249,7 +273,7 @@ def project_point_local(grid_xy, ds, px, py, s_guess, max_steps):
             best_s = (a + t) * ds
             cross = ex * (py - ay) - ey * (px - ax)
             best_d = np.sqrt(dist2) if cross >= 0.0 else -np.sqrt(dist2)
-    return best_s % length, best_d
+    return best_s % (n * ds), best_d
 
 
 @njit(cache=True)

@@ -22,8 +22,15 @@ import numpy as np
 from numba import njit
 from scipy.ndimage import minimum_filter1d
 
-from f1race_env.path import WARM_START_WALK_M, ClosedPath, interp_periodic, project_point_local
+from f1race_env.path import (
+    WARM_START_WALK_M,
+    ClosedPath,
+    interp_periodic,
+    project_point_local,
+    project_point_window,
+)
 from f1race_env.track import Track
+from f1race_env.tracks.validate import CLEARANCE
 from f1race_env.validation import check_int
 from f1race_env.vehicle import (
     BETA,
@@ -126,6 +133,14 @@ def check_states(track: Track, vehicle: VehicleParams, n_cars: int, states, labe
     return states, s, d
 
 
+def _neighbourhood_steps(track: Track) -> int:
+    """Grid steps either side of a car within which a centerline point can be nearer to its body than the
+    track's width: `track_problems` requires parts of the track farther apart along the loop than
+    2 (2 w_max + CLEARANCE) to be more than their widths + CLEARANCE apart in the plane (`closest_approach`)."""
+    widest = max(float(track.width_left_grid.max()), float(track.width_right_grid.max()))
+    return int(np.ceil(2.0 * (2.0 * widest + CLEARANCE) / track.ds))
+
+
 def _inner_widths(track: Track, vehicle: VehicleParams) -> np.ndarray:
     """Per centerline grid point, a distance within which a car's CoG keeps its whole body on the track.
 
@@ -201,6 +216,7 @@ class RaceSim:
         self._wl = np.ascontiguousarray(track.width_left_grid)
         self._wr = np.ascontiguousarray(track.width_right_grid)
         self._max_walk = int(np.ceil(WARM_START_WALK_M / track.ds))
+        self._neighbourhood = _neighbourhood_steps(track)
         self._inner = _inner_widths(track, self.vehicle)
         self.reset(states_on_path(track, -np.arange(self.n_cars) * 2.0 * self.vehicle.length))
 
@@ -342,6 +358,7 @@ class RaceSim:
             0.5 * v.length,
             0.5 * v.width,
             self._max_walk,
+            self._neighbourhood,
             first,
         )
         if self.collisions:
@@ -388,9 +405,15 @@ def _track_status(
     half_length,
     half_width,
     max_walk,
+    neighbourhood,
     first,
 ):
     """Frenet update, progress (and its gain) and laps, off-track test of the body corners.
+
+    A corner is off the track when it is farther than the track's width from the nearest centerline point.
+    The warm-started walk finds that point except inside a bend tighter than the corner's distance, where it
+    can stop at a farther local minimum; so a corner that the walk puts off the track is checked again against
+    every centerline vertex within `neighbourhood` grid steps (`project_point_window`).
 
     Returns the number of laps completed and the number of cars off the track.
     """
@@ -435,7 +458,9 @@ def _track_status(
             cy = y + a * sn + b * c
             sc, dc = project_point_local(grid, ds, cx, cy, s_new, max_walk)
             if dc > interp_periodic(width_left, ds, sc) or -dc > interp_periodic(width_right, ds, sc):
-                outside = True
+                sc, dc = project_point_window(grid, ds, cx, cy, s_new, neighbourhood)
+                if dc > interp_periodic(width_left, ds, sc) or -dc > interp_periodic(width_right, ds, sc):
+                    outside = True
         off_track[i] = outside
         if outside:
             n_off += 1

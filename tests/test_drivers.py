@@ -1,5 +1,6 @@
 """Scripted drivers: convergence onto a line, and the full grid of drivers x lines x speed factors driving
-two clean laps on every built-in track in one batched simulation per track."""
+two clean laps on every built-in track, on generated tracks and on real-like tight ones (2.2 m wide, chicanes
+down to 0.45 m radius), in one batched simulation per track."""
 
 import numpy as np
 import pytest
@@ -8,7 +9,7 @@ from f1race_env.controllers import DRIVER_KINDS, SPEED_FACTORS, DriverBatch, Dri
 from f1race_env.racelines import RACELINE_KINDS, make_raceline, standard_lines
 from f1race_env.sim import RaceSim, states_on_path
 from f1race_env.track import Track
-from f1race_env.tracks import generate_track, list_tracks, load_track
+from f1race_env.tracks import generate_track, get_track, list_tracks, load_track
 from f1race_env.vehicle import PSI
 
 
@@ -90,3 +91,18 @@ def test_every_driver_line_and_speed_completes_two_clean_laps(track_name):
 def test_every_driver_line_and_speed_completes_two_clean_laps_on_generated_tracks(seed):
     """The same on procedurally generated tracks (the held-out tracks of cross-track splits)."""
     _two_clean_laps_for_every_driver_line_and_speed(generate_track(seed))
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_every_driver_line_and_speed_completes_two_clean_laps_on_real_like_tight_tracks(seed):
+    """The same on `"generated-tight-<seed>"`: as tight as real F1TENTH circuits, whose centerline radii go
+    below the car's own turning radius (0.74 m at full lock) and the track's half-width."""
+    track = get_track(f"generated-tight-{seed}")
+    assert 1 / np.abs(track.curvature_grid).max() < 0.6
+    _two_clean_laps_for_every_driver_line_and_speed(track)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("seed", range(4, 16))
+def test_every_driver_line_and_speed_completes_two_clean_laps_on_more_real_like_tracks(seed):
+    _two_clean_laps_for_every_driver_line_and_speed(get_track(f"generated-tight-{seed}"))

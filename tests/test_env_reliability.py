@@ -27,8 +27,8 @@ from f1race_env.sim import RaceSim, states_on_path
 from f1race_env.single import F1RaceEnv
 from f1race_env.starts import GridLayout, max_grid_cars
 from f1race_env.track import Track, TrackError
-from f1race_env.tracks import TrackWarning, generate_track, get_track, load_track, track_problems
-from f1race_env.vehicle import DELTA, V, VehicleParams
+from f1race_env.tracks import REAL_LIKE, TrackWarning, generate_track, get_track, load_track, track_problems
+from f1race_env.vehicle import DELTA, PSI, V, VehicleParams
 
 HAIRPIN = load_track("hairpin")
 COLLINEAR = [[0.0, 0.0], [1.0, 0.0], [2.0, 0.0], [3.0, 0.0]]
@@ -54,6 +54,13 @@ def _non_utf8(tmp_path: Path) -> str:
 def _parallel(**kw):
     env = f1race_env.parallel_env(track="hairpin", n_cars=2, **kw)
     env.reset(seed=0)
+    return env
+
+
+def _unreset_parallel():
+    """A ParallelEnv never reset whose `np_random` was read (which creates its generator)."""
+    env = f1race_env.parallel_env(track="hairpin", n_cars=2)
+    assert env.np_random is not None
     return env
 
 
@@ -193,6 +200,8 @@ BAD_INPUT = [
         "outside the vehicle's range",
     ),
     ("parallel reset bad seed", lambda tmp: _parallel().reset(seed=-1), gymnasium.error.Error, "Seed must be"),
+    ("parallel step before reset, np_random read", lambda tmp: _unreset_parallel().step(REAL), RuntimeError, "reset()"),
+    ("parallel state() before reset, np_random read", lambda tmp: _unreset_parallel().state(), RuntimeError, "reset()"),
 ]
 
 
@@ -380,9 +389,48 @@ def test_real_like_tight_tracks_load_and_pass(tmp_path):
 
 
 def test_the_generator_makes_real_like_tracks():
+    """`REAL_LIKE`: 2.2 m wide, 250 to 550 m, chicanes as tight as real circuits' (0.42 to 1.82 m)."""
     radii = []
     for seed in range(4):
-        track = generate_track(seed, length_range=(40.0, 80.0), width=0.5, min_radius=0.4)
-        assert track_problems(track) == [] and 40.0 <= track.length <= 80.0
-        radii.append(1 / np.abs(track.curvature_grid).max())
-    assert min(radii) < 0.6
+        track = get_track(f"generated-tight-{seed}")
+        assert track.name == f"generated-tight-{seed}" and track_problems(track) == []
+        assert 250.0 <= track.length <= 550.0
+        assert track.width_left_grid.min() == track.width_right_grid.min() == pytest.approx(1.1)
+        radius = 1 / np.abs(track.curvature_grid)
+        radii.append(radius.min())
+        assert (radius < 1.1).any()  # bends tighter than the half-width: the inner edge is a corner there
+        np.testing.assert_array_equal(track.points, generate_track(seed, **REAL_LIKE).points)
+    assert 0.4 <= min(radii) < 0.6 and max(radii) < 1.82
+
+
+def test_the_off_track_test_is_the_distance_to_the_centerline_on_tight_bends():
+    """Where a bend is tighter than the half-width, a point is on the track when it lies within the width of
+    some centerline point (the oracle: the nearest of 1 cm samples, by a k-d tree). Cars placed all over the
+    tightest bends of a real-like track are flagged off it exactly when a body corner is beyond that width."""
+    from scipy.spatial import cKDTree
+
+    track = get_track("generated-tight-1")
+    vehicle = VehicleParams()
+    rng = np.random.default_rng(0)
+    tight = track.s_grid[np.abs(track.curvature_grid) > 1 / 1.1]
+    n = 400
+    s = rng.choice(tight, n) + rng.uniform(-1.5, 1.5, n)
+    d = rng.uniform(-1.4, 1.4, n)
+    states = np.zeros((n, 7))
+    states[:, :2] = track.to_cartesian(s, d)
+    states[:, PSI] = track.heading(s) + rng.uniform(-0.6, 0.6, n)
+    states[:, V] = 1.0
+    sim = RaceSim(track, n, collisions=False, crash_mode="ignore")
+    sim.reset(states)
+
+    fine = np.arange(0.0, track.length, 0.01)
+    tree = cKDTree(track.position(fine))
+    c, sn = np.cos(states[:, PSI]), np.sin(states[:, PSI])
+    worst = np.zeros(n)
+    for a, b in [(1, 1), (1, -1), (-1, 1), (-1, -1)]:
+        along, across = a * vehicle.length / 2, b * vehicle.width / 2
+        corner = states[:, :2] + np.column_stack([along * c - across * sn, along * sn + across * c])
+        worst = np.maximum(worst, tree.query(corner)[0])
+    clear = np.abs(worst - 1.1) > 0.01  # the 1 cm oracle cannot tell closer calls
+    assert clear.sum() > 0.9 * n and 0.2 < (worst > 1.1).mean() < 0.8, (worst > 1.1).mean()
+    np.testing.assert_array_equal(sim.off_track[clear], (worst > 1.1)[clear])

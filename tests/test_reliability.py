@@ -11,6 +11,7 @@ from __future__ import annotations
 import fractions
 import gc
 import json
+import math
 import multiprocessing
 import os
 import re
@@ -614,6 +615,24 @@ def test_two_processes_building_one_cache_entry_generate_it_once(tmp_path):
     assert load_dataset(TINY.replace(laps=0.5), cache_dir=tmp_path).source == "cache"
 
 
+# --- dataset configurations the simulator cannot follow -----------------------------------------------
+
+CONFIG_CASES = [
+    # (case, dt, message)
+    ("dt above the simulator's limit", 0.2, "dt must be at most 0.1 s"),
+    ("dt of a second", 1.0, "dt must be at most 0.1 s"),
+    ("dt infinite", math.inf, "dt must be a finite number > 0"),
+    ("dt a string", "0.01", "dt must be a finite number > 0"),
+]
+
+
+@pytest.mark.parametrize(("case", "dt", "message"), CONFIG_CASES, ids=[c[0] for c in CONFIG_CASES])
+def test_a_dataset_config_refuses_a_control_period_the_simulator_cannot_follow(case, dt, message):
+    with pytest.raises(ValueError, match=message):
+        DatasetConfig(dt=dt)
+    assert DatasetConfig(dt=0.1).dt == 0.1
+
+
 # --- the count on the reliability page ----------------------------------------------------------------
 
 
@@ -629,6 +648,7 @@ def test_the_reliability_page_counts_the_cases():
         "saves into a folder that holds a predictor": SAVE_CASES,
         f"saves interrupted at each of their {SAVE_RENAMES} renames (raised or crashed)": INTERRUPT_CASES,
         "atomic writes over files of other modes and through symlinks": ATOMIC_CASES,
+        "dataset configurations with a control period the simulator cannot follow": CONFIG_CASES,
     }
     page = (Path(__file__).resolve().parent.parent / "docs" / "reliability.md").read_text()
     text = " ".join(page[page.index("## How many bad-input cases") :].split())

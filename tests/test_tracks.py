@@ -19,6 +19,7 @@ from f1race_env.io import (
 from f1race_env.path import polyline_self_intersection
 from f1race_env.track import Track, TrackError
 from f1race_env.tracks import (
+    REAL_LIKE,
     UnknownTrackError,
     design,
     generate_track,
@@ -123,9 +124,10 @@ def test_design_script_regenerates_the_files_exactly(capsys):
 
 
 def test_track_problems_detects_each_defect():
-    tight = Track.circle(1.5)  # radius below 2 m, inner boundary |kappa| w = 0.73
-    problems = track_problems(tight, min_radius=2.0)
-    assert any("radius" in p for p in problems) and any("inner boundary" in p for p in problems)
+    tight = Track.circle(1.5)  # radius below 2 m
+    assert any("radius" in p for p in track_problems(tight, min_radius=2.0))
+    # a bend tighter than the half-width (1.1 m) is allowed: the inner edge is then a corner, as on real tracks
+    assert track_problems(Track.circle(1.0)) == []
     # the default minimum radius is 0.4 m, below the tightest real F1TENTH circuit's (0.42 m)
     assert not any("radius" in p for p in track_problems(tight))
     assert any("radius" in p for p in track_problems(Track.circle(0.35, width=0.2)))
@@ -390,7 +392,11 @@ def test_get_track_reads_generated_seed_names():
     np.testing.assert_array_equal(track.points, generate_track(7).points)
     assert get_track("generated-7") is track  # cached, as the built-ins are
     assert generated_seed("generated-7") == 7 and generated_seed("generated-0") == 0
-    for spec in ("generated-", "generated-x", "generated--1", "generated-7.csv", "hairpin", 7):
+    tight = get_track("generated-tight-7")
+    assert tight.name == "generated-tight-7" and generated_seed("generated-tight-7") == 7
+    np.testing.assert_array_equal(tight.points, generate_track(7, **REAL_LIKE).points)
+    assert tight.length != track.length
+    for spec in ("generated-", "generated-x", "generated--1", "generated-7.csv", "generated-tight-", "hairpin", 7):
         assert generated_seed(spec) is None, spec
     for spec in ("generated-", "generated-x", "generated--1", "Generated-7"):
         with pytest.raises(UnknownTrackError, match="generated-<seed>"):

@@ -5,6 +5,7 @@
     list_tracks()                                         # ['chicane', 'hairpin', 'speedway', 'sweeper']
     track = get_track("hairpin")                          # a built-in (cached)
     track = get_track("generated-7")                      # generate_track(7) (cached)
+    track = get_track("generated-tight-7")                # generate_track(7, **REAL_LIKE): real-like chicanes
     track = get_track("Spielberg/Spielberg_centerline.csv")  # any F1TENTH centerline file
     track = generate_track(seed=7)                        # a random valid track (built anew)
 
@@ -21,11 +22,12 @@ from importlib import resources
 
 from f1race_env.io import TrackFileError, read_centerline_csv
 from f1race_env.track import Track, TrackError
-from f1race_env.tracks.generator import generate_track
+from f1race_env.tracks.generator import REAL_LIKE, generate_track
 from f1race_env.tracks.validate import TrackWarning, check_loaded, check_track, load_errors, track_problems
 
 __all__ = [
     "GENERATED_PREFIX",
+    "REAL_LIKE",
     "TrackWarning",
     "UnknownTrackError",
     "check_loaded",
@@ -40,9 +42,11 @@ __all__ = [
     "track_problems",
 ]
 
-#: Track specs ``"generated-<seed>"`` name `generate_track(seed)` (whose track is named the same).
+#: Track specs ``"generated-<seed>"`` name `generate_track(seed)`, and ``"generated-tight-<seed>"``
+#: `generate_track(seed, **REAL_LIKE)` (each track is named as its spec).
 GENERATED_PREFIX = "generated-"
-_GENERATED = re.compile(rf"^{GENERATED_PREFIX}(\d+)$")
+TIGHT = "tight-"
+_GENERATED = re.compile(rf"^{GENERATED_PREFIX}({TIGHT})?(\d+)$")
 
 
 class UnknownTrackError(ValueError):
@@ -66,28 +70,38 @@ def load_track(name: str) -> Track:
 
 
 @functools.lru_cache(maxsize=64)
-def load_generated(seed: int) -> Track:
-    """`generate_track(seed)` with the default options (cached: the same object on every call; do not modify
-    it). Its name is ``"generated-<seed>"``."""
+def load_generated(seed: int, tight: bool = False) -> Track:
+    """`generate_track(seed)` with the default options, or with `REAL_LIKE` if `tight` (cached: the same
+    object on every call; do not modify it). Its name is ``"generated-<seed>"`` or ``"generated-tight-<seed>"``."""
+    if tight:
+        return generate_track(seed, name=f"{GENERATED_PREFIX}{TIGHT}{seed}", **REAL_LIKE)
     return generate_track(seed)
 
 
-def generated_seed(spec) -> int | None:
-    """The seed of a ``"generated-<seed>"`` spec as `get_track` reads it, else None.
-
-    A built-in name or an existing file of the same name takes precedence (`get_track` loads those instead).
-    """
+def _generated(spec) -> tuple[int, bool] | None:
+    """(seed, tight) of a generated-track spec as `get_track` reads it, else None."""
     if not isinstance(spec, str):
         return None
     match = _GENERATED.match(spec)
     if match is None or spec in list_tracks() or os.path.exists(spec):
         return None
-    return int(match.group(1))
+    return int(match.group(2)), match.group(1) is not None
+
+
+def generated_seed(spec) -> int | None:
+    """The seed of a ``"generated-<seed>"`` or ``"generated-tight-<seed>"`` spec as `get_track` reads it,
+    else None.
+
+    A built-in name or an existing file of the same name takes precedence (`get_track` loads those instead).
+    """
+    parsed = _generated(spec)
+    return None if parsed is None else parsed[0]
 
 
 def get_track(spec: str | os.PathLike | Track) -> Track:
     """A Track from a spec, tried in this order: a Track (returned as is), a built-in name (`load_track`), the
-    path of an existing file, ``"generated-<seed>"`` (`load_generated`), a path ending in ``.csv``.
+    path of an existing file, ``"generated-<seed>"`` or ``"generated-tight-<seed>"`` (`load_generated`), a
+    path ending in ``.csv``.
 
     Raises UnknownTrackError (a ValueError) for any other string, naming the forms it accepts. A file is
     checked when loaded (`check_loaded`): `TrackFileError` for a track it cannot use (a degenerate centerline,
@@ -99,9 +113,9 @@ def get_track(spec: str | os.PathLike | Track) -> Track:
         raise TypeError(f"expected a track name, a path or a Track, got {type(spec).__name__}")
     if isinstance(spec, str) and spec in list_tracks():
         return load_track(spec)
-    seed = generated_seed(spec)
-    if seed is not None:
-        return load_generated(seed)
+    generated = _generated(spec)
+    if generated is not None:
+        return load_generated(*generated)
     if isinstance(spec, os.PathLike) or os.path.exists(spec) or str(spec).lower().endswith(".csv"):
         track = read_centerline_csv(spec)
         try:
@@ -110,5 +124,6 @@ def get_track(spec: str | os.PathLike | Track) -> Track:
             raise TrackFileError(spec, None, str(err)) from None
     raise UnknownTrackError(
         f"unknown track {spec!r}: not a built-in track ({', '.join(list_tracks())}), not "
-        f"'{GENERATED_PREFIX}<seed>' (a generated track, e.g. '{GENERATED_PREFIX}7') and not a .csv file"
+        f"'{GENERATED_PREFIX}<seed>' or '{GENERATED_PREFIX}{TIGHT}<seed>' (a generated track, e.g. "
+        f"'{GENERATED_PREFIX}7') and not a .csv file"
     )

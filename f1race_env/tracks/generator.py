@@ -9,6 +9,11 @@ from f1race_env.track import Track, TrackError
 from f1race_env.tracks.validate import track_problems
 
 SPACING = 0.4  # metres between the generated centerline points, as in the F1TENTH collection
+#: Tightest radius (m) of the loop that chicanes are cut into: its corners stay sweeping, the chicanes are tight.
+CHICANE_BASE_RADIUS = 2.0
+#: Options of `generate_track` for tracks like the F1TENTH racetracks collection's: 2.2 m wide, 250 to 550 m,
+#: and tight chicanes whose centerline radius goes down to 0.4 m (real circuits: 0.42 to 1.82 m).
+REAL_LIKE = {"min_radius": 0.4, "chicanes": 4}
 
 
 def generate_track(
@@ -18,6 +23,7 @@ def generate_track(
     min_radius: float = 3.0,
     name: str | None = None,
     max_tries: int = 500,
+    chicanes: int = 0,
 ) -> Track:
     """A random closed track, the same for the same arguments (only `numpy.random.default_rng(seed)`).
 
@@ -26,6 +32,12 @@ def generate_track(
     redrawn from the same generator until `track_problems` finds nothing: centerline radius >= `min_radius`,
     no self-intersection, parts of the track clear of each other. Half of the tracks run clockwise.
 
+    With `chicanes` > 0 the loop bends no tighter than max(`min_radius`, 2 m), and that many chicanes are cut
+    into it where it runs nearly straight: the whole road jogs sideways by 0.6 to 1.5 m and back (a sin^2
+    bump of the centerline along its normal), with apex radii drawn down to 1.25 `min_radius`; a chicane
+    that comes out tighter than `min_radius` is redrawn. `generate_track(seed, **REAL_LIKE)` makes tracks as
+    tight as real F1TENTH circuits (see `REAL_LIKE`).
+
     Args:
         seed: seed of the random generator.
         length_range: (min, max) centerline length in metres.
@@ -33,6 +45,7 @@ def generate_track(
         min_radius: smallest centerline radius of curvature in metres.
         name: the track's name; defaults to `generated-<seed>`.
         max_tries: candidates drawn before giving up with a TrackError.
+        chicanes: number of tight chicanes cut into the loop (0: none, the original recipe).
     """
     lo, hi = (float(v) for v in length_range)
     if not 0 < lo <= hi:
@@ -41,12 +54,19 @@ def generate_track(
         raise ValueError(f"width must be > 0, got {width}")
     if not min_radius > 0:
         raise ValueError(f"min_radius must be > 0, got {min_radius}")
+    if isinstance(chicanes, bool) or not isinstance(chicanes, int | np.integer) or chicanes < 0:
+        raise ValueError(f"chicanes must be an integer >= 0, got {chicanes!r}")
     rng = np.random.default_rng(seed)
     name = f"generated-{seed}" if name is None else name
+    loop_radius = max(min_radius, CHICANE_BASE_RADIUS) if chicanes else min_radius
     for _ in range(max_tries):
-        points = _candidate(rng, rng.uniform(lo, hi), min_radius)
+        points = _candidate(rng, rng.uniform(lo, hi), loop_radius)
         if points is None:
             continue
+        if chicanes:
+            points = _with_chicanes(rng, points, chicanes, min_radius)
+            if points is None:
+                continue
         try:
             track = Track(points, width / 2, width / 2, name=name)
         except TrackError:
@@ -55,7 +75,7 @@ def generate_track(
             return track
     raise TrackError(
         f"no valid track found in {max_tries} tries for seed {seed}, length_range {length_range}, "
-        f"width {width}, min_radius {min_radius}"
+        f"width {width}, min_radius {min_radius}, chicanes {chicanes}"
     )
 
 
@@ -74,3 +94,35 @@ def _candidate(rng: np.random.Generator, length: float, min_radius: float) -> np
     if rng.random() < 0.5:
         s = s[::-1]  # clockwise
     return np.round(scale * shape.position(s), 6)
+
+
+def _with_chicanes(rng: np.random.Generator, points: np.ndarray, count: int, min_radius: float) -> np.ndarray | None:
+    """`points` of a loop with `count` chicanes cut into its straighter parts, or None if they do not fit.
+
+    Each chicane shifts the centerline along its normal by d(s) = A sin^2(pi (s - s0) / L), whose largest
+    second derivative 2 pi^2 A / L^2 sets the apex curvature; L is chosen for an apex radius drawn in
+    [1.25, 2.5] x `min_radius`. Chicanes start where the loop's radius stays above 10 m over the chicane and
+    are at least 30 m apart. The caller's `track_problems` check rejects any that comes out too tight.
+    """
+    path = ClosedPath(points, resolution=0.05)
+    s = np.arange(len(points)) * (path.length / len(points))
+    offset = np.zeros(len(points))
+    starts: list[float] = []
+    for _ in range(20 * count):
+        if len(starts) == count:
+            break
+        amplitude = rng.uniform(0.6, 1.5) * rng.choice([-1.0, 1.0])
+        radius = rng.uniform(1.25, 2.5) * min_radius
+        span = np.pi * np.sqrt(2.0 * abs(amplitude) * radius)
+        start = rng.uniform(0.0, path.length)
+        if any(min(abs(start - t), path.length - abs(start - t)) < 30.0 for t in starts):
+            continue
+        if np.abs(path.curvature(start + np.linspace(0.0, span, 16))).max() > 0.1:
+            continue  # only on a nearly straight stretch
+        u = ((s - start) % path.length) / span
+        inside = u < 1.0
+        offset[inside] += amplitude * np.sin(np.pi * u[inside]) ** 2
+        starts.append(start)
+    if len(starts) < count:
+        return None
+    return np.round(points + offset[:, None] * path.normal(s), 6)

@@ -3,8 +3,14 @@
 One function, `track_problems`, serves the built-in designs, the procedural generator and the tests.
 `load_errors` is the part of it that makes a track unusable, checked when a track file is loaded
 (`check_loaded`): a centerline that encloses no area or touches itself (refused by `Track` already), and
-track surfaces that overlap. The rest (tight radii, a tight inner boundary, parts closer than the margin)
-only warns at load time (`TrackWarning`): real F1TENTH circuits have centerline radii down to 0.42 m.
+track surfaces that overlap. The rest (a radius below 0.4 m, parts closer than the margin) only warns at
+load time (`TrackWarning`).
+
+The track surface is the set of points within the track's width of its centerline (what the simulator's
+off-track test measures, with the nearest centerline point). So a bend tighter than the track's half-width
+is allowed, as on real F1TENTH circuits (2.2 m wide, centerline radii down to 0.42 m): there the inner edge
+is a sharp corner, not a curve parallel to the centerline. What is not allowed is a surface that reaches
+another part of the track (`closest_approach`, `overlapping_surfaces`).
 """
 
 from __future__ import annotations
@@ -17,19 +23,18 @@ from scipy.spatial import cKDTree
 from f1race_env.path import polyline_degeneracy
 from f1race_env.track import Track, TrackError
 
-#: Largest |kappa| * (inner width) allowed: keeps the inner boundary's own radius of curvature positive
-#: with room to spare (the inner boundary has curvature kappa / (1 - kappa * w)).
-MAX_INNER_RATIO = 0.6
 #: Default smallest centerline radius (m) of `track_problems`: just below the tightest real F1TENTH circuit's
-#: (0.42 m); the built-in tracks keep >= 2 m and the generator 3 m by default.
+#: (0.42 m); the built-in tracks keep >= 2 m, the generator 3 m by default and 0.4 m with `REAL_LIKE`.
 MIN_RADIUS = 0.4
+#: Default gap (m) `track_problems` requires between the surfaces of non-neighbouring parts of the track.
+CLEARANCE = 0.5
 
 
 class TrackWarning(UserWarning):
     """A loaded track has problems (`track_problems`) that do not make it unusable, such as a tight radius."""
 
 
-def track_problems(track: Track | np.ndarray, min_radius: float = MIN_RADIUS, margin: float = 0.5) -> list[str]:
+def track_problems(track: Track | np.ndarray, min_radius: float = MIN_RADIUS, margin: float = CLEARANCE) -> list[str]:
     """Everything that makes `track` unraceable, as sentences (empty when the track is fine).
 
     Args:
@@ -53,14 +58,6 @@ def track_problems(track: Track | np.ndarray, min_radius: float = MIN_RADIUS, ma
     if abs(kappa[worst]) * min_radius > 1.0:
         problems.append(
             f"radius {1 / abs(kappa[worst]):.2f} m at s={s[worst]:.1f} m is below the minimum {min_radius} m"
-        )
-    inner_width = np.where(kappa > 0, track.width_left_grid, track.width_right_grid)
-    ratio = np.abs(kappa) * inner_width
-    worst = int(np.argmax(ratio))
-    if ratio[worst] >= MAX_INNER_RATIO:
-        problems.append(
-            f"inner boundary too tight at s={s[worst]:.1f} m: |kappa| * width = {ratio[worst]:.2f} "
-            f"(must stay below {MAX_INNER_RATIO})"
         )
     approach = closest_approach(track, margin)
     if approach is not None:
@@ -88,7 +85,7 @@ def load_errors(track: Track) -> list[str]:
     ]
 
 
-def check_loaded(track: Track, min_radius: float = MIN_RADIUS, margin: float = 0.5) -> Track:
+def check_loaded(track: Track, min_radius: float = MIN_RADIUS, margin: float = CLEARANCE) -> Track:
     """`track` if it is usable: raise TrackError for `load_errors`, warn `TrackWarning` for other problems."""
     errors = load_errors(track)
     if errors:
@@ -99,7 +96,7 @@ def check_loaded(track: Track, min_radius: float = MIN_RADIUS, margin: float = 0
     return track
 
 
-def check_track(track: Track, min_radius: float = 2.0, margin: float = 0.5) -> Track:
+def check_track(track: Track, min_radius: float = 2.0, margin: float = CLEARANCE) -> Track:
     """Return `track` if `track_problems` finds nothing, else raise TrackError listing the problems."""
     problems = track_problems(track, min_radius=min_radius, margin=margin)
     if problems:
@@ -108,7 +105,7 @@ def check_track(track: Track, min_radius: float = 2.0, margin: float = 0.5) -> T
 
 
 def closest_approach(
-    track: Track, margin: float = 0.5, spacing: float = 0.1
+    track: Track, margin: float = CLEARANCE, spacing: float = 0.1
 ) -> tuple[float, float, float, float] | None:
     """The worst near approach of two non-neighbouring parts of the centerline, or None if all are clear.
 

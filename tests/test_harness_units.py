@@ -173,3 +173,26 @@ def test_front_page_numbers_come_from_the_committed_results():
             for path in results["figures"].values():
                 assert (publish.ROOT / path).is_file(), path
     assert len(matches) == 1, f"leaderboard.md matches {matches} of {[f.name for f in files]}"
+
+
+def test_the_backend_options_are_checked(capsys, monkeypatch):
+    """--address needs --backend ray; an unknown backend is refused; without Ray the ray backend says how
+    to install it (the Ray tests themselves are marked `ray`: tests/test_ray_backend.py)."""
+    import sys
+
+    from benchmarks.run.cli import RunOptions, main
+    from benchmarks.run.ray_backend import run_tasks_on_ray
+
+    with pytest.raises(SystemExit):
+        main(["--address", "auto"])
+    assert "--address needs --backend ray" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        main(["--backend", "dask"])
+    assert "invalid choice: 'dask'" in capsys.readouterr().err
+    with pytest.raises(ValueError, match="backend must be one of"):
+        RunOptions(profile=PROFILES["smoke"], backend="dask")
+    with pytest.raises(ValueError, match="address is for the ray backend"):
+        RunOptions(profile=PROFILES["smoke"], address="auto")
+    monkeypatch.setitem(sys.modules, "ray", None)  # as if Ray were not installed
+    with pytest.raises(ImportError, match=r'pip install -e "\.\[ray\]"'):
+        run_tasks_on_ray(print, [1], ".")

@@ -108,3 +108,20 @@ def test_episode_scores_and_the_prediction_error_diagnostic():
     trace = [({"cars": np.array([1]), "trajectories": trajectory}, positions[0])] + [(None, p) for p in positions[1:]]
     errors = prediction_errors(trace)
     assert len(errors) == 1 and errors[0][0] == pytest.approx(0.1) and errors[0][1]
+
+
+def test_the_rllib_options_are_checked(capsys):
+    """The rllib backend's options are refused with the sb3 one, and its arms exclude the oracle (whose
+    future depends on the agents in the multi-agent env); Ray itself is only needed to train."""
+    from benchmarks.rl.rllib_backend import RLlibRun
+
+    for flag in (["--policies", "per_car"], ["--cars", "5"], ["--address", "auto"]):
+        with pytest.raises(SystemExit):
+            main(flag)
+        assert "needs --backend rllib" in capsys.readouterr().err
+    with pytest.raises(ValueError, match="for the rllib backend"):
+        run_rl(RLOptions(profile="smoke", backend="rllib", arms=("oracle",)))
+    with pytest.raises(ValueError, match="arm must be one of"):
+        RLlibRun(arm="oracle")
+    with pytest.raises(ValueError, match="policies must be one of"):
+        RLlibRun(policies="league")

@@ -32,13 +32,25 @@ def make_env(arm: str, assets: Assets | None, track: str, timing: bool = False) 
     if arm not in ARMS:
         raise ValueError(f"unknown arm {arm!r}; expected one of {ARMS}")
     env = gym.make(ENV_ID, track=track)
-    if arm == "none":
-        return env
     if arm == "oracle":
         return PredictionObservation(env, TrueFuture(), timing=timing)
+    chosen = predictor_of(arm, assets)
+    if chosen is None:
+        return env
+    predictor, regions = chosen
+    return PredictionObservation(env, predictor, regions=regions, timing=timing)
+
+
+def predictor_of(arm: str, assets: Assets | None) -> tuple[object, object | None] | None:
+    """(predictor, conformal regions or None) that `arm` observes through, or None for the arm "none".
+    The oracle is not a predictor (it reads the env's future): `make_env` builds it."""
+    if arm == "none":
+        return None
     if arm == "ctrv":
-        return PredictionObservation(env, predictors.make("ctrv"), timing=timing)
+        return predictors.make("ctrv"), None
+    if arm not in ("learned", "learned+regions"):
+        raise ValueError(f"arm {arm!r} has no predictor; expected none, ctrv, learned or learned+regions")
     if assets is None:
         raise ValueError(f"arm {arm!r} needs the learned predictor's assets")
     regions = assets.load_regions() if arm == "learned+regions" else None
-    return PredictionObservation(env, assets.load_predictor(), regions=regions, timing=timing)
+    return assets.load_predictor(), regions

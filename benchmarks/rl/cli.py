@@ -5,6 +5,10 @@ of environment steps and several seeds, evaluates each run on fixed held-out sta
 `results.json`, `rl.md` (the leaderboard section) and the learning curves to `--out`. `--publish` makes the
 run the repository's: `benchmarks/results/rl-<profile>.json`, its figure, and the RL section of
 `leaderboard.md`.
+
+`--backend rllib` trains multi-agent PPO on the ParallelEnv through RLlib instead (every car learning, one
+shared policy or one per car: `benchmarks.rl.rllib_backend`) and writes `rllib-results.json` and its learning
+curves; it needs the `[ray]` extra.
 """
 
 from __future__ import annotations
@@ -21,6 +25,9 @@ from pathlib import Path
 from benchmarks.rl import report
 from benchmarks.rl.assets import ROOT, prepare
 from benchmarks.rl.profiles import ARMS, PROFILES
+from benchmarks.rl.rllib_backend import POLICY_MODES, RLLIB_ARMS, RLlibRun
+from benchmarks.rl.rllib_backend import curves_figure as rllib_curves
+from benchmarks.rl.rllib_backend import train as rllib_train
 from benchmarks.rl.train import RLTask, run
 from benchmarks.run.cli import DEFAULT_TRACK, current_commit
 from benchmarks.run.executor import run_tasks
@@ -35,8 +42,8 @@ class RLOptions:
 
     profile: str = "quick"
     """Profile name (`benchmarks.rl.profiles.PROFILES`)."""
-    arms: tuple[str, ...] = ARMS
-    """Arms to train."""
+    arms: tuple[str, ...] | None = None
+    """Arms to train (None: every arm of the backend)."""
     seeds: int | None = None
     """Seeds per arm (None: the profile's)."""
     timesteps: int | None = None
@@ -55,6 +62,16 @@ class RLOptions:
     """SB3's own progress bar per training (with jobs 1)."""
     publish: bool = False
     """Make the run the repository's RL results (`leaderboard.md`)."""
+    backend: str = "sb3"
+    """"sb3": single-agent SB3 PPO on F1RaceOvertake-v0; "rllib": multi-agent RLlib PPO on the ParallelEnv."""
+    policies: str = "shared"
+    """With rllib: "shared" (one policy for every car) or "per_car"."""
+    cars: int = 3
+    """With rllib: cars in the race, all learning."""
+    env_runners: int = 0
+    """With rllib: env-runner actors sampling in parallel (0: in the learner's process)."""
+    address: str | None = None
+    """With rllib: the Ray cluster to join (None: a local Ray)."""
 
 
 def run_rl(options: RLOptions) -> dict:
@@ -68,21 +85,25 @@ def run_rl(options: RLOptions) -> dict:
     profile = PROFILES[options.profile]
     changes = {k: v for k, v in (("seeds", options.seeds), ("timesteps", options.timesteps)) if v is not None}
     profile = profile.replace(**changes) if changes else profile
-    unknown = [arm for arm in options.arms if arm not in ARMS]
+    known = RLLIB_ARMS if options.backend == "rllib" else ARMS
+    arms = options.arms or known
+    unknown = [arm for arm in arms if arm not in known]
     if unknown:
-        raise ValueError(f"unknown arms {unknown}; expected some of {ARMS}")
+        raise ValueError(f"unknown arms {unknown} for the {options.backend} backend; expected some of {known}")
     track = DEFAULT_TRACK
     out = Path(options.out or ROOT / "runs" / f"rl-{options.profile}")
     harness_out = Path(options.harness_out or ROOT / "runs" / f"{profile.harness_profile}-{track}")
     assets = None
-    if any(arm.startswith("learned") for arm in options.arms):
+    if any(arm.startswith("learned") for arm in arms):
         print(f"learned arms: the {profile.harness_profile} harness predictor (cache {harness_out / 'cache'})")
         assets = prepare(profile.harness_profile, track, harness_out / "cache", out, options.predictor)
         print(f"learned predictor: {assets.predictor} ({assets.chosen_by})")
+    if options.backend == "rllib":
+        return run_rllib(options, profile, arms, track, assets, out, started)
     tasks = [
         RLTask(arm, seed, profile, track, assets, options.tensorboard, options.progress_bar and options.jobs == 1)
         for seed in range(profile.seeds)
-        for arm in options.arms
+        for arm in arms
     ]
     results = run_tasks(run, tasks, out / "cache", jobs=options.jobs, desc="PPO runs")
     summary = report.summarize(results)
@@ -112,6 +133,49 @@ def run_rl(options: RLOptions) -> dict:
     print(f"wrote {out / 'results.json'}, {out / 'rl.md'}, {figure}")
     if options.publish:
         print(f"published {publish(out)}")
+    return payload
+
+
+def run_rllib(options: RLOptions, profile, arms, track: str, assets, out: Path, started: float) -> dict:
+    """The rllib backend: every (seed, arm) run in turn on one Ray (each run samples with its env runners)."""
+    runs = [
+        RLlibRun(
+            arm=arm,
+            policies=options.policies,
+            seed=seed,
+            timesteps=profile.timesteps,
+            track=track,
+            n_cars=options.cars,
+            ppo=profile.rllib,
+            env_runners=options.env_runners,
+        )
+        for seed in range(profile.seeds)
+        for arm in arms
+    ]
+    results = [rllib_train(run, assets, options.address) for run in runs]
+    figure = rllib_curves(results, out / "rllib_learning_curves.png")
+    payload = {
+        "profile": profile.name,
+        "backend": "rllib",
+        "track": track,
+        "commit": current_commit(),
+        "machine": {"cpus": os.cpu_count(), "python": platform.python_version()},
+        "duration_s": time.time() - started,
+        "predictor": None if assets is None else {"name": assets.predictor, "chosen_by": assets.chosen_by},
+        "runs": results,
+        "figure": figure.name,
+    }
+    write_json(out / "rllib-results.json", payload)
+    print("| arm | policies | seed | steps | final mean return per policy | env steps/s |")
+    print("|---|---|---|---|---|---|")
+    for result in results:
+        run, last = result["run"], result["curve"][-1]
+        returns = ", ".join(f"{k} {v:.1f}" for k, v in sorted(last["returns"].items())) or "no episode finished"
+        print(
+            f"| {run['arm']} | {run['policies']} | {run['seed']} | {last['timesteps']:,} | {returns} "
+            f"| {result['steps_per_second']:.0f} |"
+        )
+    print(f"wrote {out / 'rllib-results.json'}, {figure}")
     return payload
 
 
@@ -175,7 +239,12 @@ def parser() -> argparse.ArgumentParser:
         default="quick",
         help="; ".join(f"{k}: {v.description}" for k, v in PROFILES.items()) + " (default: quick)",
     )
-    p.add_argument("--arms", default=",".join(ARMS), help=f"comma-separated arms (default: {','.join(ARMS)})")
+    p.add_argument(
+        "--arms",
+        default=None,
+        help=f"comma-separated arms (default: every arm of the backend: {','.join(ARMS)} with sb3, "
+        f"{','.join(RLLIB_ARMS)} with rllib)",
+    )
     p.add_argument("--seeds", type=int, help="seeds per arm (default: the profile's)")
     p.add_argument("--timesteps", type=int, help="environment steps per run (default: the profile's)")
     p.add_argument("--predictor", help="the learned arms' predictor (default: the harness's best learned one)")
@@ -187,6 +256,24 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--tensorboard", help="write TensorBoard logs to this folder (default: none)")
     p.add_argument("--progress-bar", action="store_true", help="SB3's progress bar per training (with --jobs 1)")
     p.add_argument("--publish", action="store_true", help="make this run the repository's RL results")
+    p.add_argument(
+        "--backend",
+        choices=("sb3", "rllib"),
+        default="sb3",
+        help="sb3: single-agent SB3 PPO on F1RaceOvertake-v0; rllib: multi-agent RLlib PPO on the ParallelEnv, "
+        "every car learning (needs the [ray] extra) (default: sb3)",
+    )
+    p.add_argument(
+        "--policies",
+        choices=POLICY_MODES,
+        default="shared",
+        help="with rllib: one policy shared by all cars, or one per car (default: shared)",
+    )
+    p.add_argument("--cars", type=int, default=3, help="with rllib: cars in the race (default: 3)")
+    p.add_argument(
+        "--env-runners", type=int, default=0, help="with rllib: parallel env-runner actors (default: 0, in-process)"
+    )
+    p.add_argument("--address", help="with rllib: the Ray cluster to join, e.g. auto (default: a local Ray)")
     return p
 
 
@@ -194,9 +281,20 @@ def main(argv: list[str] | None = None) -> dict:
     args = parser().parse_args(argv)
     if args.jobs < 1:
         parser().error(f"--jobs must be >= 1, got {args.jobs}")
+    if args.backend != "rllib":
+        for flag, value, default in (
+            ("--policies", args.policies, "shared"),
+            ("--cars", args.cars, 3),
+            ("--env-runners", args.env_runners, 0),
+            ("--address", args.address, None),
+        ):
+            if value != default:
+                parser().error(f"{flag} needs --backend rllib")
+    if args.backend == "rllib" and args.publish:
+        parser().error("--publish is for the sb3 benchmark (the leaderboard's RL section)")
     options = RLOptions(
         profile=args.profile,
-        arms=tuple(a for a in args.arms.split(",") if a),
+        arms=None if args.arms is None else tuple(a for a in args.arms.split(",") if a),
         seeds=args.seeds,
         timesteps=args.timesteps,
         predictor=args.predictor,
@@ -206,5 +304,10 @@ def main(argv: list[str] | None = None) -> dict:
         tensorboard=args.tensorboard,
         progress_bar=args.progress_bar,
         publish=args.publish,
+        backend=args.backend,
+        policies=args.policies,
+        cars=args.cars,
+        env_runners=args.env_runners,
+        address=args.address,
     )
     return run_rl(options)

@@ -41,6 +41,22 @@ class PPOConfig:
 
 
 @dataclass(frozen=True)
+class RLlibPPO:
+    """RLlib PPO settings of the multi-agent path (`--backend rllib`)."""
+
+    train_batch: int = 2_000
+    """Environment steps per PPO update."""
+    minibatch: int = 250
+    """SGD minibatch size."""
+    epochs: int = 5
+    """Passes over each batch."""
+
+    def __post_init__(self) -> None:
+        for name in ("train_batch", "minibatch", "epochs"):
+            object.__setattr__(self, name, check_int(name, getattr(self, name), 1))
+
+
+@dataclass(frozen=True)
 class RLProfile:
     """What one run of the RL benchmark measures, and at what scale."""
 
@@ -58,6 +74,8 @@ class RLProfile:
     """The `benchmarks.run` profile whose trained predictor (and its cache) the learned arms use."""
     ppo: PPOConfig = PPOConfig()
     """PPO settings."""
+    rllib: RLlibPPO = RLlibPPO()
+    """RLlib PPO settings (`--backend rllib`)."""
     curve_points: int = 40
     """Points of each learning curve (episodes binned by environment steps)."""
 
@@ -82,6 +100,7 @@ PROFILES = {
         eval_episodes=2,
         harness_profile="smoke",
         ppo=PPOConfig(n_envs=2, n_steps=128, batch_size=128, n_epochs=2),
+        rllib=RLlibPPO(train_batch=256, minibatch=128, epochs=2),
         curve_points=8,
     ),
     "quick": RLProfile(

@@ -31,6 +31,7 @@ from f1race_env.storage import atomic_write_text
 DEFAULT_TRACK = "speedway"
 DEFAULT_JOBS = max(1, os.cpu_count() or 1)
 RESULTS_FILE, LEADERBOARD_FILE = "results.json", "leaderboard.md"
+BACKENDS = ("local", "ray")
 
 
 @dataclass(frozen=True)
@@ -45,6 +46,10 @@ class RunOptions:
     """Registered names or package.module:factory plug-ins; None for the profile's (all registered)."""
     jobs: int = DEFAULT_JOBS
     """Worker processes for independent tasks (each on one torch thread; results do not depend on it)."""
+    backend: str = "local"
+    """Where the tasks run: "local" (`jobs` worker processes) or "ray" (one Ray task each, one CPU)."""
+    address: str | None = None
+    """Ray cluster to join with the "ray" backend ("auto": a running one); None starts a local Ray."""
     out: Path | None = None
     """Output folder (default runs/<profile>-<track>)."""
     figures: bool = True
@@ -57,6 +62,20 @@ class RunOptions:
     """The command line recorded in the results."""
     publish: bool = False
     """Make this run the repository's leaderboard (`benchmarks.run.publish`)."""
+
+    def __post_init__(self):
+        if self.backend not in BACKENDS:
+            raise ValueError(f"backend must be one of {BACKENDS}, got {self.backend!r}")
+        if self.address is not None and self.backend != "ray":
+            raise ValueError(f"address is for the ray backend, got address={self.address!r} with {self.backend!r}")
+
+    def run_tasks(self, fn, tasks, cache: Path, desc: str) -> list:
+        """`[fn(task, cache, position) for task in tasks]` on this run's backend."""
+        if self.backend == "ray":
+            from benchmarks.run.ray_backend import run_tasks_on_ray
+
+            return run_tasks_on_ray(fn, tasks, cache, self.address, self.imports, desc, self.progress)
+        return run_tasks(fn, tasks, cache, self.jobs, self.imports, desc, self.progress)
 
 
 def run_benchmark(options: RunOptions) -> dict:
@@ -90,13 +109,11 @@ def run_benchmark(options: RunOptions) -> dict:
     if plan.cross_data is not None:
         plan.cross_data.load(progress=options.progress)
     unique = _unique(plan.tasks)
-    done = run_tasks(train_eval, unique, cache, options.jobs, options.imports, "train + evaluate", options.progress)
+    done = options.run_tasks(train_eval, unique, cache, "train + evaluate")
     by_key = {t.train_key(): r for t, r in zip(unique, done, strict=True)}
     results = [by_key[t.train_key()] for t in plan.tasks]
     conformal_tasks = _conformal_tasks(plan, profile, cache, results)
-    regions = run_tasks(
-        conformal, conformal_tasks, cache, options.jobs, options.imports, "conformal regions", options.progress
-    )
+    regions = options.run_tasks(conformal, conformal_tasks, cache, "conformal regions")
     conformal_by_label = {t.entry.label: r for t, r in zip(conformal_tasks, regions, strict=True)}
     tables, curves = report.build_tables(plan, cache, results, profile, conformal_by_label)
     payload = {
@@ -109,6 +126,7 @@ def run_benchmark(options: RunOptions) -> dict:
             "platform": platform.platform(),
             "python": platform.python_version(),
             "jobs": options.jobs,
+            "backend": options.backend,
         },
         "started": time.strftime("%Y-%m-%dT%H:%M:%S%z", time.localtime(started)),
         "duration_s": 0.0,
@@ -276,6 +294,19 @@ def parser() -> argparse.ArgumentParser:
         help="parallel worker processes, one torch thread "
         f"each; the results do not depend on it (default: the number of CPUs, {DEFAULT_JOBS} here)",
     )
+    p.add_argument(
+        "--backend",
+        choices=BACKENDS,
+        default="local",
+        help="where the trainings run: local worker processes (--jobs), or Ray tasks of one CPU each, on a "
+        "local Ray or the cluster at --address; needs the [ray] extra (default: local)",
+    )
+    p.add_argument(
+        "--address",
+        default=None,
+        help="with --backend ray: the Ray cluster to join, e.g. 'auto' or 'ray://head:10001' "
+        "(default: start a local Ray)",
+    )
     p.add_argument("--out", type=Path, default=None, help="output folder (default runs/<profile>-<track>)")
     p.add_argument(
         "--import",
@@ -311,6 +342,8 @@ def main(argv: list[str] | None = None) -> dict:
         changes["side_epochs"] = None  # --epochs sets every training's epochs
     if args.jobs < 1:
         parser().error(f"--jobs must be >= 1, got {args.jobs}")
+    if args.address is not None and args.backend != "ray":
+        parser().error("--address needs --backend ray")
     refs = None
     if args.predictors is not None:
         refs = tuple(r.strip() for r in args.predictors.split(",") if r.strip())
@@ -322,6 +355,8 @@ def main(argv: list[str] | None = None) -> dict:
         track=args.track,
         predictors=refs,
         jobs=args.jobs,
+        backend=args.backend,
+        address=args.address,
         out=args.out,
         figures=not args.no_figures,
         imports=tuple(args.imports),

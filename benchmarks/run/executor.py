@@ -64,7 +64,7 @@ def run_tasks(
     try:
         if jobs <= 1 or len(tasks) <= 1:
             for i, task in enumerate(tasks):
-                bar.set_postfix_str(_label(task))
+                bar.set_postfix_str(task_label(task))
                 results[i] = _guarded(fn, task, cache, 1)
                 bar.update()
             return results
@@ -83,9 +83,11 @@ def run_tasks(
                     if error is not None:
                         for other in pending:
                             other.cancel()
-                        raise TaskError(f"task {_label(tasks[i])} failed: {type(error).__name__}: {error}") from error
+                        raise TaskError(
+                            f"task {task_label(tasks[i])} failed: {type(error).__name__}: {error}"
+                        ) from error
                     results[i] = future.result()
-                    bar.set_postfix_str(_label(tasks[i]))
+                    bar.set_postfix_str(task_label(tasks[i]))
                     bar.update()
         return results
     finally:
@@ -98,8 +100,9 @@ def _guarded(fn: Callable, task, cache: Path, position: int):
     except (KeyboardInterrupt, TaskError):
         raise
     except Exception as error:
-        raise TaskError(f"task {_label(task)} failed: {type(error).__name__}: {error}") from error
+        raise TaskError(f"task {task_label(task)} failed: {type(error).__name__}: {error}") from error
 
 
-def _label(task) -> str:
+def task_label(task) -> str:
+    """The name of a task in progress bars and errors."""
     return getattr(task, "label", None) or getattr(getattr(task, "entry", None), "label", str(task))

@@ -65,7 +65,8 @@ def run_tasks_on_ray(
         return []
     if not ray.is_initialized():
         ray.init(address=address, include_dashboard=False, log_to_driver=False)
-    remote = ray.remote(num_cpus=1, max_retries=0)(_run_one)
+    # a task whose worker or node dies is retried (it resumes from its checkpoints); one that raises is not
+    remote = ray.remote(num_cpus=1, max_retries=2, retry_exceptions=False)(_run_one)
     cache = Path(cache).resolve()
     dataset_cache = os.environ.get(CACHE_ENV)  # where the driver generated the datasets: the tasks read them
     refs = [remote.remote(fn, task, cache, tuple(imports), dataset_cache) for task in tasks]

@@ -59,6 +59,10 @@ INPUT_NAMES = ("v_delta", "a")
 
 # Threshold of the high-level steering controller: below this angle error the steering rate is zero.
 STEER_DEADBAND = 1e-4
+#: Gains of the gym's P speed controller (`highlevel_to_raw`) in units of a_max / v_max when speeding up and
+#: a_max / -v_min when slowing down: 10 while driving forward (v > 0), 2 while standing or reversing.
+SPEED_GAIN_FORWARD = 10.0
+SPEED_GAIN_REVERSE = 2.0
 
 
 class ParamTuple(NamedTuple):
@@ -253,10 +257,8 @@ def _highlevel(delta, v, steer_cmd, speed_cmd, p):
     else:
         v_delta = 0.0
     dv = speed_cmd - v
-    if v > 0.0:
-        kp = 10.0 * p.a_max / p.v_max if dv > 0.0 else 10.0 * p.a_max / (-p.v_min)
-    else:
-        kp = 2.0 * p.a_max / p.v_max if dv > 0.0 else 2.0 * p.a_max / (-p.v_min)
+    gain = SPEED_GAIN_FORWARD if v > 0.0 else SPEED_GAIN_REVERSE
+    kp = gain * p.a_max / p.v_max if dv > 0.0 else gain * p.a_max / (-p.v_min)
     return v_delta, kp * dv
 
 

@@ -60,6 +60,8 @@ from f1race_env.vehicle import (
     INPUT_DIM,
     PSI,
     PSI_DOT,
+    SPEED_GAIN_FORWARD,
+    SPEED_GAIN_REVERSE,
     STATE_DIM,
     STEER_DEADBAND,
     V,
@@ -78,12 +80,6 @@ __all__ = [
 ]
 
 METHODS = ("rk4", "euler")
-
-# Gains of the gym's P speed controller in units of a_max / v_max (speeding up) and a_max / -v_min (slowing
-# down): 10 while driving forward (v > 0), 2 while standing or reversing. They are literals inside
-# `f1race_env.vehicle._highlevel`; tests/test_torch_single_track.py checks the two agree.
-_FORWARD_GAIN = 10.0
-_REVERSE_GAIN = 2.0
 
 
 def _split_inputs(state: Tensor, inputs: Tensor) -> tuple[Tensor, Tensor]:
@@ -201,7 +197,7 @@ def highlevel_to_raw(
         up, down = dv.new_tensor(scale * p.a_max / p.v_max), dv.new_tensor(scale * p.a_max / (-p.v_min))
         return torch.where(speeding_up, up, down)
 
-    kp = torch.where(v > 0.0, gain(_FORWARD_GAIN), gain(_REVERSE_GAIN))
+    kp = torch.where(v > 0.0, gain(SPEED_GAIN_FORWARD), gain(SPEED_GAIN_REVERSE))
     v_delta, a = torch.broadcast_tensors(v_delta, kp * dv)
     return torch.stack([v_delta, a], dim=-1)
 

@@ -35,7 +35,7 @@ def headline(results: dict, source: str) -> str:
         [
             HEADLINE_START,
             f"In distribution, the paper's split (`{results['profile']}` profile, track `{results['track']}`, commit "
-            f"`{results['commit']}`, {results['duration_s'] / 60:.0f} min on {results['machine']['cpus']} CPUs; from "
+            f"`{results['commit']}`, {report.run_time(results, 0)} on {results['machine']['cpus']} CPUs; from "
             f"[`{source}`]({source})):",
             "",
             report.id_table(results),

@@ -109,39 +109,77 @@ class PCMPNet(nn.Module):
         rear_axle: float | None = None,
     ):
         super().__init__()
-        self.encoder = HistoryEncoder(n_features, context_dim, hidden, layers, context_mode, frame, standardize)
-        self.horizon = int(horizon)
-        self.head = make_mlp(self.encoder.out_dim, tuple(mlp), 2 * self.horizon)
+        self.build_network(n_features, context_dim, horizon, hidden, layers, mlp, context_mode, frame, standardize)
         self.register_buffer("bounds", torch.tensor(resolve_bounds(bounds), dtype=torch.float32))
         self.bicycle = KinematicBicycle(wheelbase, rear_axle, dynamics, integrator, dt)
+
+    def build_network(
+        self,
+        n_features: int,
+        context_dim: int,
+        horizon: int,
+        hidden: int,
+        layers: int,
+        mlp: tuple[int, ...],
+        context_mode: str,
+        frame: str,
+        standardize: bool,
+        extra_outputs: int = 0,
+    ) -> None:
+        """The encoder and the MLP head: 2 n control logits, then `extra_outputs` more (`physics` takes them)."""
+        self.encoder = HistoryEncoder(n_features, context_dim, hidden, layers, context_mode, frame, standardize)
+        self.horizon = int(horizon)
+        self.head = make_mlp(self.encoder.out_dim, tuple(mlp), 2 * self.horizon + int(extra_outputs))
 
     @torch.no_grad()
     def fit_normalizer(self, history: Tensor, context: Tensor, future: Tensor | None = None) -> None:
         self.encoder.fit_normalizer(history, context)
 
+    def outputs(self, history: Tensor, context: Tensor) -> tuple[Tensor, Tensor | None]:
+        """(bounded controls (B, n, 2): w * tanh(z / 2), the head's extra outputs (B, k) or None)."""
+        z = run_mlp(self.head, self.encoder(history, context))
+        n2 = 2 * self.horizon
+        extra = z[:, n2:] if z.shape[1] > n2 else None
+        u = (z if extra is None else z[:, :n2]).reshape(-1, self.horizon, 2)
+        bounds = tiled(self.bounds, u)  # (n, 2): a broadcast (2,) vector is slow on CPU
+        return (2.0 * torch.sigmoid(u) - 1.0) * bounds, extra  # tanh(z/2) = 2 sigmoid(z) - 1, and faster
+
     def controls(self, history: Tensor, context: Tensor) -> Tensor:
         """Bounded controls (B, n, 2) = [steering angle, acceleration]: w * tanh(z / 2)."""
-        z = run_mlp(self.head, self.encoder(history, context)).view(-1, self.horizon, 2)
-        bounds = tiled(self.bounds, z)  # (n, 2): a broadcast (2,) vector is slow on CPU
-        return (2.0 * torch.sigmoid(z) - 1.0) * bounds  # tanh(z/2) = 2 sigmoid(z) - 1, and faster
+        return self.outputs(history, context)[0]
+
+    def physics(self, history: Tensor, u: Tensor, extra: Tensor | None) -> Tensor:
+        """The physics layer: world-frame poses (B, n, 4) driven by the controls u from the last observed pose."""
+        return self.bicycle(history[:, -1, :4], u)
+
+    def physics_numpy(self, history: np.ndarray, u: np.ndarray, extra: np.ndarray | None) -> np.ndarray:
+        """`physics` on float32 numpy arrays without torch (the numba rollout)."""
+        return self.bicycle.rollout_numpy(history[:, -1, :4], u)
 
     def forward_with_controls(self, history: Tensor, context: Tensor) -> tuple[Tensor, Tensor]:
-        u = self.controls(history, context)
-        return self.bicycle(history[:, -1, :4], u), u
+        u, extra = self.outputs(history, context)
+        return self.physics(history, u, extra), u
 
     def forward(self, history: Tensor, context: Tensor) -> Tensor:
         return self.forward_with_controls(history, context)[0]
 
+    def kernel_bounds(self) -> np.ndarray:
+        """The bounds as `network_outputs` applies them, cyclically over the head's outputs."""
+        return self.bounds.detach().numpy().astype(np.float32)
+
     def kernel_arrays(self) -> tuple:
         """The weights as the numba kernels of `forward_numpy` take them (`predictors.inference`)."""
-        return pack_encoder(self.encoder), pack_mlp(self.head), self.bounds.detach().numpy().astype(np.float32)
+        return pack_encoder(self.encoder), pack_mlp(self.head), self.kernel_bounds()
 
     def forward_numpy(self, arrays: tuple, history: np.ndarray, context: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """`forward_with_controls` in eval mode on float32 numpy arrays, by the numba kernels, with the weights
         of `kernel_arrays()`: (poses (B, n, 4), controls (B, n, 2))."""
         encoder, head, bounds = arrays
-        u = network_outputs(history, context, encoder, head, bounds).reshape(len(history), self.horizon, 2)
-        return self.bicycle.rollout_numpy(history[:, -1, :4], u), u
+        z = network_outputs(history, context, encoder, head, bounds)
+        n2 = 2 * self.horizon
+        extra = z[:, n2:] if z.shape[1] > n2 else None
+        u = np.ascontiguousarray(z[:, :n2]).reshape(len(history), self.horizon, 2)
+        return self.physics_numpy(history, u, extra), u
 
 
 class PCMP(NeuralPredictor):
@@ -160,19 +198,30 @@ class PCMP(NeuralPredictor):
         },
     }
 
-    def build_module(self) -> nn.Module:
+    def network_args(self) -> tuple:
+        """The config's arguments of `PCMPNet.build_network` (the encoder and head)."""
         c = self.cfg
-        return PCMPNet(
+        return (
             c.n_features,
             c.context_dim,
             c.horizon,
-            c.dt,
             c.hidden,
             c.layers,
             c.mlp,
             c.context_mode,
             c.frame,
             c.standardize,
+        )
+
+    def build_module(self) -> nn.Module:
+        c = self.cfg
+        n_features, context_dim, horizon, *network = self.network_args()
+        return PCMPNet(
+            n_features,
+            context_dim,
+            horizon,
+            c.dt,
+            *network,
             c.bounds,
             c.dynamics,
             c.integrator,

@@ -87,6 +87,7 @@ def _register_builtins() -> None:
     from predictors.ctrv import CTRV, ConstantVelocity
     from predictors.lstm import LSTMPredictor
     from predictors.pcmp import PCMP
+    from predictors.pcmp_st import PCMPST
 
     register("cv", ConstantVelocity)
     register("ctrv", CTRV)
@@ -97,6 +98,8 @@ def _register_builtins() -> None:
     register("pcmp_curriculum", _with_defaults(PCMP, train={"curriculum": True}))
     register("pcmp_paper", _with_defaults(PCMP, preset="paper"))
     register("pcmp_curriculum_paper", _with_defaults(PCMP, preset="paper", train={"curriculum": True}))
+    register("pcmp_st", PCMPST)
+    register("pcmp_st_curriculum", _with_defaults(PCMPST, train={"curriculum": True}))
 
 
 _register_builtins()

@@ -196,3 +196,15 @@ def test_the_backend_options_are_checked(capsys, monkeypatch):
     monkeypatch.setitem(sys.modules, "ray", None)  # as if Ray were not installed
     with pytest.raises(ImportError, match=r'pip install -e "\.\[ray\]"'):
         run_tasks_on_ray(print, [1], ".")
+
+
+def test_profiles_leave_out_the_slow_predictors_unless_named():
+    """`pcmp_st` is registered but trains at ~1,400 samples/s: quick and paper skip it unless --predictors names it."""
+    import predictors
+    from benchmarks.run.profiles import SLOW_PREDICTORS
+
+    assert set(SLOW_PREDICTORS) <= set(predictors.available())
+    for name in ("quick", "paper"):
+        chosen = PROFILES[name].default_predictors()
+        assert set(chosen) == set(predictors.available()) - set(SLOW_PREDICTORS)
+    assert PROFILES["smoke"].default_predictors() == PROFILES["smoke"].predictors

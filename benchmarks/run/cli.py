@@ -18,7 +18,6 @@ import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
-import predictors
 from benchmarks.run import figures, report
 from benchmarks.run.executor import run_tasks
 from benchmarks.run.plan import SPLITS, Plan, build_plan, factory_of, problems_of, track_source
@@ -88,7 +87,7 @@ def run_benchmark(options: RunOptions) -> dict:
         importlib.import_module(name)
     profile = options.profile
     source = track_source(options.track)
-    refs = options.predictors or profile.predictors or tuple(predictors.available())
+    refs = options.predictors or profile.default_predictors()
     for ref in refs:
         factory_of(ref)  # unknown names and broken plug-ins fail now, before any work
     out = Path(options.out or Path("runs") / f"{profile.name}-{source.name}")

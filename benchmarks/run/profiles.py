@@ -10,8 +10,14 @@ from __future__ import annotations
 import dataclasses
 from dataclasses import dataclass
 
+import predictors
+
 #: The paper's dataset size (Tumu et al. 2023: 43,358 windows of 24 traces).
 PAPER_SAMPLES = 43_358
+#: Registered predictors a profile leaves out unless `--predictors` names them: `pcmp_st` trains at about 1,400
+#: samples/s (its single-track rollout is thousands of small torch operations per step; PCMP's fused bicycle
+#: does 40,000), so one 20-epoch `quick` training would take 8 minutes and a `paper` one 2.4 hours.
+SLOW_PREDICTORS = ("pcmp_st", "pcmp_st_curriculum")
 #: The paper's wheelbase sweep runs from 0.0802 to 1.5002 m.
 PAPER_WHEELBASES = (0.0802, 0.165, 0.2476, 0.3302, 0.5, 0.75, 1.0, 1.5002)
 
@@ -35,7 +41,7 @@ class Profile:
     noise_seeds: int
     """Sensor-noise draws of every test set (the paper averages over 30)."""
     predictors: tuple[str, ...] | None = None
-    """Predictors of the main tables; None means every registered predictor."""
+    """Predictors of the main tables; None means every registered predictor but `SLOW_PREDICTORS`."""
     splits: tuple[str, ...] = ("id", "id_blocks", "ood_line", "ood_speed")
     """Splits of the main tables (`benchmarks.run.plan.SPLITS`)."""
     ood_seeds: int | None = None
@@ -84,6 +90,12 @@ class Profile:
             raise ValueError(f"profile {self.name!r}: miss_threshold must be > 0, got {self.miss_threshold!r}")
         if any(not w > 0 for w in self.wheelbases):
             raise ValueError(f"profile {self.name!r}: wheelbases must be > 0, got {self.wheelbases!r}")
+
+    def default_predictors(self) -> tuple[str, ...]:
+        """The predictors of the main tables when `--predictors` is not given."""
+        if self.predictors is not None:
+            return self.predictors
+        return tuple(name for name in predictors.available() if name not in SLOW_PREDICTORS)
 
     def replace(self, **changes) -> Profile:
         """A copy with some fields changed (e.g. from command-line options)."""

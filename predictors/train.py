@@ -7,8 +7,13 @@ lambda = (0.5, 0.5, 4, 0) here (an effective 1 : 1 : 8 of x : y : theta); the "p
 theta is continuous (never wrapped) in the data and in the predictions, so its error is a plain difference.
 
 Curriculum (increasing horizon, the paper's Equation 5): at epoch e (0-based) the loss covers the first
-h = clip(e // k, 1, n) steps, k = `curriculum_every` = 2, so the full n = 60 from epoch 120. Validation
-always uses the full horizon, so validation losses compare across epochs.
+h = clip(floor(e n / R), 1, n) steps of n = 60, with R = round(`CURRICULUM_SHARE` x epochs) (at most
+epochs - 1, and all n steps if R is 0): the paper's
+schedule, one step every 2 epochs and the full horizon from epoch 120 of its 350, stretched or squeezed to
+the run's epoch count, so that every run trains on the full horizon for its last two thirds (at 350 epochs
+it is exactly h = clip(e // 2, 1, n)). `curriculum_every` = k fixes the literal one step every k epochs
+instead, which never reaches the full horizon in fewer than k n epochs. Validation always uses the full
+horizon, so validation losses compare across epochs.
 
 Noise (paper): Gaussian sigma = `noise_std` (0.01) on x, y, theta, v of every history step of every
 training batch, drawn afresh from the run's seeded `torch.Generator`. The model starts its prediction from
@@ -63,6 +68,8 @@ from predictors.tensor_ops import tiled
 OPTIMIZERS = ("adam", "sgd")
 SCHEDULES = ("constant", "cosine")
 KEEP = ("best", "last")
+#: Share of the epochs over which the curriculum grows the loss horizon to its full length: the paper's 120 of 350.
+CURRICULUM_SHARE = 120 / 350
 LAST_FILE, BEST_FILE, RUN_FILE = "last.pt", "best.pt", "train_config.json"
 _EVAL_BATCH = 8192
 _CHECKPOINT_KEYS = ("model", "optimizer", "generator", "epoch", "log", "best_loss", "fingerprint")
@@ -84,7 +91,7 @@ class TrainConfig:
     noise_std: float = 0.01
     val_noise: bool = False
     curriculum: bool = False
-    curriculum_every: int = 2
+    curriculum_every: int | None = None
     grad_clip: float | None = None
     keep: str = "best"
     seed: int = 0
@@ -92,8 +99,9 @@ class TrainConfig:
 
     def __post_init__(self) -> None:
         self.loss_weights = tuple(float(w) for w in self.loss_weights)
-        for name in ("epochs", "batch_size", "curriculum_every"):
+        for name in ("epochs", "batch_size"):
             setattr(self, name, check_int(name, getattr(self, name), 0 if name == "epochs" else 1))
+        self.curriculum_every = check_int("curriculum_every", self.curriculum_every, 1, allow_none=True)
         if self.batch_size < 2:
             raise ValueError(f"batch_size must be >= 2 (BatchNorm), got {self.batch_size!r}")
         if self.optimizer not in OPTIMIZERS:
@@ -122,7 +130,12 @@ class TrainConfig:
         """Loss horizon of a (0-based) epoch."""
         if not self.curriculum:
             return horizon
-        return int(min(max(epoch // self.curriculum_every, 1), horizon))
+        if self.curriculum_every is not None:
+            return int(min(max(epoch // self.curriculum_every, 1), horizon))
+        ramp = min(round(CURRICULUM_SHARE * self.epochs), self.epochs - 1)  # a 1-epoch run trains on it all
+        if ramp <= 0:
+            return horizon
+        return int(min(max(epoch * horizon // ramp, 1), horizon))
 
     def lr_at(self, epoch: int) -> float:
         if self.lr_schedule == "cosine":

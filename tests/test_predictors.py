@@ -21,7 +21,7 @@ from predictors import CheckpointMismatchError, Predictor, Samples, TrainLog
 from predictors.bicycle import rollout_loop
 from predictors.ctrv import CTRV, line_fit_at_end
 from predictors.pcmp import PAPER_BOUNDS
-from predictors.train import TrainConfig, evaluate
+from predictors.train import CURRICULUM_SHARE, TrainConfig, evaluate
 
 CURVATURE_AHEAD = (0.5, 1.0, 2.0, 3.0, 5.0)
 FAST = {"progress": False}  # no progress bars in tests
@@ -414,11 +414,24 @@ def test_lstm_baseline_trains(data):
 
 
 def test_curriculum_grows_the_loss_horizon():
-    cfg = TrainConfig(curriculum=True)
-    assert [cfg.horizon_at(e, 60) for e in range(7)] == [1, 1, 1, 1, 2, 2, 3]
-    assert (cfg.horizon_at(118, 60), cfg.horizon_at(119, 60), cfg.horizon_at(120, 60)) == (59, 59, 60)
+    paper = TrainConfig(curriculum=True, epochs=350)  # the paper's schedule: one step every 2 epochs
+    assert [paper.horizon_at(e, 60) for e in range(7)] == [1, 1, 1, 1, 2, 2, 3]
+    assert (paper.horizon_at(118, 60), paper.horizon_at(119, 60), paper.horizon_at(120, 60)) == (59, 59, 60)
+    assert all(paper.horizon_at(e, 60) == min(max(e // 2, 1), 60) for e in range(350))
     assert TrainConfig(curriculum=True, curriculum_every=3).horizon_at(9, 60) == 3
     assert TrainConfig().horizon_at(0, 60) == 60
+
+
+@pytest.mark.parametrize("epochs", [1, 2, 7, 20, 100, 350, 1000])
+def test_the_curriculum_reaches_the_full_horizon_whatever_the_epoch_count(epochs):
+    """The horizon never shrinks, starts at 1 step and covers all 60 over the last two thirds of training."""
+    cfg = TrainConfig(curriculum=True, epochs=epochs)
+    schedule = [cfg.horizon_at(e, 60) for e in range(epochs)]
+    ramp = round(CURRICULUM_SHARE * epochs)
+    assert schedule[0] == (1 if epochs > 1 else 60)
+    assert all(b >= a for a, b in zip(schedule, schedule[1:], strict=False))
+    full = sum(h == 60 for h in schedule)
+    assert schedule[-1] == 60 and full >= epochs - ramp, (epochs, schedule[:10], full)
 
 
 def test_curriculum_training_uses_the_schedule(data):

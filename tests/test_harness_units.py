@@ -145,7 +145,7 @@ def test_front_page_numbers_come_from_the_committed_results():
     from benchmarks.run import publish, report
     from benchmarks.run.store import read_json
 
-    files = sorted(f for f in publish.RESULTS_DIR.glob("*.json") if not f.name.startswith("rl-"))
+    files = sorted(f for f in publish.RESULTS_DIR.glob("*.json") if f.name.split("-")[0] in PROFILES)  # harness runs
     if not files:
         pytest.skip("no published run yet")
     board = (publish.ROOT / "leaderboard.md").read_text()

@@ -35,6 +35,8 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import shlex
+import sys
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -47,6 +49,7 @@ from torch import Tensor
 import predictors
 from benchmarks.dataset import RacingDataset
 from benchmarks.metrics import trajectory_metrics
+from benchmarks.run.cli import current_commit
 from benchmarks.run.plan import DataSpec, split_indices, track_source
 from benchmarks.run.profiles import PAPER_SAMPLES
 from benchmarks.run.stats import clusters, paired_bootstrap
@@ -316,7 +319,14 @@ def main(argv: list[str] | None = None) -> dict:
     loaded = time.perf_counter() - start
     result = physics_floor(dataset, args.samples, args.seed, args.noise_seed, args.iterations)
     total = time.perf_counter() - start
-    result.update(track=source.name, dataset=dataset.key, dataset_samples=len(dataset), seconds=total)
+    result.update(
+        track=source.name,
+        dataset=dataset.key,
+        dataset_samples=len(dataset),
+        seconds=total,
+        commit=current_commit(),
+        command=shlex.join(["python", "-m", "benchmarks.floor", *(sys.argv[1:] if argv is None else argv)]),
+    )
     table = markdown_table(result)
     print(
         f"Physics floor on {source.name}: {result['samples']} test samples of the 'id' split (seed {args.seed}), "

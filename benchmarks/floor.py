@@ -52,6 +52,7 @@ from benchmarks.metrics import trajectory_metrics
 from benchmarks.run.cli import current_commit
 from benchmarks.run.plan import DataSpec, split_indices, track_source
 from benchmarks.run.profiles import PAPER_SAMPLES
+from benchmarks.run.publish import FLOOR_END, FLOOR_START, ROOT, set_section
 from benchmarks.run.stats import clusters, paired_bootstrap
 from f1race_env.storage import atomic_write_text
 from f1race_env.vehicle import DEFAULT_PARAMS, VehicleParams
@@ -69,7 +70,6 @@ METRICS = ("ade", "fde", "iou")
 ITERATIONS = 300
 LEARNING_RATE = 0.3
 DEFAULT_SAMPLES = 500
-RESULTS = Path(__file__).parent / "results"
 _SMOOTH = 1e-12  # squared metres added under the square root of the position error: smooth at 0
 
 
@@ -299,6 +299,45 @@ def markdown_table(result: dict) -> str:
     return "\n".join(lines)
 
 
+def section(result: dict) -> str:
+    """The leaderboard's physics-floor section of a floor run."""
+    layers, cv = result["layers"], result["cv"]
+    best = min(layers, key=lambda name: layers[name]["ade"]["mean"])
+    worst = max(layers, key=lambda name: layers[name]["ade"]["mean"])
+    return "\n".join(
+        [
+            FLOOR_START,
+            "## Physics floor: the best any network could do through each physics layer",
+            "",
+            f"`{result['command']}` at commit `{result['commit']}`, {result['seconds'] / 60:.0f} min. For each of "
+            f"{result['samples']} test windows of the paper's split on `{result['track']}` (a seeded subset, noise "
+            f"seed {result['noise_seed']}), the 60 x 2 controls of each layer are fitted directly to the true "
+            f"future from the same noisy history the predictors see ({result['iterations']} Adam iterations on the "
+            "ADE, controls bounded as the predictors bound them). Cells: mean [95% cluster-bootstrap interval]. "
+            "The single-track fit is not fully converged: its row bounds that floor from above.",
+            "",
+            markdown_table(result),
+            "",
+            f"Every floor lies far below the trained predictors' ADE in the tables above (from "
+            f"{layers[best]['ade']['mean']:.4f} m for `{best}` to {layers[worst]['ade']['mean']:.4f} m for "
+            f"`{worst}`, against {cv['ade']['mean']:.4f} m for constant velocity on the same windows): on this "
+            "track the physics layers do not limit what a network can predict; the remaining error is the "
+            "network's.",
+            FLOOR_END,
+        ]
+    )
+
+
+def publish(result: dict, root: Path = ROOT) -> Path:
+    """Write `result` to `benchmarks/results/floor-<track>.json` and its section into `leaderboard.md`."""
+    target = root / "benchmarks" / "results" / f"floor-{result['track']}.json"
+    atomic_write_text(target, json.dumps({**result, "table": markdown_table(result)}, indent=1) + "\n")
+    board = root / "leaderboard.md"
+    text = board.read_text() if board.exists() else ""
+    atomic_write_text(board, set_section(text, FLOOR_START, FLOOR_END, section(result)))
+    return target
+
+
 def parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="python -m benchmarks.floor", description=__doc__.split("\n\n")[0])
     ap.add_argument("--track", default="speedway", help="track of the harness's dataset (as benchmarks.run)")
@@ -307,7 +346,13 @@ def parser() -> argparse.ArgumentParser:
     ap.add_argument("--seed", type=int, default=0, help="seed of the subset (and of the bootstrap)")
     ap.add_argument("--noise-seed", type=int, default=0, help="sensor-noise draw of the histories")
     ap.add_argument("--data-samples", type=int, default=PAPER_SAMPLES, help="windows of the dataset")
-    ap.add_argument("--out", default=None, help="JSON path (default benchmarks/results/floor-<track>.json)")
+    ap.add_argument("--out", default=None, help="JSON path (default runs/floor-<track>.json)")
+    ap.add_argument(
+        "--publish",
+        action="store_true",
+        help="also make this run the repository's: benchmarks/results/floor-<track>.json and the floor section "
+        "of leaderboard.md",
+    )
     return ap
 
 
@@ -333,9 +378,12 @@ def main(argv: list[str] | None = None) -> dict:
         f"noise seed {args.noise_seed}, {args.iterations} Adam iterations; mean [95% cluster-bootstrap interval]\n"
     )
     print(table)
-    out = Path(args.out) if args.out else RESULTS / f"floor-{source.name}.json"
+    out = Path(args.out) if args.out else ROOT / "runs" / f"floor-{source.name}.json"
+    out.parent.mkdir(parents=True, exist_ok=True)
     atomic_write_text(out, json.dumps({**result, "table": table}, indent=1) + "\n")
     print(f"\ndataset {loaded:.1f} s, fits {total - loaded:.1f} s, total {total:.1f} s; wrote {out}")
+    if args.publish:
+        print(f"published {publish(result)}")
     return result
 
 

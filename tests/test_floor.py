@@ -84,3 +84,19 @@ def test_floor_on_a_tiny_dataset(tmp_path):
     table = floor.markdown_table(result)
     assert table.count("\n") == len(floor.LAYERS) + 2 and "constant velocity" in table
     json.dumps(result)  # JSON-able
+
+
+def test_the_leaderboard_keeps_its_sections_in_one_order_whoever_writes_last():
+    """The floor's and the RL benchmark's sections stand at the end of leaderboard.md, floor first, whether the
+    floor, the RL benchmark or the harness published last (a re-publish of the harness keeps both)."""
+    from benchmarks.run import publish
+
+    floor_block = f"{publish.FLOOR_START}\nfloor table\n{publish.FLOOR_END}"
+    rl_block = f"{publish.RL_START}\nrl table\n{publish.RL_END}"
+    board = "# leaderboard\n\nharness tables\n"
+    with_rl = publish.replace_block(board, publish.RL_START, publish.RL_END, rl_block, append=True)
+    both = publish.set_section(with_rl, publish.FLOOR_START, publish.FLOOR_END, floor_block)
+    assert both == f"# leaderboard\n\nharness tables\n\n{floor_block}\n\n{rl_block}\n"
+    again = publish.set_section(both, publish.FLOOR_START, publish.FLOOR_END, floor_block.replace("floor", "new"))
+    assert again.index("new table") < again.index("rl table") and again.count(publish.FLOOR_START) == 1
+    assert publish.replace_block(both, publish.RL_START, publish.RL_END, rl_block, append=True) == both

@@ -141,7 +141,8 @@ def test_profiles_are_validated():
 
 def test_front_page_numbers_come_from_the_committed_results():
     """README.md's headline block and leaderboard.md are exactly what `--publish` renders from the committed
-    results JSON (the harness's, plus the RL benchmark's section): no number on them is typed by hand."""
+    results JSON (the harness's, plus the physics floor's and the RL benchmark's sections): no number on them
+    is typed by hand."""
     from benchmarks.run import publish, report
     from benchmarks.run.store import read_json
 
@@ -160,13 +161,21 @@ def test_front_page_numbers_come_from_the_committed_results():
         figure = f"benchmarks/results/figures/{rl_file.stem}/{payload['figure']}"
         assert (publish.ROOT / figure).is_file(), figure
         rl_section = section(payload, figure)
+    floor_section = None
+    if publish.find_block(board, publish.FLOOR_START, publish.FLOOR_END) is not None:
+        from benchmarks import floor
+
+        (floor_file,) = publish.RESULTS_DIR.glob("floor-*.json")
+        floor_section = floor.section(read_json(floor_file))
+    kept = {(publish.FLOOR_START, publish.FLOOR_END): floor_section, (publish.RL_START, publish.RL_END): rl_section}
     matches = []
     for f in files:
         results = read_json(f)
         rel = f.relative_to(publish.ROOT).as_posix()
         expected = report.render_leaderboard(results, results["figures"])
-        if rl_section is not None:
-            expected = publish.replace_block(expected, publish.RL_START, publish.RL_END, rl_section, append=True)
+        for start, end in publish.KEPT_SECTIONS:
+            if kept[start, end] is not None:
+                expected = publish.replace_block(expected, start, end, kept[start, end], append=True)
         if expected == board:
             matches.append(rel)
             assert publish.HEADLINE_START + block + publish.HEADLINE_END == publish.headline(results, rel)

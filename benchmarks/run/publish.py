@@ -23,6 +23,11 @@ HEADLINE_END = "<!-- headline end -->"
 #: publish of the harness keeps it).
 RL_START = "<!-- rl: written by `python -m benchmarks.rl --publish` from benchmarks/results -->"
 RL_END = "<!-- rl end -->"
+#: The markers of the physics floor's section (`python -m benchmarks.floor --publish`).
+FLOOR_START = "<!-- floor: written by `python -m benchmarks.floor --publish` from benchmarks/results -->"
+FLOOR_END = "<!-- floor end -->"
+#: Sections of leaderboard.md that other commands write and a publish of the harness keeps, in this order.
+KEPT_SECTIONS = ((FLOOR_START, FLOOR_END), (RL_START, RL_END))
 
 
 def run_name(results: dict) -> str:
@@ -62,6 +67,21 @@ def find_block(text: str, start: str, end: str) -> str | None:
     return None
 
 
+def set_section(text: str, start: str, end: str, block: str) -> str:
+    """`text` (a leaderboard) with its kept section (`start`, `end`) set to `block`: the `KEPT_SECTIONS` stand at
+    the end, in their order, whichever command wrote them last."""
+    blocks = {markers: find_block(text, *markers) for markers in KEPT_SECTIONS}
+    blocks[start, end] = block
+    for found in blocks.values():
+        if found is not None and found in text:
+            text = text.replace(found, "")
+    text = text.rstrip("\n")
+    for markers in KEPT_SECTIONS:
+        if blocks[markers] is not None:
+            text += "\n\n" + blocks[markers]
+    return text + "\n"
+
+
 def update_readme(text: str, block: str) -> str:
     """`text` with the headline block replaced."""
     try:
@@ -90,9 +110,13 @@ def publish(out: Path, root: Path = ROOT) -> Path:
     target = results_dir / f"{name}.json"
     write_json(target, results)
     board = root / "leaderboard.md"
-    kept = find_block(board.read_text(), RL_START, RL_END) if board.exists() else None  # the RL benchmark's section
+    old = board.read_text() if board.exists() else ""
     text = report.render_leaderboard(results, figures)
-    atomic_write_text(board, text if kept is None else replace_block(text, RL_START, RL_END, kept, append=True))
+    for start, end in KEPT_SECTIONS:  # the floor's and the RL benchmark's sections
+        kept = find_block(old, start, end)
+        if kept is not None:
+            text = replace_block(text, start, end, kept, append=True)
+    atomic_write_text(board, text)
     readme = root / "README.md"
     atomic_write_text(readme, update_readme(readme.read_text(), headline(results, target.relative_to(root).as_posix())))
     return target

@@ -318,11 +318,10 @@ def section(result: dict) -> str:
             "",
             markdown_table(result),
             "",
-            f"Every floor lies far below the trained predictors' ADE in the tables above (from "
-            f"{layers[best]['ade']['mean']:.4f} m for `{best}` to {layers[worst]['ade']['mean']:.4f} m for "
-            f"`{worst}`, against {cv['ade']['mean']:.4f} m for constant velocity on the same windows): on this "
-            "track the physics layers do not limit what a network can predict; the remaining error is the "
-            "network's.",
+            f"The ADE floors run from {layers[best]['ade']['mean']:.4f} m (`{best}`) to "
+            f"{layers[worst]['ade']['mean']:.4f} m (`{worst}`), against {cv['ade']['mean']:.4f} m for constant "
+            "velocity on the same windows. Where a trained predictor's ADE in the tables above lies far above its "
+            "layer's floor, the remaining error is the network's, not the physics'.",
             FLOOR_END,
         ]
     )

@@ -97,6 +97,8 @@ def test_the_leaderboard_keeps_its_sections_in_one_order_whoever_writes_last():
     with_rl = publish.replace_block(board, publish.RL_START, publish.RL_END, rl_block, append=True)
     both = publish.set_section(with_rl, publish.FLOOR_START, publish.FLOOR_END, floor_block)
     assert both == f"# leaderboard\n\nharness tables\n\n{floor_block}\n\n{rl_block}\n"
-    again = publish.set_section(both, publish.FLOOR_START, publish.FLOOR_END, floor_block.replace("floor", "new"))
+    new_block = f"{publish.FLOOR_START}\nnew table\n{publish.FLOOR_END}"
+    again = publish.set_section(both, publish.FLOOR_START, publish.FLOOR_END, new_block)
     assert again.index("new table") < again.index("rl table") and again.count(publish.FLOOR_START) == 1
+    assert "floor table" not in again
     assert publish.replace_block(both, publish.RL_START, publish.RL_END, rl_block, append=True) == both

@@ -71,10 +71,10 @@ def set_section(text: str, start: str, end: str, block: str) -> str:
     """`text` (a leaderboard) with its kept section (`start`, `end`) set to `block`: the `KEPT_SECTIONS` stand at
     the end, in their order, whichever command wrote them last."""
     blocks = {markers: find_block(text, *markers) for markers in KEPT_SECTIONS}
-    blocks[start, end] = block
-    for found in blocks.values():
-        if found is not None and found in text:
+    for found in blocks.values():  # take every kept section out (the one being set too) ...
+        if found is not None:
             text = text.replace(found, "")
+    blocks[start, end] = block  # ... and put them back at the end, in order
     text = text.rstrip("\n")
     for markers in KEPT_SECTIONS:
         if blocks[markers] is not None:

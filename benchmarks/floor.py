@@ -59,7 +59,7 @@ from f1race_env.vehicle import DEFAULT_PARAMS, VehicleParams
 from predictors import bicycle
 from predictors import single_track as st
 from predictors.base import DT
-from predictors.pcmp_st import POSE_COLUMNS, estimate_initial_state, initial_states
+from predictors.pcmp_st import POSE_COLUMNS, control_bounds, estimate_initial_state, initial_states
 from predictors.tensor_ops import torch_threads
 
 LAYERS = ("cog", "paper", "rear", "single_track")
@@ -111,7 +111,7 @@ def _physics(
         def roll(u: Tensor) -> Tensor:
             return st.rollout(state0, u, params, dt)[..., list(POSE_COLUMNS)]
 
-        bounds = (params.sv_max, params.a_max)
+        bounds = control_bounds(params, "raw")
     else:
         p0 = hist[:, -1]
 

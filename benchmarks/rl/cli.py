@@ -31,7 +31,7 @@ from benchmarks.rl.rllib_backend import train as rllib_train
 from benchmarks.rl.train import RLTask, run
 from benchmarks.run.cli import DEFAULT_TRACK, current_commit
 from benchmarks.run.executor import run_tasks
-from benchmarks.run.publish import RL_END, RL_START, replace_block
+from benchmarks.run.publish import RL_END, RL_START, set_section
 from benchmarks.run.store import read_json, write_json
 from f1race_env.storage import atomic_write_text
 
@@ -227,7 +227,7 @@ def publish(out: Path, root: Path = ROOT) -> Path:
     board = root / "leaderboard.md"
     text = board.read_text() if board.exists() else ""
     block = section(payload, figure.relative_to(root).as_posix())
-    atomic_write_text(board, replace_block(text, RL_START, RL_END, block, append=True))
+    atomic_write_text(board, set_section(text, RL_START, RL_END, block))
     return target
 
 

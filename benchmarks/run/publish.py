@@ -115,7 +115,7 @@ def publish(out: Path, root: Path = ROOT) -> Path:
     for start, end in KEPT_SECTIONS:  # the floor's and the RL benchmark's sections
         kept = find_block(old, start, end)
         if kept is not None:
-            text = replace_block(text, start, end, kept, append=True)
+            text = set_section(text, start, end, kept)
     atomic_write_text(board, text)
     readme = root / "README.md"
     atomic_write_text(readme, update_readme(readme.read_text(), headline(results, target.relative_to(root).as_posix())))

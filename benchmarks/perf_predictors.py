@@ -2,7 +2,8 @@
 
 `run(repeats)` returns medians over `repeats` timed runs (after a warm-up):
 - `train_samples_per_s`: one iteration of the training loop at batch 512 (`noisy_history` + `train_step`:
-  gather and noise, forward, backward, optimiser step) on one thread, the training default, for each
+  gather and noise, forward, backward, optimiser step) under `fit_module`'s CPU settings (`training_cpu`: one
+  thread, the training default, and subnormals flushed), for each
   learned predictor; `train_samples_per_s_2_threads` for PCMP with two threads.
 - `paper_epoch_s`: one full epoch of `fit` (34,686 training samples, shuffling, noise, validation on 4,336).
 - `predict_batch1_us` and `predict_batch4096_ms`: `predict` on numpy input, per predictor, with torch's
@@ -39,7 +40,7 @@ from f1race_env.vehicle import DEFAULT_PARAMS, kinematic_bicycle_derivative
 from predictors import Samples
 from predictors.bicycle import rollout, rollout_loop
 from predictors.neural import NeuralPredictor
-from predictors.train import TrainConfig, fit_module, make_optimizer, noisy_history, train_step
+from predictors.train import TrainConfig, fit_module, make_optimizer, noisy_history, train_step, training_cpu
 
 LEARNED = ("lstm", "pcmp", "pcmp_paper")
 ALL = ("cv", "ctrv", "lstm", "pcmp")
@@ -130,12 +131,12 @@ def run(repeats: int = 5) -> dict:
     train_rate = {}
     for name in LEARNED:
         step = _train_step_fn(name, data)
-        train_rate[name] = BATCH / _with_threads(1, lambda step=step: _median_time(step, repeats, 20))
+        with training_cpu(1):  # fit_module's CPU settings: one thread, subnormals flushed
+            train_rate[name] = BATCH / _median_time(step, repeats, 20)
     figures["train_samples_per_s"] = train_rate
     step = _train_step_fn("pcmp", data)
-    figures["train_samples_per_s_2_threads"] = {
-        "pcmp": BATCH / _with_threads(2, lambda: _median_time(step, repeats, 20))
-    }
+    with training_cpu(2):
+        figures["train_samples_per_s_2_threads"] = {"pcmp": BATCH / _median_time(step, repeats, 20)}
 
     big = synthetic_samples(PAPER_TRAIN + PAPER_VAL, seed=1)
     train, val = big.subset(slice(0, PAPER_TRAIN)), big.subset(slice(PAPER_TRAIN, None))

@@ -27,6 +27,11 @@ robust choice for these small models (measurements: docs/performance.md), and re
 count (the reductions split differently), so a load-dependent choice would break reproducibility. The same
 seed, data, config and `num_threads` give bit-identical weights on the same machine.
 
+Denormals: training flushes subnormal floats to zero (`torch.set_flush_denormal(True)`, set for the run and
+reset to torch's default afterwards). Saturated LSTM gates on raw world-frame inputs (the "paper" presets)
+make subnormal gradients, which the CPU computes 10-100x slower: flushing makes those presets train 2.5x
+faster (docs/performance.md); it changes no number above 1.2e-38.
+
 One iteration is `noisy_history` (a gather with `index_select`) and `train_step` (forward, `weighted_l1`
 with a hand-written backward, backward, optimiser step); `benchmarks.perf_predictors` times exactly these.
 
@@ -50,7 +55,8 @@ import math
 import os
 import time
 import warnings
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
@@ -309,14 +315,25 @@ def fit_module(
         raise ValueError(f"samples must hold at least the model's horizon of {horizon} future steps")
     if val is not None and len(val) == 0:
         val = None
-    previous_threads = torch.get_num_threads()
-    if cfg.num_threads is not None:
-        torch.set_num_threads(cfg.num_threads)
-    try:
+    with training_cpu(cfg.num_threads):
         return _run(
             module, train, val, cfg, horizon, model_config or {}, name, checkpoint_dir, resume, progress, callback
         )
+
+
+@contextmanager
+def training_cpu(num_threads: int | None) -> Iterator[None]:
+    """The CPU settings of a training run (module docstring): `num_threads` torch threads (None: unchanged)
+    and subnormals flushed to zero; on exit the thread count is restored and flushing reset to torch's default
+    (torch has no getter for it)."""
+    previous_threads = torch.get_num_threads()
+    if num_threads is not None:
+        torch.set_num_threads(num_threads)
+    torch.set_flush_denormal(True)
+    try:
+        yield
     finally:
+        torch.set_flush_denormal(False)
         torch.set_num_threads(previous_threads)
 
 

@@ -568,6 +568,23 @@ def test_resume_after_an_interruption_equals_an_uninterrupted_run(data, tmp_path
     assert (tmp_path / "run" / "previous-1" / "last.pt").is_file()
 
 
+def test_training_flushes_subnormals_and_leaves_the_callers_settings_as_they_were(data):
+    subnormal = torch.tensor([1e-39])  # below float32's smallest normal, 1.2e-38
+    flushed_in_training = []
+    previous_threads = torch.get_num_threads()
+    predictors.make("pcmp").fit(
+        data["train"].subset(slice(0, 300)),
+        None,
+        epochs=2,
+        num_threads=1,
+        callback=lambda epoch, log: flushed_in_training.append(float(subnormal * 1.0) == 0.0),
+        **FAST,
+    )
+    assert flushed_in_training == [True, True]
+    assert float(subnormal * 1.0) > 0.0  # torch's default again: the caller's arithmetic is unchanged
+    assert torch.get_num_threads() == previous_threads
+
+
 @pytest.mark.parametrize("keep", ["best", "last"])
 def test_the_predictor_ends_with_the_best_or_the_last_weights(data, keep):
     p = predictors.make("pcmp")

@@ -11,6 +11,10 @@ Inputs, internally (world frame at the interface either way):
   the raw values (the paper).
 - ``context_mode``: the context is concatenated to every LSTM input step (``"input"``, as in the paper's
   Figure 1) or to the final hidden states (``"head"``), or not used (``"none"``).
+- ``drop_inputs``: inputs the network does not see (`DROPPABLE_INPUTS`: a history feature by name, the
+  context's ``"curvature"`` look-aheads, its Frenet ``"s"``). A dropped input is standardised with an infinite
+  scale, so it reaches the network as 0 whatever its value, in training and in `predict` alike (the
+  network's shape does not change); it needs ``standardize``. The harness's feature ablations use it.
 
 `predict` does not run the torch module: numba kernels evaluate it (`predictors.inference`; each network's
 `forward_numpy`), 10-20 times faster than torch at the small batches of live prediction. They give the
@@ -23,6 +27,7 @@ Python overhead. Training: `predictors.train`.
 from __future__ import annotations
 
 import copy
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, ClassVar
@@ -32,6 +37,7 @@ import torch
 from torch import Tensor, nn
 from torch.nn import functional as F
 
+from f1race_env.layout import HISTORY_FEATURES, PREDICTION_CURVATURE_DISTANCES
 from f1race_env.validation import check_int
 from predictors.base import (
     DT,
@@ -49,6 +55,8 @@ from predictors.tensor_ops import tiled
 
 FRAMES = ("last_pose", "world")
 CONTEXT_MODES = ("input", "head", "none")
+#: What `drop_inputs` can remove: the history features, the context's curvature look-aheads, its Frenet s.
+DROPPABLE_INPUTS = (*HISTORY_FEATURES, "curvature", "s")
 STD_FLOOR = 1e-3  # smallest scale used when standardising (a constant feature must not divide by zero)
 
 #: The paper's inputs (world frame, raw values, context at every LSTM step), shared by the "paper" presets.
@@ -169,6 +177,15 @@ class HistoryEncoder(nn.Module):
             self.context_mean.copy_(context.double().mean(0))
             self.context_std.copy_(context.double().std(0).nan_to_num(1.0).clamp_min(STD_FLOOR))
 
+    @torch.no_grad()
+    def drop_inputs(self, features: list[int], context: list[int]) -> None:
+        """Hide the history features and context entries at these positions from the network: an infinite
+        scale standardises them to 0 (after `fit_normalizer`, which would overwrite it)."""
+        if not self.standardize:
+            raise ValueError("dropping inputs needs standardize=True (a dropped input gets an infinite scale)")
+        self.feature_mean[features], self.feature_std[features] = 0.0, math.inf
+        self.context_mean[context], self.context_std[context] = 0.0, math.inf
+
     def forward(self, history: Tensor, context: Tensor) -> Tensor:
         h, c = self.inputs(history, context)
         if self._use_context and self.context_mode == "input":
@@ -233,6 +250,7 @@ class NeuralConfig:
     context_mode: str = "input"
     frame: str = "last_pose"
     standardize: bool = True
+    drop_inputs: tuple[str, ...] = ()
     train: dict[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
@@ -251,6 +269,14 @@ class NeuralConfig:
             raise ValueError(f"context_mode must be one of {CONTEXT_MODES}, got {self.context_mode!r}")
         if self.frame not in FRAMES:
             raise ValueError(f"frame must be one of {FRAMES}, got {self.frame!r}")
+        if isinstance(self.drop_inputs, str):
+            raise ValueError(f"drop_inputs must be a list of input names, got the string {self.drop_inputs!r}")
+        self.drop_inputs = tuple(self.drop_inputs)
+        unknown = [name for name in self.drop_inputs if name not in DROPPABLE_INPUTS]
+        if unknown:
+            raise ValueError(f"drop_inputs: unknown inputs {unknown}; expected names from {DROPPABLE_INPUTS}")
+        if self.drop_inputs and not self.standardize:
+            raise ValueError("drop_inputs needs standardize=True (a dropped input gets an infinite scale)")
         from predictors.train import TrainConfig  # validate the overrides now, not at fit time
 
         self.train = dict(self.train)
@@ -340,6 +366,8 @@ class NeuralPredictor(BasePredictor):
         module = self._build(seed=cfg.seed)
         t = torch.from_numpy
         module.fit_normalizer(t(train.history), t(train.context), t(train.future[:, : self.cfg.horizon]))
+        if self.cfg.drop_inputs:
+            module.encoder.drop_inputs(*self.dropped_positions())
         self.module = module
         self.log = fit_module(
             module,
@@ -355,6 +383,25 @@ class NeuralPredictor(BasePredictor):
         )
         self.module.eval()
         return self.log
+
+    def dropped_positions(self) -> tuple[list[int], list[int]]:
+        """(history feature positions, context positions) of `drop_inputs`, in the sample layout
+        (`f1race_env.layout`: features x, y, theta, v, d; context = curvature look-aheads, then s)."""
+        cfg, k = self.cfg, len(PREDICTION_CURVATURE_DISTANCES)
+        names = set(cfg.drop_inputs)
+        features = [i for i, name in enumerate(HISTORY_FEATURES) if name in names]
+        context = ([*range(k)] if "curvature" in names else []) + ([k] if "s" in names else [])
+        if features and cfg.n_features != len(HISTORY_FEATURES):
+            raise ValueError(
+                f"drop_inputs {sorted(names)} names the layout's history features {HISTORY_FEATURES}, but the "
+                f"samples have {cfg.n_features} features"
+            )
+        if context and cfg.context_dim != k + 1:
+            raise ValueError(
+                f"drop_inputs {sorted(names)} names the layout's context ({k} curvatures, then s), but the "
+                f"samples have a context of {cfg.context_dim}"
+            )
+        return features, context
 
     def _check_samples(self, samples: Samples, label: str, need_future: bool) -> None:
         cfg = self.cfg

@@ -18,7 +18,10 @@ horizon, so validation losses compare across epochs.
 Noise (paper): Gaussian sigma = `noise_std` (0.01) on x, y, theta, v of every history step of every
 training batch, drawn afresh from the run's seeded `torch.Generator`. The model starts its prediction from
 the noisy last pose, as at test time. Validation is clean unless `val_noise` (then one fixed draw per run,
-the same at every epoch).
+the same at every epoch). `offset_shift` (m, default 0) augments the data: each training window's offset
+from the centerline (the history feature "d") moves by one normal draw of that std, the same at every step
+of the window, as if the car drove the same manoeuvre that far to the side (in the last-pose frame, its
+x, y and theta do not change); it keeps a network from telling the recorded lines apart by their offsets.
 
 Reproducibility: `seed` seeds the weight initialisation (the predictors draw it from the global RNG under
 `torch.random.fork_rng`, leaving the caller's RNG untouched) and the run's `torch.Generator`, which draws
@@ -66,11 +69,14 @@ import torch
 from torch import Tensor, nn
 from tqdm.auto import tqdm
 
+from f1race_env.layout import HISTORY_FEATURES
 from f1race_env.storage import atomic_write, atomic_write_text
 from f1race_env.validation import check_int
 from predictors.base import POSE_DIM, CheckpointFileError, Samples, TrainLog
 from predictors.tensor_ops import tiled
 
+#: Position of the offset from the centerline d among the history features (`offset_shift` moves it).
+OFFSET_FEATURE = HISTORY_FEATURES.index("d")
 OPTIMIZERS = ("adam", "sgd")
 SCHEDULES = ("constant", "cosine")
 KEEP = ("best", "last")
@@ -95,6 +101,7 @@ class TrainConfig:
     lr_schedule: str = "constant"
     loss_weights: tuple[float, float, float, float] = (1.0, 1.0, 4.0, 0.0)
     noise_std: float = 0.01
+    offset_shift: float = 0.0
     val_noise: bool = False
     curriculum: bool = False
     curriculum_every: int | None = None
@@ -124,7 +131,7 @@ class TrainConfig:
             raise ValueError(
                 f"loss_weights must be {POSE_DIM} finite weights >= 0, not all 0, got {self.loss_weights!r}"
             )
-        for name in ("lr", "noise_std", "weight_decay", "momentum"):
+        for name in ("lr", "noise_std", "offset_shift", "weight_decay", "momentum"):
             value = getattr(self, name)
             if not (value >= 0 and math.isfinite(value)) or (name == "lr" and value == 0):
                 raise ValueError(f"{name} must be finite and {'> 0' if name == 'lr' else '>= 0'}, got {value!r}")
@@ -237,13 +244,21 @@ def make_optimizer(params, cfg: TrainConfig) -> torch.optim.Optimizer:
     return torch.optim.Adam(params, lr=cfg.lr, weight_decay=cfg.weight_decay, fused=True)
 
 
-def noisy_history(history: Tensor, index: Tensor, noise_std: float, generator: torch.Generator) -> Tensor:
+def noisy_history(
+    history: Tensor, index: Tensor, noise_std: float, generator: torch.Generator, offset_shift: float = 0.0
+) -> Tensor:
     """The training batch `history[index]` (a copy) with Gaussian noise of `noise_std` on x, y, theta, v of every
-    step, drawn from `generator`."""
+    step, and with `offset_shift` a per-window shift of the offset d (module docstring), drawn from `generator`."""
     batch = history.index_select(0, index)  # faster than advanced indexing on CPU (docs/performance.md)
     if noise_std > 0:
         noise = torch.randn(batch.shape[:2] + (POSE_DIM,), generator=generator)
         batch[..., :POSE_DIM] += noise.mul_(noise_std)
+    if offset_shift > 0:
+        if batch.shape[-1] <= OFFSET_FEATURE:
+            raise ValueError(
+                f"offset_shift needs the offset d as history feature {OFFSET_FEATURE} of {HISTORY_FEATURES}"
+            )
+        batch[..., OFFSET_FEATURE] += offset_shift * torch.randn(batch.shape[:1] + (1,), generator=generator)
     return batch
 
 
@@ -428,7 +443,7 @@ def _run(module, train, val, cfg, horizon, model_config, name, checkpoint_dir, r
             idx = order[begin : begin + bs]
             if len(idx) < 2:  # BatchNorm cannot train on a single sample
                 continue
-            hist = noisy_history(history, idx, cfg.noise_std, generator)
+            hist = noisy_history(history, idx, cfg.noise_std, generator, cfg.offset_shift)
             target = future.index_select(0, idx)[:, :h]
             loss = train_step(module, optimizer, hist, context.index_select(0, idx), target, weights, cfg.grad_clip)
             total += loss.item() * len(idx)

@@ -14,6 +14,8 @@ from pathlib import Path
 import pytest
 import torch
 
+from benchmarks.run.plan import FEATURE_ABLATIONS, FEATURE_REFERENCE
+
 ROOT = Path(__file__).resolve().parents[1]
 PLUGIN = '''
 import numpy as np
@@ -88,6 +90,7 @@ def test_smoke_writes_the_documented_results(smoke):
         "coverage",
         "aci",
         "ablations",
+        "features",
         "wheelbase",
     ):
         assert t.get(name), name
@@ -101,6 +104,16 @@ def test_smoke_writes_the_documented_results(smoke):
             assert row["fde"]["mean"] >= row["ade"]["mean"] * 0.5
     cv = t["ood"]["cv"]
     assert cv["ratio_ade"] == pytest.approx(cv["ade"]["mean"] / cv["id"]["ade"]["mean"])
+    # the feature ablations: every variant of the smoke profile's pcmp, scored on the race line against cv
+    # and (but the reference) against the reference; the reference is the main table's ood pcmp training
+    features = t["features"]
+    assert {label.partition(": ")[2] for label in features} == {variant for variant, _ in FEATURE_ABLATIONS}
+    reference = features[f"pcmp: {FEATURE_REFERENCE}"]
+    assert reference["ade"] == t["ood"]["pcmp"]["ade"] and "vs_reference" not in reference
+    assert reference["vs_cv"]["diff"] == pytest.approx(t["ood"]["pcmp"]["ade"]["mean"] - cv["ade"]["mean"], abs=1e-9)
+    for label, row in features.items():
+        assert row["n_samples"] == cv["n_samples"] and row["ratio_ade"] > 0, label
+        assert label == f"pcmp: {FEATURE_REFERENCE}" or {"diff", "low", "high"} <= set(row["vs_reference"])
     for label, kinds in t["coverage"].items():
         assert set(kinds) == {"rectangle", "frenet", "circle"}, label
         for levels in kinds.values():
@@ -113,6 +126,8 @@ def test_smoke_writes_the_documented_results(smoke):
     assert t["id"]["cv"]["n_samples"] < n
     board = (smoke / "leaderboard.md").read_text()
     assert "# f1race leaderboard" in board and "In distribution" in board and "Conformal regions" in board
+    rows = [line.split(" | ")[1] for line in board.splitlines() if line.startswith("| `pcmp` | ")]
+    assert rows[-len(FEATURE_ABLATIONS) :] == [variant for variant, _ in FEATURE_ABLATIONS]  # in the plan's order
     assert payload["commit"] in board
     for caption, rel in payload["figures"].items():
         assert (smoke / rel).stat().st_size > 10_000, caption

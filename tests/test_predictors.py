@@ -21,7 +21,7 @@ from predictors import CheckpointMismatchError, Predictor, Samples, TrainLog
 from predictors.bicycle import rollout_loop
 from predictors.ctrv import CTRV, line_fit_at_end
 from predictors.pcmp import PAPER_BOUNDS
-from predictors.train import CURRICULUM_SHARE, TrainConfig, evaluate
+from predictors.train import CURRICULUM_SHARE, TrainConfig, evaluate, noisy_history
 
 CURVATURE_AHEAD = (0.5, 1.0, 2.0, 3.0, 5.0)
 FAST = {"progress": False}  # no progress bars in tests
@@ -566,6 +566,51 @@ def test_resume_after_an_interruption_equals_an_uninterrupted_run(data, tmp_path
             train, val, checkpoint_dir=tmp_path / "run", resume=False, lr=0.1, epochs=1, **FAST
         )
     assert (tmp_path / "run" / "previous-1" / "last.pt").is_file()
+
+
+@pytest.mark.parametrize("name", ["pcmp", "lstm"])
+def test_dropped_inputs_do_not_reach_the_network_and_the_others_do(data, tmp_path, name):
+    p = predictors.make(name, drop_inputs=["d", "s"])
+    p.fit(data["train"].subset(slice(0, 400)), None, epochs=2, **FAST)
+    history, context = data["test"].history[:64].copy(), data["test"].context[:64].copy()
+    before = p.predict(history, context)
+    history[..., 4] += np.random.default_rng(0).normal(0.0, 1.0, history.shape[:2])  # another offset d
+    context[:, -1] += 123.0  # another Frenet s
+    assert np.array_equal(p.predict(history, context), before)
+    module = p.module.eval()
+    with torch.no_grad():
+        ours = module(torch.from_numpy(history), torch.from_numpy(context)).numpy()
+    np.testing.assert_allclose(ours, before, rtol=1e-5, atol=1e-5)  # the torch module hides them too (float32)
+    context[:, 0] += 0.5  # a curvature look-ahead is still seen
+    assert not np.allclose(p.predict(history, context), before)
+    p.save(tmp_path / "p")
+    loaded = predictors.make(name, drop_inputs=["d", "s"]).load(tmp_path / "p")
+    assert np.array_equal(loaded.predict(history, context), p.predict(history, context))
+    with pytest.raises(CheckpointMismatchError):  # dropping inputs changes what the weights mean
+        predictors.make(name).load(tmp_path / "p")
+
+
+def test_drop_inputs_rejects_unknown_names_and_unstandardised_inputs():
+    with pytest.raises(ValueError, match=r"unknown inputs \['speed'\].*'curvature', 's'"):
+        predictors.make("pcmp", drop_inputs=["speed"])
+    with pytest.raises(ValueError, match="string 'd'"):
+        predictors.make("pcmp", drop_inputs="d")
+    with pytest.raises(ValueError, match="needs standardize=True"):
+        predictors.make("lstm", drop_inputs=["s"], standardize=False)
+
+
+def test_offset_shift_moves_each_windows_offset_by_one_draw_and_nothing_else():
+    n, shift = 4000, 0.3
+    history = torch.randn(n, 10, 5)
+    batch = noisy_history(history, torch.arange(n), 0.0, torch.Generator().manual_seed(0), offset_shift=shift)
+    moved = batch[..., 4] - history[..., 4]
+    assert torch.equal(batch[..., :4], history[..., :4])
+    torch.testing.assert_close(moved, moved[:, :1].expand(-1, 10))  # one shift per window, at every step
+    # the sample std of n normal draws has a standard error of sigma / sqrt(2 n): 5 of them
+    assert float(moved[:, 0].std()) == pytest.approx(shift, rel=5 / (2 * n) ** 0.5)
+    assert abs(float(moved[:, 0].mean())) < 5 * shift / n**0.5
+    with pytest.raises(ValueError, match="offset_shift must be finite and >= 0"):
+        TrainConfig(offset_shift=-0.1)
 
 
 def test_training_flushes_subnormals_and_leaves_the_callers_settings_as_they_were(data):

@@ -299,6 +299,27 @@ ABLATIONS = (
     ("pcmp: vehicle limits as bounds", {"bounds": "vehicle"}),
     ("pcmp: world-frame inputs", {"frame": "world"}),
 )
+#: The feature ablations on the race-line split ("ood_line": trained on center/left/right, tested on the race
+#: line): (variant, config overrides), trained for every predictor of `Profile.feature_ablations`. A network
+#: can tell the recorded lines apart by their constant offset d and learn where on the track it is from the
+#: Frenet s; the variants hide those inputs (`drop_inputs`), the curvature look-ahead, or all three, move the
+#: offsets at random in training (`offset_shift`), or use world-frame inputs.
+FEATURE_REFERENCE = "all inputs (reference)"
+FEATURE_ABLATIONS = (
+    (FEATURE_REFERENCE, {}),
+    ("without the offset d", {"drop_inputs": ["d"]}),
+    ("without the Frenet s", {"drop_inputs": ["s"]}),
+    ("without the curvature look-ahead", {"drop_inputs": ["curvature"]}),
+    ("without d and s", {"drop_inputs": ["d", "s"]}),
+    ("pose history only (no d, s or curvature)", {"drop_inputs": ["d", "s", "curvature"]}),
+    ("offset d shifted in training (sd 0.3 m)", {"train": {"offset_shift": 0.3}}),
+    ("world-frame inputs", {"frame": "world"}),
+)
+
+
+def feature_label(predictor: str, variant: str) -> str:
+    """The row label of a feature ablation."""
+    return f"{predictor}: {variant}"
 
 
 @dataclass(frozen=True)
@@ -312,10 +333,11 @@ class Plan:
     entries: tuple[Entry, ...]
     data: DataSpec
     cross_data: DataSpec | None
+    features: tuple[Task, ...] = ()
 
     @property
     def tasks(self) -> list[Task]:
-        return [*self.main, *self.ablations, *self.wheelbase, *self.cross]
+        return [*self.main, *self.ablations, *self.features, *self.wheelbase, *self.cross]
 
 
 def build_plan(profile, source: TrackSource, refs: tuple[str, ...]) -> Plan:
@@ -363,6 +385,16 @@ def build_plan(profile, source: TrackSource, refs: tuple[str, ...]) -> Plan:
         ablations = tasks(
             [entry(label, "pcmp", "ablation", **cfg) for label, cfg in ABLATIONS], "id", profile.side_seeds
         )
+    features = tasks(
+        [
+            entry(feature_label(ref, variant), ref, "features", **cfg)
+            for ref in profile.feature_ablations
+            if ref in refs
+            for variant, cfg in FEATURE_ABLATIONS
+        ],
+        "ood_line",
+        profile.side_seeds,
+    )
     wheelbase = []
     if profile.wheelbases and with_pcmp:
         wheelbase = tasks(
@@ -383,4 +415,6 @@ def build_plan(profile, source: TrackSource, refs: tuple[str, ...]) -> Plan:
             cross_data,
             [s.name for s in sources[len(train_tracks) :]],
         )
-    return Plan(tuple(main), tuple(ablations), tuple(wheelbase), tuple(cross), entries, data, cross_data)
+    return Plan(
+        tuple(main), tuple(ablations), tuple(wheelbase), tuple(cross), entries, data, cross_data, tuple(features)
+    )

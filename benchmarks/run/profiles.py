@@ -53,6 +53,10 @@ class Profile:
     """Epochs of the side tables' trainings; None means `epochs`."""
     ablations: bool = True
     """Train the PCMP ablations the paper leaves open (dynamics, integrator, bounds, input frame)."""
+    feature_ablations: tuple[str, ...] = ("lstm", "pcmp")
+    """Predictors (those in the run) of the feature ablations on the race-line split
+    (`benchmarks.run.plan.FEATURE_ABLATIONS`: which inputs let a predictor fail out of distribution); empty
+    for none."""
     wheelbases: tuple[float, ...] = ()
     """PCMP wheelbases of the sweep (the paper's figure); empty for none."""
     cross_tracks: tuple[tuple[str, ...], tuple[str, ...]] | None = None
@@ -113,6 +117,7 @@ PROFILES: dict[str, Profile] = {
             train_seeds=1,
             noise_seeds=2,
             predictors=("cv", "ctrv", "lstm", "pcmp"),
+            feature_ablations=("pcmp",),
             wheelbases=(0.2, 0.5),
             cross_tracks=(("hairpin",), ("generated-1",)),
             cross_samples=480,

@@ -2,7 +2,8 @@
 
 The tables (see docs/harness.md for the JSON shape): "id" (the paper's split), "id_blocks", "ood" (race
 line held out, with the in-distribution reference and the OOD / ID ratio), "ood_speed", "tracks", "paired"
-(bootstrap intervals of ADE differences), "ablations", "wheelbase", "coverage" and "aci"; plus the
+(bootstrap intervals of ADE differences), "ablations", "features" (inputs ablated on the race-line split),
+"wheelbase", "coverage" and "aci"; plus the
 per-horizon curves and the training records the figures draw.
 """
 
@@ -14,7 +15,15 @@ from collections import defaultdict
 import numpy as np
 
 from benchmarks.run import paper, stats
-from benchmarks.run.plan import ABLATION_REFERENCE, SPLITS, Plan, Task
+from benchmarks.run.plan import (
+    ABLATION_REFERENCE,
+    FEATURE_ABLATIONS,
+    FEATURE_REFERENCE,
+    SPLITS,
+    Plan,
+    Task,
+    feature_label,
+)
 from benchmarks.run.tasks import METRICS, load_eval, load_record
 
 COLUMNS = ("ade", "fde", "iou", "heading", "miss")
@@ -91,6 +100,8 @@ def build_tables(plan: Plan, cache, results: list[dict], profile, conformal: dic
     tables["paired"] = _paired(tables, per_sample, profile)
     if plan.ablations:
         tables["ablations"] = _ablations(plan, cache, tables, per_sample, profile)
+    if plan.features:
+        tables["features"] = _features(plan, cache, per_sample, profile)
     if plan.wheelbase:
         tables["wheelbase"] = _wheelbase(plan, cache)
     tables["coverage"] = {label: c["coverage"] for label, c in conformal.items()}
@@ -164,6 +175,35 @@ def _ablations(plan: Plan, cache, tables: dict, per_sample: dict, profile) -> di
                 a["ade"].mean(axis=0), b["ade"].mean(axis=0), stats.clusters(a["trace"], a["window"]), profile.bootstrap
             ),
         }
+    return out
+
+
+def _features(plan: Plan, cache, per_sample: dict, profile) -> dict:
+    """The feature ablations on the race-line split: per variant its OOD row with the ID reference and the
+    OOD / ID ratio, and paired OOD ADE differences to constant velocity and to the predictor's reference."""
+    out = {}
+    cv = per_sample.get(("ood", "cv"))
+    groups = _group(plan.features)
+    for (label, _), tasks in groups.items():
+        predictor = tasks[0].entry.predictor
+        ood = _runs(tasks, cache, "test_ood")
+        row = _row(ood, len(tasks))
+        row["id"] = {m: stats.cell(_runs(tasks, cache, "test_id")[m]) for m in ("ade", "fde", "iou")}
+        row["ratio_ade"] = row["ade"]["mean"] / row["id"]["ade"]["mean"]
+        row["predictor"], row["config"], row["epochs"] = predictor, tasks[0].entry.config, tasks[0].epochs
+        reference = feature_label(predictor, FEATURE_REFERENCE)
+        against = {"vs_cv": cv} if cv is not None else {}
+        if label != reference:
+            against["vs_reference"] = _runs(groups[(reference, "ood_line")], cache, "test_ood")
+        for key, other in against.items():
+            _same_samples(ood, other, "features", label, "cv" if key == "vs_cv" else reference)
+            row[key] = stats.paired_bootstrap(
+                ood["ade"].mean(axis=0),
+                other["ade"].mean(axis=0),
+                stats.clusters(ood["trace"], ood["window"]),
+                profile.bootstrap,
+            )
+        out[label] = row
     return out
 
 
@@ -355,11 +395,50 @@ def ablation_table(results: dict) -> str:
                 _ms(r["ade"]),
                 _ms(r["fde"]),
                 _ms(r["iou"], 3),
-                "" if c is None else f"{c['diff']:+.4f} [{c['low']:+.4f}, {c['high']:+.4f}] vs `{ref}`",
+                "" if c is None else f"{_interval(c)} vs `{ref}`",
             ]
         )
     return _table(
         ["variant (same epochs and seeds as its reference)", "ADE m", "FDE m", "IoU", "ADE difference, 95% interval"],
+        rows,
+    )
+
+
+def _interval(c: dict | None) -> str:
+    return "" if c is None else f"{c['diff']:+.4f} [{c['low']:+.4f}, {c['high']:+.4f}]"
+
+
+def feature_table(results: dict) -> str:
+    table = results["tables"].get("features", {})
+    order = {variant: i for i, (variant, _) in enumerate(FEATURE_ABLATIONS)}
+
+    def variant(label: str) -> str:
+        return label.removeprefix(f"{table[label]['predictor']}: ")
+
+    rows = []
+    for label in sorted(table, key=lambda k: (table[k]["predictor"], order.get(variant(k), len(order)))):
+        r = table[label]
+        rows.append(
+            [
+                f"`{r['predictor']}`",
+                variant(label),
+                _ms(r["id"]["ade"]),
+                _ms(r["ade"]),
+                f"{r['ratio_ade']:.2f}",
+                _interval(r.get("vs_cv")),
+                _interval(r.get("vs_reference")),
+            ]
+        )
+    return _table(
+        [
+            "predictor",
+            "inputs",
+            "ID ADE m",
+            "OOD ADE m",
+            "OOD / ID",
+            "OOD ADE vs `cv`, 95% interval",
+            "OOD ADE vs all inputs, 95% interval",
+        ],
         rows,
     )
 
@@ -446,9 +525,17 @@ def render_leaderboard(results: dict, figures: dict[str, str]) -> str:
         ("## Conformal regions at 95% (delta = 0.05)", coverage_table(results) if tables.get("coverage") else ""),
         ("## Adaptive conformal inference on the race-line stream", aci_table(results) if tables.get("aci") else ""),
         ("## Ablations (in distribution)", ablation_table(results) if tables.get("ablations") else ""),
+        (
+            "## Which inputs fail out of distribution (trained on center/left/right, tested on the race line)",
+            feature_table(results) if tables.get("features") else "",
+        ),
         ("## Wheelbase sweep (PCMP, in distribution)", wheelbase_table(results)),
     ]
     notes = {
+        "## Which inputs fail": "Each variant hides some inputs from the network (`drop_inputs`) or changes "
+        "its training; same epochs and seeds as its reference. A negative difference means a lower ADE on the "
+        "race line. A network can tell the recorded lines apart by their constant offset d and learn the track "
+        "by its Frenet s; the race line's offset varies along the lap.",
         "## Paired comparisons": "A negative difference means the predictor's ADE is lower. Clusters of 10 "
         "consecutive windows of a trace are resampled, since neighbouring windows overlap in time.",
         "## Conformal regions": "Calibrated on the validation windows (a fitting part of "

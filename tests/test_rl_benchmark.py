@@ -58,6 +58,23 @@ def test_publish_writes_the_rl_section_and_a_harness_publish_keeps_it(smoke, tmp
     assert replace_block("# New harness tables\n", RL_START, RL_END, kept, append=True).endswith(kept + "\n")
 
 
+def test_the_arms_act_tactically_by_default_and_can_steer_themselves():
+    from benchmarks.rl.arms import make_env
+    from benchmarks.rl.profiles import PROFILES
+    from f1race_env.tactical import TacticalActions
+
+    assert all(p.actions == "tactical" for p in PROFILES.values())
+    tactical, steering = make_env("ctrv", None, "speedway"), make_env("ctrv", None, "speedway", actions="steer")
+    assert isinstance(tactical.env, TacticalActions) and not isinstance(steering.env, TacticalActions)
+    for env in (tactical, steering):
+        env.reset(seed=0)
+        assert env.step(env.action_space.sample())[0].shape == env.observation_space.shape
+    with pytest.raises(ValueError, match="unknown actions 'throttle'"):
+        make_env("none", None, "speedway", actions="throttle")
+    with pytest.raises(ValueError, match="actions must be one of"):
+        PROFILES["smoke"].replace(actions="throttle")
+
+
 def test_bad_arguments_are_refused():
     with pytest.raises(SystemExit):
         main(["--profile", "huge"])

@@ -11,7 +11,8 @@ learned+regions    the same, plus its conformal rectangles' half-widths per obse
 =================  ==================================================================================
 
 Every arm predicts from the same noisy 10-step histories (`f1race_env.predictions.PredictionObservation`),
-appends six points over the 0.6 s horizon per opponent slot, and trains with the same budget.
+appends six points over the 0.6 s horizon per opponent slot, and trains with the same budget and the same
+actions (by default tactical ones: where across the track to drive and how fast, `f1race_env.tactical`).
 """
 
 from __future__ import annotations
@@ -21,17 +22,22 @@ import gymnasium as gym
 import f1race_env  # noqa: F401 (registers F1RaceOvertake-v0)
 import predictors
 from benchmarks.rl.assets import Assets
-from benchmarks.rl.profiles import ARMS
+from benchmarks.rl.profiles import ACTIONS, ARMS
 from f1race_env.predictions import PredictionObservation, TrueFuture
+from f1race_env.tactical import TacticalActions
 
 ENV_ID = "F1RaceOvertake-v0"
 
 
-def make_env(arm: str, assets: Assets | None, track: str, timing: bool = False) -> gym.Env:
-    """A new overtaking env on `track` with the observations of `arm`."""
+def make_env(arm: str, assets: Assets | None, track: str, actions: str = "tactical", timing: bool = False) -> gym.Env:
+    """A new overtaking env on `track` with the observations of `arm` and the agent's `actions` (`ACTIONS`)."""
     if arm not in ARMS:
         raise ValueError(f"unknown arm {arm!r}; expected one of {ARMS}")
+    if actions not in ACTIONS:
+        raise ValueError(f"unknown actions {actions!r}; expected one of {ACTIONS}")
     env = gym.make(ENV_ID, track=track)
+    if actions == "tactical":
+        env = TacticalActions(env)
     if arm == "oracle":
         return PredictionObservation(env, TrueFuture(), timing=timing)
     chosen = predictor_of(arm, assets)

@@ -24,7 +24,7 @@ from pathlib import Path
 
 from benchmarks.rl import report
 from benchmarks.rl.assets import ROOT, prepare
-from benchmarks.rl.profiles import ARMS, PROFILES
+from benchmarks.rl.profiles import ACTIONS, ARMS, PROFILES
 from benchmarks.rl.rllib_backend import POLICY_MODES, RLLIB_ARMS, RLlibRun
 from benchmarks.rl.rllib_backend import curves_figure as rllib_curves
 from benchmarks.rl.rllib_backend import train as rllib_train
@@ -48,6 +48,8 @@ class RLOptions:
     """Seeds per arm (None: the profile's)."""
     timesteps: int | None = None
     """Environment steps per run (None: the profile's)."""
+    actions: str | None = None
+    """The agent's actions, "tactical" or "steer" (None: the profile's)."""
     predictor: str | None = None
     """The learned arms' predictor (None: the harness's best learned one)."""
     jobs: int = os.cpu_count() or 1
@@ -83,7 +85,8 @@ def run_rl(options: RLOptions) -> dict:
             'pip install -e ".[rl,tensorboard]"'
         )
     profile = PROFILES[options.profile]
-    changes = {k: v for k, v in (("seeds", options.seeds), ("timesteps", options.timesteps)) if v is not None}
+    overrides = (("seeds", options.seeds), ("timesteps", options.timesteps), ("actions", options.actions))
+    changes = {k: v for k, v in overrides if v is not None}
     profile = profile.replace(**changes) if changes else profile
     known = RLLIB_ARMS if options.backend == "rllib" else ARMS
     arms = options.arms or known
@@ -194,7 +197,8 @@ def section(payload: dict, figure: str) -> str:
             f"{payload['machine']['cpus']} CPUs with --jobs {payload['jobs']}. Stable-Baselines3 PPO on "
             f"`F1RaceOvertake-v0` (speedway, 1 to 3 opponents at 0.7 to 0.9 of their line's speed, 15 s "
             "episodes, decisions at 20 Hz; a contact or a corner off the track costs 10 per 0.01 s but does not "
-            f"end the episode), {config['timesteps']:,} environment steps per run, {config['seeds']} "
+            f"end the episode), {ACTION_TEXT[config.get('actions', 'steer')]}, {config['timesteps']:,} "
+            f"environment steps per run, {config['seeds']} "
             f"seeds per arm, {config['eval_episodes']} evaluation episodes per run on fixed held-out start "
             f"seeds.{chosen} Cells: mean ± sd over seeds [95% t-interval]; rates are shares of evaluation "
             "episodes with at least one car contact, or with a corner off the track; lap time is the track "
@@ -210,6 +214,14 @@ def section(payload: dict, figure: str) -> str:
             RL_END,
         ]
     )
+
+
+#: How the leaderboard names each kind of action (`benchmarks.rl.profiles.ACTIONS`).
+ACTION_TEXT = {
+    "tactical": "tactical actions (the agent picks an offset across the track and a pace; a Stanley controller "
+    "steers, `f1race_env.tactical`)",
+    "steer": "the env's own actions (steering angle and speed)",
+}
 
 
 def publish(out: Path, root: Path = ROOT) -> Path:
@@ -247,6 +259,12 @@ def parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--seeds", type=int, help="seeds per arm (default: the profile's)")
     p.add_argument("--timesteps", type=int, help="environment steps per run (default: the profile's)")
+    p.add_argument(
+        "--actions",
+        choices=ACTIONS,
+        help="tactical: the agent picks an offset across the track and a pace, a controller steers; steer: "
+        "the env's steering angle and speed (default: the profile's, tactical)",
+    )
     p.add_argument("--predictor", help="the learned arms' predictor (default: the harness's best learned one)")
     p.add_argument("--jobs", type=int, default=os.cpu_count() or 1, help="runs at once (default: CPU count)")
     p.add_argument("--out", help="output folder (default: runs/rl-<profile>)")
@@ -297,6 +315,7 @@ def main(argv: list[str] | None = None) -> dict:
         arms=None if args.arms is None else tuple(a for a in args.arms.split(",") if a),
         seeds=args.seeds,
         timesteps=args.timesteps,
+        actions=args.actions,
         predictor=args.predictor,
         jobs=args.jobs,
         out=args.out,

@@ -13,6 +13,9 @@ from f1race_env.validation import check_int
 
 #: The arms of the study: what the agent sees of the opponents' futures (see `benchmarks.rl.arms`).
 ARMS = ("none", "oracle", "ctrv", "learned", "learned+regions")
+#: What the agent's actions are: "tactical" [offset, pace] with a built-in controller steering
+#: (`f1race_env.tactical.TacticalActions`), or "steer", the env's own [steering angle, speed].
+ACTIONS = ("tactical", "steer")
 #: Episode fields Monitor copies into each training episode's row of the learning curve (after the step count
 #: and the return).
 CURVE_FIELDS = ("overtakes", "places_lost", "crashed")
@@ -78,10 +81,16 @@ class RLProfile:
     """RLlib PPO settings (`--backend rllib`)."""
     curve_points: int = 40
     """Points of each learning curve (episodes binned by environment steps)."""
+    actions: str = "tactical"
+    """The agent's actions (`ACTIONS`): "tactical" lets it choose where across the track to drive and how fast
+    while a controller steers, so that the budget goes to racing rather than to keeping the car on the
+    track; "steer" gives it the steering angle and speed themselves."""
 
     def __post_init__(self) -> None:
         for name in ("timesteps", "seeds", "eval_episodes", "curve_points"):
             object.__setattr__(self, name, check_int(name, getattr(self, name), 1))
+        if self.actions not in ACTIONS:
+            raise ValueError(f"actions must be one of {ACTIONS}, got {self.actions!r}")
 
     def replace(self, **changes) -> RLProfile:
         return dataclasses.replace(self, **changes)

@@ -89,7 +89,7 @@ def run(task: RLTask, cache: Path, position: int | None = None) -> dict:
     ppo = task.profile.ppo
 
     def make():
-        return Monitor(make_env(task.arm, task.assets, task.track), info_keywords=CURVE_FIELDS)
+        return Monitor(make_env(task.arm, task.assets, task.track, task.profile.actions), info_keywords=CURVE_FIELDS)
 
     vec = VecNormalize(DummyVecEnv([make] * ppo.n_envs), gamma=ppo.gamma)
     model = PPO(
@@ -132,7 +132,7 @@ def run(task: RLTask, cache: Path, position: int | None = None) -> dict:
 def evaluate(model: PPO, vec: VecNormalize, task: RLTask) -> tuple[list[dict], dict | None, float | None]:
     """The deterministic policy on the evaluation seeds: per-episode scores, the prediction-error diagnostic
     (arms with predictions) and the predictor's seconds per decision."""
-    env = make_env(task.arm, task.assets, task.track)
+    env = make_env(task.arm, task.assets, task.track, task.profile.actions)
     length = env.unwrapped.track.length
     episodes, errors = [], []
     for k in range(task.profile.eval_episodes):

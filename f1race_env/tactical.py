@@ -1,0 +1,187 @@
+"""Tactical actions for F1Race-v0: the agent picks where across the track to drive and how fast; a built-in
+pure pursuit steers.
+
+`TacticalActions(env)` replaces the wrapped env's [steering angle, speed] action by [offset, pace] in
+[-1, 1]^2, decided at the env's decision rate:
+
+- **offset**: the lateral position to drive at, as a share of the usable room on that side of the
+  centerline (the track's half-width there minus half the car's width and `TacticalConfig.margin`): -1 the
+  right edge of that room, 0 the centerline, +1 its left edge. The car's target offset moves towards it
+  smoothly, at no more than `lateral_speed` m/s and `lateral_accel` m/s^2, braking so as to arrive without
+  overshoot (`move_target`): a lane change, not a jump, since a step across the track at racing speed would
+  ask for more grip than the tyres have. It starts where the car is at reset.
+- **pace**: the speed, as a factor of the centerline's speed profile at the car (`race_line(track,
+  "center")`, the fastest the car can take each point of the centerline), linear from `pace_range[0]` at -1
+  to `pace_range[1]` at +1, and never above the env's `max_speed`.
+
+Each decision, pure pursuit from the rear axle (as the scripted drivers, `f1race_env.controllers`) steers
+towards the point `lookahead + lookahead_gain * v` metres of centerline ahead of the car's projection,
+shifted sideways to the target offset. The env then holds the command for its `action_repeat` simulator
+steps, through the F1TENTH steering and speed controllers as any high-level action. Learning which line and
+pace win a place is the task left to the agent, instead of learning to keep a car on the track at all.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import gymnasium as gym
+import numpy as np
+
+from f1race_env.core import race_line
+from f1race_env.validation import coerce_finite_fields
+
+
+@dataclass(frozen=True)
+class TacticalConfig:
+    """Settings of `TacticalActions` (module docstring)."""
+
+    pace_range: tuple[float, float] = (0.5, 1.1)
+    """Speed factors of the centerline's speed profile at pace -1 and +1."""
+    margin: float = 0.25
+    """Metres kept between the car's side and the track edge at offset +-1 (room for the tracking error in
+    corners)."""
+    lateral_speed: float = 1.0
+    """Fastest sideways motion of the target offset (m/s)."""
+    lateral_accel: float = 2.0
+    """Largest change of that sideways speed (m/s^2)."""
+    max_slope: float = 0.15
+    """Largest sideways speed per forward speed (the tangent of the angle to the centerline at which the
+    target moves): a slow car changes lane gently, since a car at a steep angle near the edge touches it
+    with a corner."""
+    stanley_gain: float = 5.0
+    """Stanley's cross-track gain k (1/s)."""
+    softening: float = 1.0
+    """Stanley's softening speed (m/s) in atan(k e / (softening + v))."""
+
+    def __post_init__(self) -> None:
+        positive = ("lateral_speed", "lateral_accel", "max_slope", "stanley_gain", "softening")
+        coerce_finite_fields(self, ("margin", *positive))
+        pace = tuple(float(p) for p in self.pace_range)
+        if len(pace) != 2 or not (np.all(np.isfinite(pace)) and 0.0 < pace[0] <= pace[1] <= 2.0):
+            raise ValueError(f"pace_range must be (low, high) with 0 < low <= high <= 2, got {self.pace_range!r}")
+        object.__setattr__(self, "pace_range", pace)
+        if self.margin < 0 or any(getattr(self, name) <= 0 for name in positive):
+            raise ValueError(
+                f"need margin >= 0 and {', '.join(positive)} > 0, got margin {self.margin!r}, "
+                + ", ".join(f"{name} {getattr(self, name)!r}" for name in positive)
+            )
+
+
+class TacticalActions(gym.ActionWrapper, gym.utils.RecordConstructorArgs):
+    """F1Race-v0 (or F1RaceOvertake-v0) with [offset, pace] actions (module docstring).
+
+    ## Action Space
+
+    ``Box(-1, 1, (2,), float32)``: [offset, pace]; out-of-range actions are clipped, NaN raises ValueError.
+    The wrapped env must take normalised high-level actions (its default).
+
+    ## Info
+
+    The wrapped env's, plus ``tactical_command``: the [steering angle (rad), speed (m/s)] the last action
+    became, and ``target_offset``: where across the track (m, left positive) the car is heading now.
+    """
+
+    def __init__(self, env: gym.Env, config: TacticalConfig | None = None):
+        gym.utils.RecordConstructorArgs.__init__(self, config=config)
+        gym.ActionWrapper.__init__(self, env)
+        core = env.unwrapped.core
+        if core.action_type != "highlevel" or not core.config.normalize_actions:
+            raise ValueError(
+                "TacticalActions needs the env's normalised high-level actions (action_type='highlevel', "
+                f"normalize_actions=True), got action_type={core.action_type!r}, "
+                f"normalize_actions={core.config.normalize_actions!r}"
+            )
+        if config is not None and not isinstance(config, TacticalConfig):
+            raise TypeError(f"config must be a TacticalConfig or None, got {config!r}")
+        self.config = config or TacticalConfig()
+        self.action_space = gym.spaces.Box(-1.0, 1.0, (2,), np.float32)
+        self._core = core
+        self._profile = race_line(core.track, "center", core.vehicle)
+        self._command = np.zeros(2)
+        self._decision_dt = core.config.action_repeat * core.config.dt
+        self._target, self._rate = 0.0, 0.0
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        observation, info = self.env.reset(seed=seed, options=options)
+        self._target, self._rate = float(self._core.sim.d[0]), 0.0
+        info["target_offset"] = self._target
+        return observation, info
+
+    def step(self, action):
+        observation, reward, terminated, truncated, info = super().step(action)
+        info["tactical_command"] = self._command.copy()
+        info["target_offset"] = self._target
+        return observation, reward, terminated, truncated, info
+
+    def action(self, action) -> np.ndarray:
+        """The wrapped env's normalised [steering, speed] action for a tactical [offset, pace]."""
+        a = np.asarray(action, dtype=np.float64)
+        if a.shape != (2,) or not np.all(np.isfinite(a)):
+            raise ValueError(f"action must be 2 finite numbers [offset, pace], got {action!r}")
+        offset, pace = np.clip(a, -1.0, 1.0)
+        core, cfg = self._core, self.config
+        s_car = float(core.sim.s[0])
+        wanted = offset * usable_room(core.track, s_car, offset, core.vehicle, cfg)
+        speed = float(core.sim.state[0, 3])
+        self._target, self._rate = move_target(self._target, self._rate, wanted, speed, self._decision_dt, cfg)
+        self._command = tactical_command(
+            core.sim.state[0], s_car, self._target, self._rate, pace, core.track, self._profile, core.vehicle, cfg
+        )
+        self._command[1] = min(self._command[1], core.config.max_speed)
+        return core.normalize(self._command[None])[0].astype(np.float32)
+
+
+def usable_room(track, s: float, side: float, vehicle, cfg: TacticalConfig) -> float:
+    """Metres the car's centre can move from the centerline at arc length `s` towards the left (`side` >= 0)
+    or the right edge and keep `cfg.margin` to it."""
+    width = track.width_left(s) if side >= 0 else track.width_right(s)
+    return max(float(width) - vehicle.width / 2 - cfg.margin, 0.0)
+
+
+def move_target(
+    target: float, rate: float, wanted: float, speed: float, dt: float, cfg: TacticalConfig
+) -> tuple[float, float]:
+    """One decision of the target offset's motion towards `wanted` for a car at `speed`: (new offset, new
+    sideways speed). The sideways speed heads for the fastest from which steps of lateral_accel dt can still
+    stop at `wanted` (a dt (sqrt(1 + 8 |gap| / (a dt^2)) - 1) / 2, about sqrt(2 a |gap|)), at most
+    min(lateral_speed, max_slope speed), changing by at most lateral_accel dt; it lands exactly on `wanted`
+    once within one step of it."""
+    gap = wanted - target
+    fastest = min(cfg.lateral_speed, cfg.max_slope * max(speed, 0.0))
+    step = cfg.lateral_accel * dt
+    stoppable = step * (np.sqrt(1.0 + 8.0 * abs(gap) / (step * dt)) - 1.0) / 2.0
+    desired = np.sign(gap) * min(fastest, stoppable)
+    rate += float(np.clip(desired - rate, -cfg.lateral_accel * dt, cfg.lateral_accel * dt))
+    if abs(gap) <= abs(rate) * dt and rate * gap >= 0:
+        return wanted, 0.0
+    return target + rate * dt, rate
+
+
+def tactical_command(state, s_guess, target, rate, pace, track, profile, vehicle, cfg: TacticalConfig) -> np.ndarray:
+    """[steering angle, speed] that drive a car in `state` (7,) (near centerline arc length `s_guess`) along
+    the lateral offset `target` (m, left positive; kept within the usable room), moving sideways at `rate`
+    m/s, at `pace` in [-1, 1] on `track`, with `profile` the centerline's race line.
+
+    Steering: Stanley from the front axle on the path at offset `target` (heading error against the path's
+    heading, which includes the sideways motion atan(rate / v), and the cross-track term
+    atan(k e / (softening + v))) plus the path's curvature as feed-forward, atan(L kappa / (1 - kappa d)).
+    """
+    x, y, v, psi = state[0], state[1], state[3], state[4]
+    c, s = np.cos(psi), np.sin(psi)
+    front = np.array([[x + vehicle.lf * c, y + vehicle.lf * s]])
+    s_front, d_front = track.project_local(front, np.array([s_guess]))
+    s_front, d_front = float(s_front[0]), float(d_front[0])
+    limit = usable_room(track, s_front, target, vehicle, cfg)
+    target = float(np.clip(target, -limit, limit))
+    path_heading = float(track.heading(s_front)) + np.arctan2(rate, max(v, 1.0))
+    heading_error = np.angle(np.exp(1j * (path_heading - psi)))
+    kappa = float(track.curvature(s_front))
+    wheelbase = vehicle.lf + vehicle.lr
+    feed_forward = np.arctan(wheelbase * kappa / max(1.0 - kappa * target, 0.1))
+    cross = np.arctan(cfg.stanley_gain * (d_front - target) / (cfg.softening + max(v, 0.0)))
+    steer = float(np.clip(heading_error - cross + feed_forward, vehicle.s_min, vehicle.s_max))
+    low, high = cfg.pace_range
+    factor = low + (pace + 1.0) / 2.0 * (high - low)
+    s_line, _ = profile.path.project_local(front, np.array([s_front]))
+    return np.array([steer, factor * float(profile.speed(s_line)[0])])

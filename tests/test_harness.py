@@ -91,6 +91,7 @@ def test_smoke_writes_the_documented_results(smoke):
         "aci",
         "ablations",
         "features",
+        "speed",
         "wheelbase",
     ):
         assert t.get(name), name
@@ -114,6 +115,13 @@ def test_smoke_writes_the_documented_results(smoke):
     for label, row in features.items():
         assert row["n_samples"] == cv["n_samples"] and row["ratio_ade"] > 0, label
         assert label == f"pcmp: {FEATURE_REFERENCE}" or {"diff", "low", "high"} <= set(row["vs_reference"])
+    # ADE by speed: the bins hold every test window, and a bin's mean weighted by its count is the ADE
+    speed = t["speed"]
+    assert sum(speed["counts"]) == t["id"]["cv"]["n_samples"] and set(speed["ade"]) == set(t["id"])
+    for label, cells in speed["ade"].items():
+        total = sum(n * a for n, a in zip(speed["counts"], cells, strict=True) if n)
+        assert total / sum(speed["counts"]) == pytest.approx(t["id"][label]["ade"]["mean"], rel=1e-9), label
+        assert speed["ade_per_speed_s"][label] > 0
     for label, kinds in t["coverage"].items():
         assert set(kinds) == {"rectangle", "frenet", "circle"}, label
         for levels in kinds.values():

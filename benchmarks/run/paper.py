@@ -5,6 +5,9 @@ table of the leaderboard labels these columns with that track.
 """
 
 PAPER_TRACK = "Spielberg"
+#: The paper's traces' mean speed (m/s), low and high: two laps of Spielberg's 343.4 m centerline in 225 to
+#: 254 s (22.5k to 25.4k steps at 100 Hz, REFERENCE section 2).
+PAPER_MEAN_SPEED = (2 * 343.4 / 254.0, 2 * 343.4 / 225.0)
 
 #: Test set, all race lines, 30 noise seeds: (ADE m, FDE m, IoU).
 ID = {

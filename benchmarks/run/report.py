@@ -98,6 +98,7 @@ def build_tables(plan: Plan, cache, results: list[dict], profile, conformal: dic
             tables.setdefault("tracks", {})[label] = row
             per_sample[("tracks", label)] = runs
     tables["paired"] = _paired(tables, per_sample, profile)
+    tables["speed"] = _by_speed(plan, per_sample, tables.get("id", {}))
     if plan.ablations:
         tables["ablations"] = _ablations(plan, cache, tables, per_sample, profile)
     if plan.features:
@@ -204,6 +205,38 @@ def _features(plan: Plan, cache, per_sample: dict, profile) -> dict:
                 profile.bootstrap,
             )
         out[label] = row
+    return out
+
+
+#: Edges (m/s) of the speed bins of the "speed" table: the car's speed at the last observed step.
+SPEED_BINS = (0.0, 2.0, 4.0, 6.0, 7.0, math.inf)
+
+
+def _by_speed(plan: Plan, per_sample: dict, id_table: dict) -> dict:
+    """In-distribution ADE by the car's speed at the last observed step, for every predictor of the "id"
+    table, with the test windows' mean speed and each predictor's ADE per unit speed (the least-squares
+    slope through 0, in seconds). Every error grows with the distance a car covers in the 0.6 s horizon, so a
+    track driven faster gives larger errors for the same predictor."""
+    if not id_table:
+        return {}
+    ds = plan.data.load(progress=False)
+    position = {int(i): k for k, i in enumerate(ds.meta["sample_id"])}
+    some = per_sample[("id", next(iter(id_table)))]
+    speed = ds.history[[position[int(i)] for i in some["sample_id"]], -1, 3].astype(np.float64)
+    bins = np.digitize(speed, SPEED_BINS[1:-1])
+    out = {
+        "mean_speed": float(speed.mean()),
+        "bins": [[lo, hi] for lo, hi in zip(SPEED_BINS[:-1], SPEED_BINS[1:], strict=True)],
+        "counts": [int(np.count_nonzero(bins == b)) for b in range(len(SPEED_BINS) - 1)],
+        "ade": {},
+        "ade_per_speed_s": {},
+    }
+    for label in id_table:
+        runs = per_sample[("id", label)]
+        _same_samples(runs, some, "speed", label, next(iter(id_table)))
+        ade = runs["ade"].mean(axis=0)
+        out["ade"][label] = [float(ade[bins == b].mean()) if n else None for b, n in enumerate(out["counts"])]
+        out["ade_per_speed_s"][label] = float(np.sum(ade * speed) / np.sum(speed * speed))
     return out
 
 
@@ -443,6 +476,35 @@ def feature_table(results: dict) -> str:
     )
 
 
+def speed_table(results: dict) -> str:
+    t = results["tables"].get("speed")
+    if not t:
+        return ""
+    edges = [f"{lo:g}-{hi:g} m/s" if math.isfinite(hi) else f">= {lo:g} m/s" for lo, hi in t["bins"]]
+    heads = ["predictor", *(f"{e} ({n:,})" for e, n in zip(edges, t["counts"], strict=True)), "ADE / speed s"]
+    ids = results["tables"]["id"]
+    rows = [
+        [
+            f"`{label}`",
+            *("" if v is None else f"{v:.4f}" for v in t["ade"][label]),
+            f"{t['ade_per_speed_s'][label]:.4f}",
+        ]
+        for label in _sorted(ids)
+        if label in t["ade"]
+    ]
+    low, high = paper.PAPER_MEAN_SPEED
+    return (
+        f"The test windows' mean speed is {t['mean_speed']:.2f} m/s; the paper's traces average about {low:.1f} to "
+        f"{high:.1f} m/s (two laps of {paper.PAPER_TRACK}'s 343.4 m in 225 to 254 s). Every error grows with "
+        "the distance a car covers in the 0.6 s horizon, so the paper's columns compare with ours only at "
+        "similar speeds: CTRV as in the authors' code (`ctrv_paper`) grows almost in proportion (its yaw rate "
+        "from two noisy headings is about 1.4 rad/s off), so its ADE / speed times the paper's mean speed "
+        "estimates its ADE on the paper's traces. Cells: ADE (m) in distribution by the speed at the last "
+        "observed step (windows per bin in the header); the last column is the least-squares slope of ADE "
+        "against speed through 0.\n\n" + _table(heads, rows)
+    )
+
+
 def wheelbase_table(results: dict) -> str:
     w = results["tables"].get("wheelbase")
     if not w:
@@ -524,6 +586,7 @@ def render_leaderboard(results: dict, figures: dict[str, str]) -> str:
         ("## Paired comparisons (ADE difference on the same test samples, cluster bootstrap)", paired_table(results)),
         ("## Conformal regions at 95% (delta = 0.05)", coverage_table(results) if tables.get("coverage") else ""),
         ("## Adaptive conformal inference on the race-line stream", aci_table(results) if tables.get("aci") else ""),
+        ("## Error by speed (in distribution)", speed_table(results)),
         ("## Ablations (in distribution)", ablation_table(results) if tables.get("ablations") else ""),
         (
             "## Which inputs fail out of distribution (trained on center/left/right, tested on the race line)",

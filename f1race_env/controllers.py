@@ -27,7 +27,7 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
-from f1race_env.path import WARM_START_WALK_M, interp_periodic, project_point_local
+from f1race_env.path import WARM_START_WALK_M, interp_periodic, project_point_local, tangent_at
 from f1race_env.racelines import RaceLine
 from f1race_env.sim import states_on_path
 from f1race_env.vehicle import VehicleParams, highlevel_to_raw
@@ -434,19 +434,9 @@ def _drive(states, line_id, kind, factor, s_warm, starts, counts, ds, xy, speed,
         else:  # Stanley from the front axle
             fx, fy = x + lf * c, y + lf * s
             s_near, e = project_point_local(grid, step, fx, fy, s_warm[i], max_walk)
-            hx, hy = _tangent_at(grid, step, s_near)
+            hx, hy = tangent_at(grid, step, s_near)
             heading_error = np.arctan2(c * hy - s * hx, c * hx + s * hy)
             delta = heading_error - np.arctan(k_stanley * e / (softening + max(v, 0.0)))
         s_warm[i] = s_near
         out[i, 0] = min(max(delta, s_min), s_max)
         out[i, 1] = factor[i] * interp_periodic(line_speed, step, s_near)
-
-
-@njit(cache=True)
-def _tangent_at(grid, ds, s):
-    n = grid.shape[0]
-    i = int(np.floor((s / ds) % n)) % n
-    j = (i + 1) % n
-    ex, ey = grid[j, 0] - grid[i, 0], grid[j, 1] - grid[i, 1]
-    norm = np.sqrt(ex * ex + ey * ey)
-    return ex / norm, ey / norm

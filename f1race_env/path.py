@@ -295,6 +295,17 @@ def interp_periodic(values, ds, s):
     return (1.0 - f) * values[i % n] + f * values[(i + 1) % n]
 
 
+@njit(cache=True)
+def tangent_at(grid_xy, ds, s):
+    """Unit tangent (tx, ty) of the dense polyline `grid_xy` (spacing ds) on the segment holding arc length s."""
+    n = grid_xy.shape[0]
+    i = int(np.floor((s / ds) % n)) % n
+    j = (i + 1) % n
+    ex, ey = grid_xy[j, 0] - grid_xy[i, 0], grid_xy[j, 1] - grid_xy[i, 1]
+    norm = np.sqrt(ex * ex + ey * ey)
+    return ex / norm, ey / norm
+
+
 def polyline_self_intersection(points: np.ndarray) -> tuple[int, int] | None:
     """First pair of non-adjacent crossing segments (i, j) of the closed polyline, or None."""
     pts = np.ascontiguousarray(_drop_closing_point(np.asarray(points, dtype=np.float64)))

@@ -27,8 +27,10 @@ from dataclasses import dataclass
 
 import gymnasium as gym
 import numpy as np
+from numba import njit
 
 from f1race_env.core import race_line
+from f1race_env.path import interp_periodic, project_point_local, tangent_at
 from f1race_env.validation import coerce_finite_fields
 
 
@@ -97,7 +99,7 @@ class TacticalActions(gym.ActionWrapper, gym.utils.RecordConstructorArgs):
         self.config = config or TacticalConfig()
         self.action_space = gym.spaces.Box(-1.0, 1.0, (2,), np.float32)
         self._core = core
-        self._profile = race_line(core.track, "center", core.vehicle)
+        self._tables = CenterlineTables.of(core.track, race_line(core.track, "center", core.vehicle))
         self._command = np.zeros(2)
         self._decision_dt = core.config.action_repeat * core.config.dt
         self._target, self._rate = 0.0, 0.0
@@ -126,7 +128,7 @@ class TacticalActions(gym.ActionWrapper, gym.utils.RecordConstructorArgs):
         speed = float(core.sim.state[0, 3])
         self._target, self._rate = move_target(self._target, self._rate, wanted, speed, self._decision_dt, cfg)
         self._command = tactical_command(
-            core.sim.state[0], s_car, self._target, self._rate, pace, core.track, self._profile, core.vehicle, cfg
+            core.sim.state[0], s_car, self._target, self._rate, pace, self._tables, core.vehicle, cfg
         )
         self._command[1] = min(self._command[1], core.config.max_speed)
         return core.normalize(self._command[None])[0].astype(np.float32)
@@ -135,8 +137,8 @@ class TacticalActions(gym.ActionWrapper, gym.utils.RecordConstructorArgs):
 def usable_room(track, s: float, side: float, vehicle, cfg: TacticalConfig) -> float:
     """Metres the car's centre can move from the centerline at arc length `s` towards the left (`side` >= 0)
     or the right edge and keep `cfg.margin` to it."""
-    width = track.width_left(s) if side >= 0 else track.width_right(s)
-    return max(float(width) - vehicle.width / 2 - cfg.margin, 0.0)
+    widths = track.width_left_grid if side >= 0 else track.width_right_grid
+    return max(interp_periodic(widths, track.ds, s) - vehicle.width / 2 - cfg.margin, 0.0)
 
 
 def move_target(
@@ -158,30 +160,98 @@ def move_target(
     return target + rate * dt, rate
 
 
-def tactical_command(state, s_guess, target, rate, pace, track, profile, vehicle, cfg: TacticalConfig) -> np.ndarray:
+@dataclass(frozen=True)
+class CenterlineTables:
+    """What the tactical controller reads of a track, sampled on its centerline's dense grid (spacing `ds`):
+    the points, the curvature, the widths to both edges and the centerline's profile speed."""
+
+    ds: float
+    xy: np.ndarray
+    curvature: np.ndarray
+    width_left: np.ndarray
+    width_right: np.ndarray
+    speed: np.ndarray
+
+    @classmethod
+    def of(cls, track, profile) -> CenterlineTables:
+        """The tables of `track`, with the speed profile of `profile` (a race line) at each grid point."""
+        s_line, _ = profile.path.to_frenet(track.xy_grid)
+        return cls(
+            track.ds,
+            *(
+                np.ascontiguousarray(a, dtype=np.float64)
+                for a in (track.xy_grid, track.curvature_grid, track.width_left_grid, track.width_right_grid)
+            ),
+            np.ascontiguousarray(profile.speed(s_line), dtype=np.float64),
+        )
+
+
+def tactical_command(
+    state: np.ndarray,
+    s_guess: float,
+    target: float,
+    rate: float,
+    pace: float,
+    tables: CenterlineTables,
+    vehicle,
+    cfg: TacticalConfig,
+) -> np.ndarray:
     """[steering angle, speed] that drive a car in `state` (7,) (near centerline arc length `s_guess`) along
     the lateral offset `target` (m, left positive; kept within the usable room), moving sideways at `rate`
-    m/s, at `pace` in [-1, 1] on `track`, with `profile` the centerline's race line.
+    m/s, at `pace` in [-1, 1], on the track of `tables`.
 
     Steering: Stanley from the front axle on the path at offset `target` (heading error against the path's
     heading, which includes the sideways motion atan(rate / v), and the cross-track term
     atan(k e / (softening + v))) plus the path's curvature as feed-forward, atan(L kappa / (1 - kappa d)).
+    Speed: the pace's factor of the profile speed at the front axle's projection.
     """
+    low, high = cfg.pace_range
+    params = np.array(
+        [
+            vehicle.lf,
+            vehicle.lr,
+            vehicle.width / 2 + cfg.margin,
+            cfg.stanley_gain,
+            cfg.softening,
+            vehicle.s_min,
+            vehicle.s_max,
+            low + (pace + 1.0) / 2.0 * (high - low),
+        ]
+    )
+    out = np.empty(2)
+    _command(
+        np.ascontiguousarray(state, dtype=np.float64),
+        s_guess,
+        target,
+        rate,
+        tables.xy,
+        tables.ds,
+        tables.curvature,
+        tables.width_left,
+        tables.width_right,
+        tables.speed,
+        params,
+        out,
+    )
+    return out
+
+
+@njit(cache=True)
+def _command(state, s_guess, target, rate, grid, ds, curvature, width_left, width_right, speed, params, out):
+    lf, lr, keep, gain, softening = params[0], params[1], params[2], params[3], params[4]
+    s_min, s_max, factor = params[5], params[6], params[7]
     x, y, v, psi = state[0], state[1], state[3], state[4]
     c, s = np.cos(psi), np.sin(psi)
-    front = np.array([[x + vehicle.lf * c, y + vehicle.lf * s]])
-    s_front, d_front = track.project_local(front, np.array([s_guess]))
-    s_front, d_front = float(s_front[0]), float(d_front[0])
-    limit = usable_room(track, s_front, target, vehicle, cfg)
-    target = float(np.clip(target, -limit, limit))
-    path_heading = float(track.heading(s_front)) + np.arctan2(rate, max(v, 1.0))
-    heading_error = np.angle(np.exp(1j * (path_heading - psi)))
-    kappa = float(track.curvature(s_front))
-    wheelbase = vehicle.lf + vehicle.lr
-    feed_forward = np.arctan(wheelbase * kappa / max(1.0 - kappa * target, 0.1))
-    cross = np.arctan(cfg.stanley_gain * (d_front - target) / (cfg.softening + max(v, 0.0)))
-    steer = float(np.clip(heading_error - cross + feed_forward, vehicle.s_min, vehicle.s_max))
-    low, high = cfg.pace_range
-    factor = low + (pace + 1.0) / 2.0 * (high - low)
-    s_line, _ = profile.path.project_local(front, np.array([s_front]))
-    return np.array([steer, factor * float(profile.speed(s_line)[0])])
+    s_front, d_front = project_point_local(grid, ds, x + lf * c, y + lf * s, s_guess, int(np.ceil(2.0 / ds)))
+    widths = width_left if target >= 0.0 else width_right
+    limit = max(interp_periodic(widths, ds, s_front) - keep, 0.0)
+    target = min(max(target, -limit), limit)
+    tx, ty = tangent_at(grid, ds, s_front)
+    path_heading = np.arctan2(ty, tx) + np.arctan2(rate, max(v, 1.0))
+    error = path_heading - psi
+    error = np.arctan2(np.sin(error), np.cos(error))
+    kappa = interp_periodic(curvature, ds, s_front)
+    feed_forward = np.arctan((lf + lr) * kappa / max(1.0 - kappa * target, 0.1))
+    cross = np.arctan(gain * (d_front - target) / (softening + max(v, 0.0)))
+    out[0] = min(max(error - cross + feed_forward, s_min), s_max)
+    out[1] = factor * interp_periodic(speed, ds, s_front)

@@ -11,7 +11,8 @@
   `predict_batch1_us_1_thread`: PCMP with torch set to one thread).
 - `rollout_fwd_bwd_ms`: the 60-step RK4 rollout at batch 512, fused (analytic backward) vs the step-by-step
   loop through autograd.
-Goals: PCMP training >= 50,000 samples/s (a paper epoch under a second) and one PCMP prediction < 1 ms.
+Goals: PCMP training >= 50,000 samples/s (a paper epoch under a second) and one PCMP prediction < 1 ms;
+`pcmp_st` (the single-track PCMP, its fused rollout) training >= 30,000 samples/s and one prediction < 1 ms.
 Run alone with `python -m benchmarks.perf_predictors`.
 
 `run_latency(repeats)` (the section "predict_latency", `python -m benchmarks.perf --only predict_latency`):
@@ -42,11 +43,17 @@ from predictors.bicycle import rollout, rollout_loop
 from predictors.neural import NeuralPredictor
 from predictors.train import TrainConfig, fit_module, make_optimizer, noisy_history, train_step, training_cpu
 
-LEARNED = ("lstm", "pcmp", "pcmp_paper")
-ALL = ("cv", "ctrv", "lstm", "pcmp")
+LEARNED = ("lstm", "pcmp", "pcmp_paper", "pcmp_st")
+ALL = ("cv", "ctrv", "lstm", "pcmp", "pcmp_st")
 BATCH = 512
 PAPER_TRAIN, PAPER_VAL = 34_686, 4_336
-GOALS = {"pcmp_train_samples_per_s": 50_000.0, "pcmp_predict_batch1_ms": 1.0, "predict_batch3_us": 250.0}
+GOALS = {
+    "pcmp_train_samples_per_s": 50_000.0,
+    "pcmp_predict_batch1_ms": 1.0,
+    "pcmp_st_train_samples_per_s": 30_000.0,
+    "pcmp_st_predict_batch1_ms": 1.0,
+    "predict_batch3_us": 250.0,
+}
 LATENCY_BATCHES = {1: 400, 3: 300, 8: 200, 64: 50}  # batch size: calls per timed run
 
 
@@ -178,18 +185,19 @@ def run(repeats: int = 5) -> dict:
         rollout_ms[label] = 1e3 * _with_threads(1, lambda fwd_bwd=fwd_bwd: _median_time(fwd_bwd, repeats, 10))
     figures["rollout_fwd_bwd_ms"] = rollout_ms
 
-    figures["goals"] = {
-        "pcmp_train_samples_per_s": {
-            "goal": GOALS["pcmp_train_samples_per_s"],
-            "value": train_rate["pcmp"],
-            "met": train_rate["pcmp"] >= GOALS["pcmp_train_samples_per_s"],
-        },
-        "pcmp_predict_batch1_ms": {
-            "goal": GOALS["pcmp_predict_batch1_ms"],
-            "value": batch1["pcmp"] / 1e3,
-            "met": batch1["pcmp"] / 1e3 < GOALS["pcmp_predict_batch1_ms"],
-        },
-    }
+    figures["goals"] = {}
+    for name in ("pcmp", "pcmp_st"):
+        train_goal, predict_goal = GOALS[f"{name}_train_samples_per_s"], GOALS[f"{name}_predict_batch1_ms"]
+        figures["goals"][f"{name}_train_samples_per_s"] = {
+            "goal": train_goal,
+            "value": train_rate[name],
+            "met": train_rate[name] >= train_goal,
+        }
+        figures["goals"][f"{name}_predict_batch1_ms"] = {
+            "goal": predict_goal,
+            "value": batch1[name] / 1e3,
+            "met": batch1[name] / 1e3 < predict_goal,
+        }
     return figures
 
 

@@ -58,12 +58,9 @@ end, a bias of 0.045 s x psi_dot; now both are taken at the middle.) Hence:
 the rollout by `f1race_env.vehicle.step_single_track` (float64), so every sample's prediction is the same
 whatever the batch it is in; it equals the torch module's float32 forward pass to float32 rounding.
 
-Speed (one torch thread, a shared 2-core machine; `benchmarks.perf_predictors`' training step): 1,400 samples/s
-at batch 512 (PCMP: 41,000), one prediction 0.66 ms (3 samples 0.71 ms). The training time is the
-single-track rollout: some 100,000 small torch operations per step (60 steps x 4 RK4 stages x the input
-limits and both branches of `single_track.derivative`, then their autograd nodes), a few microseconds each;
-a fused rollout with a hand-written backward, as `predictors.bicycle` has, is what the 30,000 samples/s goal
-needs. The prediction is mostly the 60 calls of `step_single_track` (0.4 ms).
+Speed: the raw-input RK4 rollout runs in `predictors.single_track_fused` (the numba model's steps forward, a
+hand-written adjoint backward; the torch loop of `single_track.rollout` stays the reference and serves Euler
+and the high-level controls). Figures (`benchmarks.perf_predictors`) are in docs/performance.md.
 """
 
 from __future__ import annotations
@@ -94,6 +91,7 @@ from predictors import single_track as st
 from predictors.base import DT
 from predictors.neural import NeuralConfig
 from predictors.pcmp import PCMP, PCMPNet
+from predictors.single_track_fused import fused_rollout, rollout_states
 
 CONTROLS = ("raw", "highlevel")
 INITIAL_STATES = ("history", "network")
@@ -237,6 +235,8 @@ class PCMPSTNet(PCMPNet):
         if self.highlevel:
             speed = u[..., 1] + history[:, -1:, 3]
             states = st.rollout_highlevel(state0, u[..., 0], speed, self.params, self.dt, 1, self.method)
+        elif self.method == "rk4":  # the fused kernels: the same states, a hand-written backward
+            states = fused_rollout(state0, u, self.params, self.dt)
         else:
             states = st.rollout(state0, u, self.params, self.dt, 1, self.method)
         return states[..., list(POSE_COLUMNS)]
@@ -247,12 +247,15 @@ class PCMPSTNet(PCMPNet):
         return np.concatenate([tiled, self.correction_bounds.detach().numpy()]).astype(np.float32)
 
     def physics_numpy(self, history: np.ndarray, u: np.ndarray, extra: np.ndarray | None) -> np.ndarray:
-        """`physics` in float64 without autograd: the numba estimate, then `f1race_env.vehicle`'s numba steps.
+        """`physics` in float64 without autograd: the numba estimate, then `f1race_env.vehicle`'s numba steps
+        (for raw controls and RK4, all 60 in one call of the fused rollout's forward kernel).
         `extra` holds the bounded corrections (the kernel applies the bounds)."""
         estimate = torch.from_numpy(self._estimate(history))
         correction = None if extra is None else torch.from_numpy(extra.astype(np.float64))
         state = initial_states(torch.from_numpy(history).double(), estimate, correction, self.params).numpy()
         u = u.astype(np.float64)
+        if not self.highlevel and self.method == "rk4":  # one kernel call, the same steps
+            return rollout_states(state, u, self.params, self.dt)[:, 1:, POSE_COLUMNS].astype(np.float32)
         poses = np.empty(u.shape[:2] + (4,), dtype=np.float32)
         last_speed = history[:, -1, 3].astype(np.float64)
         for t in range(u.shape[1]):

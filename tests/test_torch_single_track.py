@@ -345,3 +345,64 @@ def test_gradients_finite_where_the_unused_branch_is_singular():
     s = _t(x, grad=True)
     st.derivative(s, _t(u)).sum().backward()
     assert torch.isfinite(s.grad).all()
+
+
+# --- the fused rollout (predictors.single_track_fused): forward kernel and hand-written backward -------------
+
+
+def test_the_fused_forward_is_the_numba_models_steps_bit_for_bit():
+    from predictors.single_track_fused import rollout_states
+
+    rng = np.random.default_rng(11)
+    state0, u = _random_states(rng, 200), _random_inputs(rng, (200, 60))
+    states = rollout_states(state0, u)
+    x = state0
+    for t in range(60):
+        x = vh.step_single_track(x, u[:, t], 0.01)
+        np.testing.assert_array_equal(states[:, t + 1], x)
+
+
+@pytest.mark.parametrize(
+    "speeds, steps",
+    [((P.kinematic_speed + 0.3, P.v_switch), 40), ((P.v_switch, P.v_max + 2.0), 40), ((0.02, 0.45), 8)],
+    ids=["dynamic", "above v_switch", "kinematic"],
+)
+def test_the_fused_backward_equals_autograd_through_the_torch_model(speeds, steps):
+    """The same vector-Jacobian products as autograd through `single_track.rollout`, in float64, for inputs that
+    cross every limit. The speeds keep clear of the branch switch, where the model jumps."""
+    from predictors.single_track_fused import fused_rollout
+
+    rng = np.random.default_rng(12)
+    state0 = _random_states(rng, 128)
+    state0[:, V] = rng.uniform(*speeds, 128)
+    state0[:, DELTA] = rng.uniform(P.s_min + 0.02, P.s_max - 0.02, 128)
+    scale = 1.0 if speeds[0] > P.kinematic_speed else 0.1  # the kinematic branch: stay below its speed
+    u = _random_inputs(rng, (128, steps)) * scale
+    weights = _t(rng.normal(size=(128, steps, 7)))
+    grads = []
+    for rollout in (lambda x, v: st.rollout(x, v, P), lambda x, v: fused_rollout(x, v, P)):
+        x, v = _t(state0, grad=True), _t(u, grad=True)
+        out = rollout(x, v)
+        (out * weights).sum().backward()
+        grads.append((out.detach(), x.grad, v.grad))
+    (ref_out, ref_x, ref_u), (out, gx, gu) = grads
+    if speeds[0] < P.kinematic_speed:
+        assert (ref_out[..., V] < P.kinematic_speed).all()  # the case stayed on its branch
+    np.testing.assert_allclose(out.numpy(), ref_out.numpy(), rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(gx.numpy(), ref_x.numpy(), rtol=1e-9, atol=1e-9 * np.abs(ref_x.numpy()).max())
+    np.testing.assert_allclose(gu.numpy(), ref_u.numpy(), rtol=1e-9, atol=1e-9 * np.abs(ref_u.numpy()).max())
+
+
+def test_the_fused_rollout_passes_gradcheck_and_keeps_the_dtype():
+    from predictors.single_track_fused import fused_rollout
+
+    rng = np.random.default_rng(13)
+    state0 = _random_states(rng, 64)[:6]
+    state0[:, V] = rng.uniform(1.0, 9.0, 6)
+    state0[:, DELTA] = rng.uniform(-0.3, 0.3, 6)
+    u = _random_inputs(rng, (6, 5)) * 0.3  # inside the limits: finite differences need smooth inputs
+    assert torch.autograd.gradcheck(lambda x, v: fused_rollout(x, v, P), (_t(state0, grad=True), _t(u, grad=True)))
+    out = fused_rollout(_t(state0, torch.float32), _t(u, torch.float32))
+    assert out.dtype == torch.float32 and out.shape == (6, 5, 7)
+    with pytest.raises(ValueError, match=r"state0 \(B, 7\) and inputs \(B, T, 2\)"):
+        fused_rollout(_t(state0[:, :5]), _t(u))

@@ -14,9 +14,9 @@ import predictors
 
 #: The paper's dataset size (Tumu et al. 2023: 43,358 windows of 24 traces).
 PAPER_SAMPLES = 43_358
-#: Registered predictors a profile leaves out unless `--predictors` names them: `pcmp_st` trains at about 1,400
-#: samples/s (its single-track rollout is thousands of small torch operations per step; PCMP's fused bicycle
-#: does 40,000), so one 20-epoch `quick` training would take 8 minutes and a `paper` one 2.4 hours.
+#: Registered predictors a profile leaves out unless `--predictors` names them: `pcmp_st` trains at about 60% of
+#: PCMP's speed since its single-track rollout is fused (docs/performance.md), which would add 8 trainings of
+#: about a minute to `quick` (past its 10 minutes) and some 2 CPU-hours to `paper` (past its 2 hours).
 SLOW_PREDICTORS = ("pcmp_st", "pcmp_st_curriculum")
 #: The paper's wheelbase sweep runs from 0.0802 to 1.5002 m.
 PAPER_WHEELBASES = (0.0802, 0.165, 0.2476, 0.3302, 0.5, 0.75, 1.0, 1.5002)

@@ -75,6 +75,20 @@ def test_the_arms_act_tactically_by_default_and_can_steer_themselves():
         PROFILES["smoke"].replace(actions="throttle")
 
 
+def test_the_section_says_which_actions_and_how_long(smoke):
+    from benchmarks.rl.cli import section
+    from benchmarks.run.report import duration_text
+
+    _, payload = smoke
+    assert payload["profile_config"]["actions"] == "tactical"
+    text = section(payload, "curves.png")
+    assert "tactical actions (the agent picks an offset" in text and payload["command"] in text
+    # a run that read its work back from the cache says so, with the work's own time
+    assert duration_text(60.0, 50.0, 2, "PPO runs") == "1.0 min"
+    assert duration_text(60.0, 600.0, 2, "PPO runs", digits=0).startswith("1 min for its last invocation")
+    assert "the PPO runs' own wall times add up to 10 min over 2 workers" in duration_text(60.0, 600.0, 2, "PPO runs")
+
+
 def test_bad_arguments_are_refused():
     with pytest.raises(SystemExit):
         main(["--profile", "huge"])

@@ -32,6 +32,7 @@ from benchmarks.rl.train import RLTask, run
 from benchmarks.run.cli import DEFAULT_TRACK, current_commit
 from benchmarks.run.executor import run_tasks
 from benchmarks.run.publish import RL_END, RL_START, set_section
+from benchmarks.run.report import duration_text
 from benchmarks.run.store import read_json, write_json
 from f1race_env.storage import atomic_write_text
 
@@ -117,10 +118,11 @@ def run_rl(options: RLOptions) -> dict:
             "timesteps": profile.timesteps,
             "seeds": profile.seeds,
             "eval_episodes": profile.eval_episodes,
+            "actions": profile.actions,
         },
         "track": track,
         "commit": current_commit(),
-        "command": "python -m benchmarks.rl " + f"--profile {options.profile}",
+        "command": command_of(options),
         "machine": {"cpus": os.cpu_count(), "python": platform.python_version()},
         "jobs": options.jobs,
         "duration_s": time.time() - started,
@@ -193,7 +195,7 @@ def section(payload: dict, figure: str) -> str:
             RL_START,
             "## RL: does seeing predicted trajectories help PPO overtake?",
             "",
-            f"`{payload['command']}` at commit `{payload['commit']}`, {payload['duration_s'] / 60:.0f} min on "
+            f"`{payload['command']}` at commit `{payload['commit']}`, {run_time(payload)} on "
             f"{payload['machine']['cpus']} CPUs with --jobs {payload['jobs']}. Stable-Baselines3 PPO on "
             f"`F1RaceOvertake-v0` (speedway, 1 to 3 opponents at 0.7 to 0.9 of their line's speed, 15 s "
             "episodes, decisions at 20 Hz; a contact or a corner off the track costs 10 per 0.01 s but does not "
@@ -214,6 +216,22 @@ def section(payload: dict, figure: str) -> str:
             RL_END,
         ]
     )
+
+
+def command_of(options: RLOptions) -> str:
+    """The command line of `options`' study (the options that change its results)."""
+    given = [("--arms", ",".join(options.arms) if options.arms else None)]
+    given += [(f"--{name}", getattr(options, name)) for name in ("seeds", "timesteps", "actions", "predictor")]
+    return " ".join(
+        ["python -m benchmarks.rl", f"--profile {options.profile}"]
+        + [f"{flag} {value}" for flag, value in given if value is not None]
+    )
+
+
+def run_time(payload: dict) -> str:
+    """How long the run took; a run that read its PPO runs back from the cache says so."""
+    trained = sum(run.get("train_seconds", 0.0) for run in payload["runs"])
+    return duration_text(payload["duration_s"], trained, payload["jobs"], "PPO runs", digits=0)
 
 
 #: How the leaderboard names each kind of action (`benchmarks.rl.profiles.ACTIONS`).

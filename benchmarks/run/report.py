@@ -520,16 +520,22 @@ def wheelbase_table(results: dict) -> str:
 def run_time(results: dict, digits: int = 1) -> str:
     """How long the run took. A run that resumed from its stage cache says so: its duration is that of its last
     invocation only, so the trainings' own wall times (summed over tasks, from the cache) are given as well."""
-    minutes = results["duration_s"] / 60
     jobs = results["machine"].get("jobs", 1)
     trained = sum(
         sum(cell.get("seconds", [])) for splits in results["tables"].get("training", {}).values()
         for cell in splits.values()
-    ) / 60  # fmt: skip
-    if trained > 1.2 * jobs * minutes:
+    )  # fmt: skip
+    return duration_text(results["duration_s"], trained, jobs, "trainings", digits)
+
+
+def duration_text(duration_s: float, worked_s: float, jobs: int, what: str, digits: int = 1) -> str:
+    """A run's duration; for a run that read finished work back from its cache (its `what`'s own wall times,
+    `worked_s` in all, exceed what `jobs` workers could do in `duration_s`), says so and gives those times."""
+    minutes = duration_s / 60
+    if worked_s / 60 > 1.2 * jobs * minutes:
         return (
-            f"{minutes:.{digits}f} min for its last invocation, which resumed from the stage cache (the trainings' "
-            f"own wall times add up to {trained:.0f} min over {jobs} workers)"
+            f"{minutes:.{digits}f} min for its last invocation, which resumed from the stage cache (the {what}' "
+            f"own wall times add up to {worked_s / 60:.0f} min over {jobs} workers)"
         )
     return f"{minutes:.{digits}f} min"
 

@@ -89,6 +89,15 @@ def test_the_section_says_which_actions_and_how_long(smoke):
     assert "the PPO runs' own wall times add up to 10 min over 2 workers" in duration_text(60.0, 600.0, 2, "PPO runs")
 
 
+def test_the_training_trend_pools_the_first_and_last_fifth_of_every_run():
+    curve = [[10, 0.0, 1.0, 0, 0], [20, 0.0, 0.0, 0, 0], [50, 0.0, 1.0, 0, 0], [90, 0.0, 0.0, 0, 0]]
+    run = {"timesteps": 100, "curve": curve}
+    other = {"timesteps": 100, "curve": [[15, 0.0, 1.0, 0, 0], [85, 0.0, 1.0, 0, 0]]}
+    trend = report.training_overtakes([run, other])
+    assert trend == {"share": 0.2, "first": 2 / 3, "last": 0.5}  # steps <= 20: 1, 0, 1; steps > 80: 0, 1
+    assert "fell away" in report._training_trend(trend) and report.training_overtakes([]) is None
+
+
 def test_bad_arguments_are_refused():
     with pytest.raises(SystemExit):
         main(["--profile", "huge"])

@@ -60,7 +60,21 @@ def summarize(results: list[dict]) -> dict:
             "ade_near": _mean_of(errors, "ade_near"),
             "seeds": sorted(r["seed"] for r in runs),
         }
-    return {"arms": arms, "goal": goal(arms)}
+    return {"arms": arms, "goal": goal(arms), "training_overtakes": training_overtakes(results)}
+
+
+def training_overtakes(results: list[dict], share: float = 0.2) -> dict | None:
+    """Overtakes per training episode over the first and the last `share` of the environment steps, pooled over
+    every run (the learning curves' episodes: rows of steps, return, then `CURVE_FIELDS`)."""
+    rows = [row for r in results for row in r.get("curve", [])]
+    if not rows:
+        return None
+    steps, overtakes = np.array([row[0] for row in rows], dtype=float), np.array([row[2] for row in rows])
+    budget = max(r["timesteps"] for r in results)
+    first, last = steps <= share * budget, steps > (1.0 - share) * budget
+    if not first.any() or not last.any():
+        return None
+    return {"share": share, "first": float(overtakes[first].mean()), "last": float(overtakes[last].mean())}
 
 
 def _mean_of(rows: list[dict], key: str) -> float | None:
@@ -115,25 +129,46 @@ def goal_sentence(summary: dict) -> str:
     if g is None:
         return "The goal check needs the none, oracle and learned arms."
     if not g["oracle_beats_none"]:
-        most = max(row["scores"]["overtakes"]["mean"] for row in summary["arms"].values())
-        if most == 0.0:
-            return (
-                "**Goal not measurable here:** no arm overtook a single car in evaluation, the oracle included. "
-                "At this budget PPO learns to drive behind the slower opponents without contact rather than to "
-                "pass them, so there is no gap between the no-prediction and the oracle arm for predictions to "
-                "close (see the learning curves)."
-            )
-        return (
-            "**Goal not measurable here:** the oracle arm did not overtake more than the no-prediction arm, so "
-            "there is no gap for the learned predictor to close; at this budget PPO has not learned to use "
-            "future information (see the learning curves)."
-        )
+        return _not_measurable(summary) + _training_trend(summary.get("training_overtakes"))
     verdict = "**Goal met.**" if g["met"] else "**Goal missed.**"
     return (
         f"{verdict} The learned arm closes {100 * g['gap_closed']:.0f}% of the gap between the no-prediction and "
         f"the oracle arm in overtakes per episode (goal: at least 50%); its seed interval "
         f"{'does not overlap' if g['intervals_separate'] else 'overlaps'} the no-prediction arm's; its collision "
         f"rate is {'not higher' if g['collision_not_higher'] else 'higher'}."
+    )
+
+
+def _training_trend(trend: dict | None) -> str:
+    if trend is None:
+        return ""
+    pct = f"{100 * trend['share']:.0f}%"
+    text = (
+        f" In training, all arms together overtook {trend['first']:.3f} cars per episode over the first {pct} "
+        f"of the steps and {trend['last']:.3f} over the last {pct}"
+    )
+    if trend["last"] < trend["first"]:
+        text += (
+            ": the passes of the exploring policies fell away as PPO learned to avoid contacts, which cost 10 per "
+            "0.01 s of touching against +10 per pass"
+        )
+    return text + "."
+
+
+def _not_measurable(summary: dict) -> str:
+    """Why the goal cannot be checked: the oracle arm did not beat the no-prediction arm."""
+    most = max(row["scores"]["overtakes"]["mean"] for row in summary["arms"].values())
+    if most == 0.0:
+        return (
+            "**Goal not measurable here:** no arm overtook a single car in evaluation, the oracle included. "
+            "At this budget PPO learns to drive behind the slower opponents without contact rather than to "
+            "pass them, so there is no gap between the no-prediction and the oracle arm for predictions to "
+            "close (see the learning curves)."
+        )
+    return (
+        "**Goal not measurable here:** the oracle arm did not overtake more than the no-prediction arm, so "
+        "there is no gap for the learned predictor to close; at this budget PPO has not learned to use "
+        "future information (see the learning curves)."
     )
 
 

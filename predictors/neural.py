@@ -12,9 +12,10 @@ Inputs, internally (world frame at the interface either way):
 - ``context_mode``: the context is concatenated to every LSTM input step (``"input"``, as in the paper's
   Figure 1) or to the final hidden states (``"head"``), or not used (``"none"``).
 - ``drop_inputs``: inputs the network does not see (`DROPPABLE_INPUTS`: a history feature by name, the
-  context's ``"curvature"`` look-aheads, its Frenet ``"s"``). A dropped input is standardised with an infinite
-  scale, so it reaches the network as 0 whatever its value, in training and in `predict` alike (the
-  network's shape does not change); it needs ``standardize``. The harness's feature ablations use it.
+  context's ``"curvature"`` look-aheads, its Frenet ``"s"``; default `DEFAULT_DROPPED_INPUTS`, the offset d;
+  ``()`` for all). A dropped input is standardised with an infinite scale, so it reaches the network as 0
+  whatever its value, in training and in `predict` alike (the network's shape does not change); it needs
+  ``standardize``. The harness's feature ablations use it; the "paper" presets see every input.
 
 `predict` does not run the torch module: numba kernels evaluate it (`predictors.inference`; each network's
 `forward_numpy`), 10-20 times faster than torch at the small batches of live prediction. They give the
@@ -60,7 +61,12 @@ DROPPABLE_INPUTS = (*HISTORY_FEATURES, "curvature", "s")
 STD_FLOOR = 1e-3  # smallest scale used when standardising (a constant feature must not divide by zero)
 
 #: The paper's inputs (world frame, raw values, context at every LSTM step), shared by the "paper" presets.
-PAPER_INPUTS: dict[str, Any] = {"frame": "world", "standardize": False, "context_mode": "input"}
+PAPER_INPUTS: dict[str, Any] = {"frame": "world", "standardize": False, "context_mode": "input", "drop_inputs": ()}
+#: Inputs the project's learned defaults do not see: the offset d from the centerline. It lets a network tell
+#: the recorded lines apart (constant per center / left / right line), and hiding it made PCMP and the LSTM
+#: better on the held-out race line at no cost in distribution (the harness's feature ablations, quick
+#: profile at commit b2f2d43: PCMP 0.0555 -> 0.0521 m race-line ADE, 0.0362 -> 0.0358 in distribution).
+DEFAULT_DROPPED_INPUTS: tuple[str, ...] = ("d",)
 #: The paper's training schedule, shared by the "paper" presets (each adds its optimizer).
 PAPER_TRAINING: dict[str, Any] = {
     "lr": 1e-3,
@@ -250,7 +256,7 @@ class NeuralConfig:
     context_mode: str = "input"
     frame: str = "last_pose"
     standardize: bool = True
-    drop_inputs: tuple[str, ...] = ()
+    drop_inputs: tuple[str, ...] = DEFAULT_DROPPED_INPUTS
     train: dict[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
@@ -276,7 +282,10 @@ class NeuralConfig:
         if unknown:
             raise ValueError(f"drop_inputs: unknown inputs {unknown}; expected names from {DROPPABLE_INPUTS}")
         if self.drop_inputs and not self.standardize:
-            raise ValueError("drop_inputs needs standardize=True (a dropped input gets an infinite scale)")
+            raise ValueError(
+                f"drop_inputs {list(self.drop_inputs)} needs standardize=True (a dropped input gets an infinite "
+                "scale); pass drop_inputs=() to feed every input unstandardised"
+            )
         from predictors.train import TrainConfig  # validate the overrides now, not at fit time
 
         self.train = dict(self.train)

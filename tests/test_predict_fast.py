@@ -69,7 +69,7 @@ CONFIGS = [
     ("pcmp_paper", {}),
     ("lstm", {}),
     ("lstm", {"velocity": "output", "context_mode": "head", "layers": 3, "hidden": 7, "mlp": (5, 9)}),
-    ("lstm", {"frame": "world", "standardize": False, "context_mode": "none"}),
+    ("lstm", {"frame": "world", "standardize": False, "context_mode": "none", "drop_inputs": ()}),
     ("lstm_paper", {}),
 ]
 

@@ -301,18 +301,19 @@ ABLATIONS = (
 )
 #: The feature ablations on the race-line split ("ood_line": trained on center/left/right, tested on the race
 #: line): (variant, config overrides), trained for every predictor of `Profile.feature_ablations`. A network
-#: can tell the recorded lines apart by their constant offset d and learn where on the track it is from the
-#: Frenet s; the variants hide those inputs (`drop_inputs`), the curvature look-ahead, or all three, move the
-#: offsets at random in training (`offset_shift`), or use world-frame inputs.
-FEATURE_REFERENCE = "all inputs (reference)"
+#: can tell the recorded lines apart by their constant offset d and learn where it is on the track from the
+#: Frenet s; the centerline's curvature look-ahead describes the recorded lines' bends, not the race line's.
+#: The reference is the predictor's defaults (which hide d, `predictors.neural.DEFAULT_DROPPED_INPUTS`); the
+#: variants show every input again, hide s or the curvature too (`drop_inputs`), move the offsets at random in
+#: training instead of hiding them (`offset_shift`), or use world-frame inputs.
+FEATURE_REFERENCE = "defaults (every input but the offset d)"
 FEATURE_ABLATIONS = (
     (FEATURE_REFERENCE, {}),
-    ("without the offset d", {"drop_inputs": ["d"]}),
-    ("without the Frenet s", {"drop_inputs": ["s"]}),
-    ("without the curvature look-ahead", {"drop_inputs": ["curvature"]}),
-    ("without d and s", {"drop_inputs": ["d", "s"]}),
+    ("every input, the offset d too", {"drop_inputs": []}),
+    ("without the Frenet s too", {"drop_inputs": ["d", "s"]}),
+    ("without the curvature look-ahead too", {"drop_inputs": ["d", "curvature"]}),
     ("pose history only (no d, s or curvature)", {"drop_inputs": ["d", "s", "curvature"]}),
-    ("offset d shifted in training (sd 0.3 m)", {"train": {"offset_shift": 0.3}}),
+    ("offset d seen, shifted in training (sd 0.3 m)", {"drop_inputs": [], "train": {"offset_shift": 0.3}}),
     ("world-frame inputs", {"frame": "world"}),
 )
 

@@ -185,17 +185,19 @@ def _features(plan: Plan, cache, per_sample: dict, profile) -> dict:
     out = {}
     cv = per_sample.get(("ood", "cv"))
     groups = _group(plan.features)
+    race_line = {label: _runs(tasks, cache, "test_ood") for (label, _), tasks in groups.items()}
     for (label, _), tasks in groups.items():
         predictor = tasks[0].entry.predictor
-        ood = _runs(tasks, cache, "test_ood")
+        ood = race_line[label]
         row = _row(ood, len(tasks))
-        row["id"] = {m: stats.cell(_runs(tasks, cache, "test_id")[m]) for m in ("ade", "fde", "iou")}
+        same_lines = _runs(tasks, cache, "test_id")
+        row["id"] = {m: stats.cell(same_lines[m]) for m in ("ade", "fde", "iou")}
         row["ratio_ade"] = row["ade"]["mean"] / row["id"]["ade"]["mean"]
         row["predictor"], row["config"], row["epochs"] = predictor, tasks[0].entry.config, tasks[0].epochs
         reference = feature_label(predictor, FEATURE_REFERENCE)
         against = {"vs_cv": cv} if cv is not None else {}
         if label != reference:
-            against["vs_reference"] = _runs(groups[(reference, "ood_line")], cache, "test_ood")
+            against["vs_reference"] = race_line[reference]
         for key, other in against.items():
             _same_samples(ood, other, "features", label, "cv" if key == "vs_cv" else reference)
             row[key] = stats.paired_bootstrap(

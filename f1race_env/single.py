@@ -307,7 +307,7 @@ class F1RaceEnv(CoreEnvMixin, DisplayMixin, gym.Env):
         """Update the overtake count after a step; returns the step's ``overtake`` reward term."""
         sim = self.core.sim
         racing = sim.active[1:] & ~sim.crashed[1:]
-        gained, lost = self.passes.update(self._lead(), racing, sim.time)
+        gained, lost = self.passes.update(self.lead_over_opponents(), racing, sim.time)
         return self.overtake.reward * (gained - lost)
 
     def _drive_opponents(self, inputs: np.ndarray) -> None:
@@ -335,10 +335,10 @@ class F1RaceEnv(CoreEnvMixin, DisplayMixin, gym.Env):
         if self.passes is not None:
             info["overtakes"] = self.passes.overtakes
             info["places_lost"] = self.passes.places_lost
-            info["opponents_ahead"] = int(np.count_nonzero((self._lead() < 0) & sim.active[1:]))
+            info["opponents_ahead"] = int(np.count_nonzero((self.lead_over_opponents() < 0) & sim.active[1:]))
         return info
 
-    def _lead(self) -> np.ndarray:
+    def lead_over_opponents(self) -> np.ndarray:
         """(M,) metres of centerline progress by which the ego car is ahead of each opponent (task "overtake")."""
         sim = self.core.sim
         return sim.progress[0] - (self._head_start + sim.progress[1:])

@@ -14,9 +14,10 @@ pure pursuit steers.
   "center")`, the fastest the car can take each point of the centerline), linear from `pace_range[0]` at -1
   to `pace_range[1]` at +1, and never above the env's `max_speed`.
 
-Each decision, pure pursuit from the rear axle (as the scripted drivers, `f1race_env.controllers`) steers
-towards the point `lookahead + lookahead_gain * v` metres of centerline ahead of the car's projection,
-shifted sideways to the target offset. The env then holds the command for its `action_repeat` simulator
+Each decision, a Stanley controller steers the front axle onto the path at the target offset, with the
+path's curvature as feed-forward (`tactical_command`); its corrective terms are scaled down at speed so that
+one decision never turns the car by more than `TacticalConfig.loop_gain` of its heading error, since the
+command is held for the whole decision. The env then holds the command for its `action_repeat` simulator
 steps, through the F1TENTH steering and speed controllers as any high-level action. Learning which line and
 pace win a place is the task left to the agent, instead of learning to keep a car on the track at all.
 """
@@ -55,9 +56,14 @@ class TacticalConfig:
     """Stanley's cross-track gain k (1/s)."""
     softening: float = 1.0
     """Stanley's softening speed (m/s) in atan(k e / (softening + v))."""
+    loop_gain: float = 0.7
+    """Largest share of the heading error one decision corrects: the Stanley terms are scaled by
+    min(1, loop_gain L / (v T)) for wheelbase L, speed v and decision time T, since a car turns by about
+    v T / L times its steering angle while one command is held. Unscaled (a gain of v T / L, 1.2 at 8 m/s
+    and 20 Hz), the loop oscillates and leaves the track above about 6 m/s; it does from about 1.2 on."""
 
     def __post_init__(self) -> None:
-        positive = ("lateral_speed", "lateral_accel", "max_slope", "stanley_gain", "softening")
+        positive = ("lateral_speed", "lateral_accel", "max_slope", "stanley_gain", "softening", "loop_gain")
         coerce_finite_fields(self, ("margin", *positive))
         pace = tuple(float(p) for p in self.pace_range)
         if len(pace) != 2 or not (np.all(np.isfinite(pace)) and 0.0 < pace[0] <= pace[1] <= 2.0):
@@ -128,7 +134,15 @@ class TacticalActions(gym.ActionWrapper, gym.utils.RecordConstructorArgs):
         speed = float(core.sim.state[0, 3])
         self._target, self._rate = move_target(self._target, self._rate, wanted, speed, self._decision_dt, cfg)
         self._command = tactical_command(
-            core.sim.state[0], s_car, self._target, self._rate, pace, self._tables, core.vehicle, cfg
+            core.sim.state[0],
+            s_car,
+            self._target,
+            self._rate,
+            pace,
+            self._tables,
+            core.vehicle,
+            cfg,
+            self._decision_dt,
         )
         self._command[1] = min(self._command[1], core.config.max_speed)
         return core.normalize(self._command[None])[0].astype(np.float32)
@@ -195,6 +209,7 @@ def tactical_command(
     tables: CenterlineTables,
     vehicle,
     cfg: TacticalConfig,
+    decision_dt: float,
 ) -> np.ndarray:
     """[steering angle, speed] that drive a car in `state` (7,) (near centerline arc length `s_guess`) along
     the lateral offset `target` (m, left positive; kept within the usable room), moving sideways at `rate`
@@ -202,7 +217,8 @@ def tactical_command(
 
     Steering: Stanley from the front axle on the path at offset `target` (heading error against the path's
     heading, which includes the sideways motion atan(rate / v), and the cross-track term
-    atan(k e / (softening + v))) plus the path's curvature as feed-forward, atan(L kappa / (1 - kappa d)).
+    atan(k e / (softening + v))), both scaled by min(1, loop_gain L / (v decision_dt)), plus the path's
+    curvature as feed-forward, atan(L kappa / (1 - kappa d)).
     Speed: the pace's factor of the profile speed at the front axle's projection.
     """
     low, high = cfg.pace_range
@@ -216,6 +232,7 @@ def tactical_command(
             vehicle.s_min,
             vehicle.s_max,
             low + (pace + 1.0) / 2.0 * (high - low),
+            cfg.loop_gain * (vehicle.lf + vehicle.lr) / decision_dt,
         ]
     )
     out = np.empty(2)
@@ -239,7 +256,7 @@ def tactical_command(
 @njit(cache=True)
 def _command(state, s_guess, target, rate, grid, ds, curvature, width_left, width_right, speed, params, out):
     lf, lr, keep, gain, softening = params[0], params[1], params[2], params[3], params[4]
-    s_min, s_max, factor = params[5], params[6], params[7]
+    s_min, s_max, factor, turn_limit = params[5], params[6], params[7], params[8]
     x, y, v, psi = state[0], state[1], state[3], state[4]
     c, s = np.cos(psi), np.sin(psi)
     s_front, d_front = project_point_local(grid, ds, x + lf * c, y + lf * s, s_guess, int(np.ceil(2.0 / ds)))
@@ -253,5 +270,6 @@ def _command(state, s_guess, target, rate, grid, ds, curvature, width_left, widt
     kappa = interp_periodic(curvature, ds, s_front)
     feed_forward = np.arctan((lf + lr) * kappa / max(1.0 - kappa * target, 0.1))
     cross = np.arctan(gain * (d_front - target) / (softening + max(v, 0.0)))
-    out[0] = min(max(error - cross + feed_forward, s_min), s_max)
+    scale = min(1.0, turn_limit / max(v, 1e-3))
+    out[0] = min(max(scale * (error - cross) + feed_forward, s_min), s_max)
     out[1] = factor * interp_periodic(speed, ds, s_front)

@@ -65,7 +65,7 @@ def test_the_start_puts_1_to_3_slower_opponents_ahead():
         counts.add(int(present.sum()))
         assert info["opponents_ahead"] == present.sum()
         assert info["contacts"] == 0 and info["off_track_decisions"] == 0
-        lead = env._lead()[present]
+        lead = env.lead_over_opponents()[present]
         assert np.all((lead <= -5.0 + 1e-6) & (lead >= -30.0 - 1e-6))
         factors = np.array([spec.speed_factor for spec in env.opponent_specs])
         assert np.all((factors >= 0.7) & (factors <= 0.9))

@@ -75,6 +75,25 @@ def test_the_arms_act_tactically_by_default_and_can_steer_themselves():
         PROFILES["smoke"].replace(actions="throttle")
 
 
+def test_the_study_races_with_its_own_reward_and_records_it(smoke):
+    """The profile's reward weights and pass reward reach the env the agent trains in, the results record
+    them, and the leaderboard quotes them (a contact must not outweigh dozens of passes, issue 10)."""
+    from benchmarks.rl.arms import make_env
+    from benchmarks.rl.cli import section
+    from benchmarks.rl.profiles import PROFILES, RL_OVERTAKE, RL_REWARD
+
+    env = make_env("none", None, "speedway", reward=RL_REWARD, overtake=RL_OVERTAKE).unwrapped
+    assert env.core.config.reward == RL_REWARD and env.overtake == RL_OVERTAKE
+    assert RL_OVERTAKE.reward == 20.0 and RL_REWARD.collision == 0.5
+    assert all(p.reward == RL_REWARD and p.overtake == RL_OVERTAKE for p in PROFILES.values())
+    _, payload = smoke
+    assert payload["profile_config"]["reward"]["collision"] == 0.5
+    assert payload["profile_config"]["overtake"]["reward"] == 20.0
+    assert "a pass earns 20, a contact costs 0.5 and a corner off the track 10 per 0.01 s" in section(payload, "c.png")
+    with pytest.raises(TypeError, match="reward must be a RewardConfig"):
+        PROFILES["smoke"].replace(reward={"collision": 1.0})
+
+
 def test_the_section_says_which_actions_and_how_long(smoke):
     from benchmarks.rl.cli import section
     from benchmarks.run.report import duration_text
@@ -165,3 +184,23 @@ def test_the_rllib_options_are_checked(capsys):
         RLlibRun(arm="oracle")
     with pytest.raises(ValueError, match="policies must be one of"):
         RLlibRun(policies="league")
+
+
+def test_the_scripted_reference_policies_run_and_dodge_away_from_the_car_ahead(capsys):
+    from benchmarks.rl import scripted
+    from benchmarks.rl.arms import make_env
+
+    env = make_env("none", None, "speedway")
+    env.reset(seed=0)
+    race = env.unwrapped
+    lead = race.lead_over_opponents()  # negative: the opponent is ahead; at the start the nearest is 5-10 m
+    nearest = int(np.argmax(np.where((lead < 0) & race.sim.active[1:], lead, -np.inf)))
+    offset, pace = scripted.dodge(env)
+    assert offset == (-0.8 if race.sim.d[1 + nearest] >= 0 else 0.8)
+    low, high = env.config.pace_range
+    assert low + (pace + 1) / 2 * (high - low) == pytest.approx(1.0)
+    scripted.main(["--episodes", "1"])
+    out = capsys.readouterr().out
+    assert all(f"| {name} |" in out for name in scripted.POLICIES)
+    with pytest.raises(SystemExit):
+        scripted.main(["--episodes", "0"])

@@ -68,7 +68,31 @@ def test_the_car_follows_the_chosen_offset_and_pace(track):
         assert np.median(ratios) == pytest.approx(factor, rel=0.05), (track, offset)
 
 
+@pytest.mark.parametrize("track", TRACKS)
+def test_the_car_stays_on_its_offset_at_the_profile_speed(track):
+    """At pace factor 1.0 (the centerline profile's speed, 8 m/s on the straights) the held 20 Hz commands
+    do not make the steering loop oscillate (`TacticalConfig.loop_gain`): the car keeps every offset to
+    within 0.1 m on average, and never touches the edge."""
+    env = tactical(track)
+    env.reset(seed=0)
+    core = env.unwrapped.core
+    cfg = env.config
+    low, high = cfg.pace_range
+    pace = 2.0 * (1.0 - low) / (high - low) - 1.0
+    for offset in (0.8, -0.8, 0.0):
+        errors = []
+        for t in range(240):  # 12 s
+            _, _, terminated, truncated, info = env.step(np.array([offset, pace]))
+            assert not (terminated or truncated or info["off_track"]), (track, offset, t)
+            if t >= 100:
+                s, d = float(core.sim.s[0]), float(core.sim.d[0])
+                errors.append(abs(d - offset * usable_room(core.track, s, offset, core.vehicle, cfg)))
+        assert np.mean(errors) < 0.1, (track, offset, np.mean(errors))
+
+
 def test_bad_settings_and_actions_are_rejected_with_the_value():
+    with pytest.raises(ValueError, match="loop_gain"):
+        TacticalConfig(loop_gain=0.0)
     with pytest.raises(ValueError, match="pace_range"):
         TacticalConfig(pace_range=(1.2, 0.5))
     with pytest.raises(ValueError, match="lateral_speed -1"):

@@ -22,20 +22,31 @@ import gymnasium as gym
 import f1race_env  # noqa: F401 (registers F1RaceOvertake-v0)
 import predictors
 from benchmarks.rl.assets import Assets
-from benchmarks.rl.profiles import ACTIONS, ARMS
+from benchmarks.rl.profiles import ACTIONS, ARMS, RL_OVERTAKE, RL_REWARD
+from f1race_env.overtake import OvertakeTask
 from f1race_env.predictions import PredictionObservation, TrueFuture
+from f1race_env.rewards import RewardConfig
 from f1race_env.tactical import TacticalActions
 
 ENV_ID = "F1RaceOvertake-v0"
 
 
-def make_env(arm: str, assets: Assets | None, track: str, actions: str = "tactical", timing: bool = False) -> gym.Env:
-    """A new overtaking env on `track` with the observations of `arm` and the agent's `actions` (`ACTIONS`)."""
+def make_env(
+    arm: str,
+    assets: Assets | None,
+    track: str,
+    actions: str = "tactical",
+    timing: bool = False,
+    reward: RewardConfig = RL_REWARD,
+    overtake: OvertakeTask = RL_OVERTAKE,
+) -> gym.Env:
+    """A new overtaking env on `track` with the observations of `arm`, the agent's `actions` (`ACTIONS`), the
+    race's `reward` weights and the `overtake` task (the study's by default, `benchmarks.rl.profiles`)."""
     if arm not in ARMS:
         raise ValueError(f"unknown arm {arm!r}; expected one of {ARMS}")
     if actions not in ACTIONS:
         raise ValueError(f"unknown actions {actions!r}; expected one of {ACTIONS}")
-    env = gym.make(ENV_ID, track=track)
+    env = gym.make(ENV_ID, track=track, reward=reward, overtake=overtake)
     if actions == "tactical":
         env = TacticalActions(env)
     if arm == "oracle":

@@ -19,7 +19,7 @@ import os
 import platform
 import shutil
 import time
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 from pathlib import Path
 
 from benchmarks.rl import report
@@ -34,6 +34,8 @@ from benchmarks.run.executor import run_tasks
 from benchmarks.run.publish import RL_END, RL_START, set_section
 from benchmarks.run.report import duration_text
 from benchmarks.run.store import read_json, write_json
+from f1race_env.overtake import OvertakeTask
+from f1race_env.rewards import RewardConfig
 from f1race_env.storage import atomic_write_text
 
 
@@ -119,6 +121,8 @@ def run_rl(options: RLOptions) -> dict:
             "seeds": profile.seeds,
             "eval_episodes": profile.eval_episodes,
             "actions": profile.actions,
+            "reward": asdict(profile.reward),
+            "overtake": asdict(profile.overtake),
         },
         "track": track,
         "commit": current_commit(),
@@ -197,9 +201,8 @@ def section(payload: dict, figure: str) -> str:
             "",
             f"`{payload['command']}` at commit `{payload['commit']}`, {run_time(payload)} on "
             f"{payload['machine']['cpus']} CPUs with --jobs {payload['jobs']}. Stable-Baselines3 PPO on "
-            f"`F1RaceOvertake-v0` (speedway, 1 to 3 opponents at 0.7 to 0.9 of their line's speed, 15 s "
-            "episodes, decisions at 20 Hz; a contact or a corner off the track costs 10 per 0.01 s but does not "
-            f"end the episode), {ACTION_TEXT[config.get('actions', 'steer')]}, {config['timesteps']:,} "
+            f"`F1RaceOvertake-v0` ({task_text(config)}), {ACTION_TEXT[config.get('actions', 'steer')]}, "
+            f"{config['timesteps']:,} "
             f"environment steps per run, {config['seeds']} "
             f"seeds per arm, {config['eval_episodes']} evaluation episodes per run on fixed held-out start "
             f"seeds.{chosen} Cells: mean ± sd over seeds [95% t-interval]; rates are shares of evaluation "
@@ -215,6 +218,19 @@ def section(payload: dict, figure: str) -> str:
             f"![PPO learning curves]({figure})",
             RL_END,
         ]
+    )
+
+
+def task_text(config: dict) -> str:
+    """The overtaking task and its reward as the leaderboard describes them (a run recorded before the reward
+    was part of its profile used F1RaceOvertake-v0's own weights)."""
+    reward = config.get("reward", asdict(RewardConfig()))
+    task = config.get("overtake", asdict(OvertakeTask()))
+    (fewest, most), (slow, fast) = task["opponents"], task["speed_factors"]
+    return (
+        f"speedway, {fewest} to {most} opponents at {slow:g} to {fast:g} of their line's speed, 15 s episodes, "
+        f"decisions at 20 Hz; a pass earns {task['reward']:g}, a contact costs {reward['collision']:g} and a "
+        f"corner off the track {reward['off_track']:g} per 0.01 s, neither ends the episode"
     )
 
 

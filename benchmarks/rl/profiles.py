@@ -9,6 +9,8 @@ from __future__ import annotations
 import dataclasses
 from dataclasses import dataclass
 
+from f1race_env.overtake import OvertakeTask
+from f1race_env.rewards import RewardConfig
 from f1race_env.validation import check_int
 
 #: The arms of the study: what the agent sees of the opponents' futures (see `benchmarks.rl.arms`).
@@ -16,6 +18,12 @@ ARMS = ("none", "oracle", "ctrv", "learned", "learned+regions")
 #: What the agent's actions are: "tactical" [offset, pace] with a built-in controller steering
 #: (`f1race_env.tactical.TacticalActions`), or "steer", the env's own [steering angle, speed].
 ACTIONS = ("tactical", "steer")
+#: The overtaking task's reward in the study: a contact costs 0.5 per 0.01 s of touching (a typical contact lasts
+#: about 0.4 s, so about one pass's worth), a corner off the track 10 per 0.01 s, a counted pass earns 20. With
+#: F1RaceOvertake-v0's own weights (10 per 0.01 s of contact against 10 per pass) a single brush outweighs dozens
+#: of passes, and PPO learned to stay behind: 0 overtakes per episode in every arm.
+RL_REWARD = RewardConfig(collision=0.5)
+RL_OVERTAKE = OvertakeTask(reward=20.0)
 #: Episode fields Monitor copies into each training episode's row of the learning curve (after the step count
 #: and the return).
 CURVE_FIELDS = ("overtakes", "places_lost", "crashed")
@@ -81,6 +89,10 @@ class RLProfile:
     """RLlib PPO settings (`--backend rllib`)."""
     curve_points: int = 40
     """Points of each learning curve (episodes binned by environment steps)."""
+    reward: RewardConfig = RL_REWARD
+    """Weights of the race's reward terms (`f1race_env.rewards`)."""
+    overtake: OvertakeTask = RL_OVERTAKE
+    """The overtaking task: opponents, their speeds and gaps, and the reward per pass."""
     actions: str = "tactical"
     """The agent's actions (`ACTIONS`): "tactical" lets it choose where across the track to drive and how fast
     while a controller steers, so that the budget goes to racing rather than to keeping the car on the
@@ -89,6 +101,10 @@ class RLProfile:
     def __post_init__(self) -> None:
         for name in ("timesteps", "seeds", "eval_episodes", "curve_points"):
             object.__setattr__(self, name, check_int(name, getattr(self, name), 1))
+        if not isinstance(self.reward, RewardConfig) or not isinstance(self.overtake, OvertakeTask):
+            raise TypeError(
+                f"reward must be a RewardConfig and overtake an OvertakeTask, got {self.reward!r}, {self.overtake!r}"
+            )
         if self.actions not in ACTIONS:
             raise ValueError(f"actions must be one of {ACTIONS}, got {self.actions!r}")
 

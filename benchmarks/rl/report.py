@@ -149,8 +149,7 @@ def _training_trend(trend: dict | None) -> str:
     )
     if trend["last"] < trend["first"]:
         text += (
-            ": the passes of the exploring policies fell away as PPO learned to avoid contacts, which cost 10 per "
-            "0.01 s of touching against +10 per pass"
+            ": the passes of the exploring policies fell away as PPO learned to avoid the contacts that passing risks"
         )
     return text + "."
 

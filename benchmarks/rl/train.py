@@ -13,6 +13,7 @@ import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
+import gymnasium as gym
 import numpy as np
 import torch
 from stable_baselines3 import PPO
@@ -64,6 +65,12 @@ class RLTask:
         )
 
 
+def task_env(task: RLTask) -> gym.Env:
+    """The env `task` trains and is evaluated in."""
+    p = task.profile
+    return make_env(task.arm, task.assets, task.track, p.actions, reward=p.reward, overtake=p.overtake)
+
+
 class Curve(BaseCallback):
     """Records (environment steps, return, overtakes, places lost, crashed) of every finished training episode."""
 
@@ -89,7 +96,7 @@ def run(task: RLTask, cache: Path, position: int | None = None) -> dict:
     ppo = task.profile.ppo
 
     def make():
-        return Monitor(make_env(task.arm, task.assets, task.track, task.profile.actions), info_keywords=CURVE_FIELDS)
+        return Monitor(task_env(task), info_keywords=CURVE_FIELDS)
 
     vec = VecNormalize(DummyVecEnv([make] * ppo.n_envs), gamma=ppo.gamma)
     model = PPO(
@@ -132,7 +139,7 @@ def run(task: RLTask, cache: Path, position: int | None = None) -> dict:
 def evaluate(model: PPO, vec: VecNormalize, task: RLTask) -> tuple[list[dict], dict | None, float | None]:
     """The deterministic policy on the evaluation seeds: per-episode scores, the prediction-error diagnostic
     (arms with predictions) and the predictor's seconds per decision."""
-    env = make_env(task.arm, task.assets, task.track, task.profile.actions)
+    env = task_env(task)
     length = env.unwrapped.track.length
     episodes, errors = [], []
     for k in range(task.profile.eval_episodes):

@@ -1,0 +1,102 @@
+"""Scripted tactical policies on the RL benchmark's overtaking task: what simple rules win, as a reference for
+the PPO arms.
+
+    python -m benchmarks.rl.scripted [--episodes 20]
+
+Each policy picks a tactical [offset, pace] action (`f1race_env.tactical`) from the true state, on the
+benchmark's held-out evaluation starts (`EVAL_SEED0` + 0, 1, ...) and with its reward (`RL_REWARD`,
+`RL_OVERTAKE`):
+
+- ``follow``: the centerline at pace factor 0.8, behind whoever is there;
+- ``fast``: the centerline at the profile's full speed (factor 1.0);
+- ``dodge``: the profile's full speed, moving to the side of the track away from the nearest car ahead
+  (within 20 m) and back to the centerline when no one is near.
+"""
+
+from __future__ import annotations
+
+import argparse
+from collections.abc import Callable
+
+import numpy as np
+
+from benchmarks.rl.arms import make_env
+from benchmarks.rl.profiles import EVAL_SEED0
+from benchmarks.rl.train import episode_scores
+
+#: How near (m of centerline progress) a car ahead must be for `dodge` to move aside.
+DODGE_RANGE = 20.0
+
+
+def pace_action(env, factor: float) -> float:
+    """The pace action in [-1, 1] whose factor of the speed profile is `factor`."""
+    low, high = env.config.pace_range
+    return 2.0 * (factor - low) / (high - low) - 1.0
+
+
+def follow(env) -> np.ndarray:
+    return np.array([0.0, pace_action(env, 0.8)])
+
+
+def fast(env) -> np.ndarray:
+    return np.array([0.0, pace_action(env, 1.0)])
+
+
+def dodge(env) -> np.ndarray:
+    race = env.unwrapped
+    lead = race.lead_over_opponents()  # negative: the opponent is ahead
+    near = (lead < 0) & (-lead < DODGE_RANGE) & race.sim.active[1:]
+    if not near.any():
+        return fast(env)
+    nearest = int(np.argmax(np.where(near, lead, -np.inf)))
+    side = -0.8 if race.sim.d[1 + nearest] >= 0 else 0.8
+    return np.array([side, pace_action(env, 1.0)])
+
+
+POLICIES: dict[str, Callable] = {"follow": follow, "fast": fast, "dodge": dodge}
+
+
+def evaluate(policy: Callable, episodes: int) -> list[dict]:
+    """`policy`'s scores (`episode_scores`) on the first `episodes` evaluation starts."""
+    env = make_env("none", None, "speedway")  # the arm "none" with tactical actions: a TacticalActions
+    scores = []
+    for k in range(episodes):
+        env.reset(seed=EVAL_SEED0 + k)
+        total, done = 0.0, False
+        while not done:
+            _, reward, terminated, truncated, info = env.step(policy(env))
+            total += float(reward)
+            done = terminated or truncated
+        scores.append(episode_scores(info, total, env.unwrapped.track.length))
+    return scores
+
+
+def table(episodes: int) -> str:
+    """A markdown table of every policy's mean scores."""
+    lines = [
+        "| policy | overtakes / episode | collision rate | off-track rate | mean return |",
+        "|---|---|---|---|---|",
+    ]
+    for name, policy in POLICIES.items():
+        scores = evaluate(policy, episodes)
+        mean = {
+            key: float(np.mean([s[key] for s in scores])) for key in ("overtakes", "collision", "off_track", "return")
+        }
+        lines.append(
+            f"| {name} | {mean['overtakes']:.2f} | {mean['collision']:.2f} | {mean['off_track']:.2f} | "
+            f"{mean['return']:.1f} |"
+        )
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> None:
+    p = argparse.ArgumentParser(prog="python -m benchmarks.rl.scripted", description=__doc__.split("\n\n")[0])
+    p.add_argument("--episodes", type=int, default=20, help="evaluation episodes per policy (default: 20)")
+    args = p.parse_args(argv)
+    if args.episodes < 1:
+        p.error(f"--episodes must be >= 1, got {args.episodes}")
+    print(table(args.episodes))
+
+
+if __name__ == "__main__":
+    main()

@@ -207,13 +207,14 @@ def test_the_backend_options_are_checked(capsys, monkeypatch):
         run_tasks_on_ray(print, [1], ".")
 
 
-def test_profiles_leave_out_the_slow_predictors_unless_named():
-    """`pcmp_st` is registered but trains at ~1,400 samples/s: quick and paper skip it unless --predictors names it."""
+def test_profiles_train_every_registered_predictor_but_those_they_leave_out():
+    """quick trains every registered predictor, the single-track pair included; paper leaves out
+    pcmp_st_curriculum (its time budget) unless --predictors names it."""
     import predictors
-    from benchmarks.run.profiles import SLOW_PREDICTORS
 
-    assert set(SLOW_PREDICTORS) <= set(predictors.available())
-    for name in ("quick", "paper"):
-        chosen = PROFILES[name].default_predictors()
-        assert set(chosen) == set(predictors.available()) - set(SLOW_PREDICTORS)
+    assert set(PROFILES["quick"].default_predictors()) == set(predictors.available())
+    assert {"pcmp_st", "pcmp_st_curriculum"} <= set(PROFILES["quick"].default_predictors())
+    paper = PROFILES["paper"]
+    assert set(paper.leave_out) <= set(predictors.available())
+    assert set(paper.default_predictors()) == set(predictors.available()) - {"pcmp_st_curriculum"}
     assert PROFILES["smoke"].default_predictors() == PROFILES["smoke"].predictors

@@ -14,10 +14,6 @@ import predictors
 
 #: The paper's dataset size (Tumu et al. 2023: 43,358 windows of 24 traces).
 PAPER_SAMPLES = 43_358
-#: Registered predictors a profile leaves out unless `--predictors` names them: `pcmp_st` trains at about 60% of
-#: PCMP's speed since its single-track rollout is fused (docs/performance.md), which would add 8 trainings of
-#: about a minute to `quick` (past its 10 minutes) and some 2 CPU-hours to `paper` (past its 2 hours).
-SLOW_PREDICTORS = ("pcmp_st", "pcmp_st_curriculum")
 #: The paper's wheelbase sweep runs from 0.0802 to 1.5002 m.
 PAPER_WHEELBASES = (0.0802, 0.165, 0.2476, 0.3302, 0.5, 0.75, 1.0, 1.5002)
 
@@ -41,7 +37,10 @@ class Profile:
     noise_seeds: int
     """Sensor-noise draws of every test set (the paper averages over 30)."""
     predictors: tuple[str, ...] | None = None
-    """Predictors of the main tables; None means every registered predictor but `SLOW_PREDICTORS`."""
+    """Predictors of the main tables; None means every registered predictor but those in `leave_out`."""
+    leave_out: tuple[str, ...] = ()
+    """Registered predictors the main tables skip when `predictors` is None (unless `--predictors` names
+    them)."""
     splits: tuple[str, ...] = ("id", "id_blocks", "ood_line", "ood_speed")
     """Splits of the main tables (`benchmarks.run.plan.SPLITS`)."""
     ood_seeds: int | None = None
@@ -99,7 +98,7 @@ class Profile:
         """The predictors of the main tables when `--predictors` is not given."""
         if self.predictors is not None:
             return self.predictors
-        return tuple(name for name in predictors.available() if name not in SLOW_PREDICTORS)
+        return tuple(name for name in predictors.available() if name not in self.leave_out)
 
     def replace(self, **changes) -> Profile:
         """A copy with some fields changed (e.g. from command-line options)."""
@@ -145,6 +144,10 @@ PROFILES: dict[str, Profile] = {
             ood_seeds=1,
             noise_seeds=30,
             side_epochs=100,
+            # pcmp_st trains at about half PCMP's speed (docs/performance.md): each single-track predictor
+            # adds some 50 CPU-minutes, and both would take the profile past its 2 hours. The curriculum
+            # variant trailed plain pcmp_st in distribution on the quick profile (ADE 0.0358 against 0.0346).
+            leave_out=("pcmp_st_curriculum",),
             wheelbases=PAPER_WHEELBASES,
             cross_tracks=(("sweeper", "hairpin", "chicane", "speedway"), ("generated-1", "generated-2")),
             cross_samples=10_800,

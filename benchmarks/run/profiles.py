@@ -62,7 +62,7 @@ class Profile:
     """(training tracks, held-out test tracks) of the across-tracks table; None for none."""
     cross_samples: int = 0
     """Windows per track of the across-tracks datasets."""
-    cross_predictors: tuple[str, ...] = ("cv", "ctrv", "lstm", "pcmp", "pcmp_curriculum")
+    cross_predictors: tuple[str, ...] = ("cv", "ctrv", "lstm", "pcmp", "pcmp_curriculum", "pcmp_st")
     """Predictors of the across-tracks table (those registered)."""
     conformal_top: int = 2
     """Conformal regions are calibrated for the best this-many predictors (by in-distribution ADE) and CTRV."""
@@ -132,7 +132,7 @@ PROFILES: dict[str, Profile] = {
             noise_seeds=5,
             cross_tracks=(("sweeper", "hairpin", "chicane", "speedway"), ("generated-1", "generated-2")),
             cross_samples=10_800,
-            cross_predictors=("cv", "ctrv", "lstm", "pcmp"),
+            cross_predictors=("cv", "ctrv", "lstm", "pcmp", "pcmp_st"),
         ),
         Profile(
             name="paper",

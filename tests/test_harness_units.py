@@ -218,3 +218,82 @@ def test_profiles_train_every_registered_predictor_but_those_they_leave_out():
     assert set(paper.leave_out) <= set(predictors.available())
     assert set(paper.default_predictors()) == set(predictors.available()) - {"pcmp_st_curriculum"}
     assert PROFILES["smoke"].default_predictors() == PROFILES["smoke"].predictors
+
+
+def _cell(mean):
+    return {"mean": mean, "std": 0.0}
+
+
+def _comparison(against, diff, half=0.001):
+    return {"against": against, "diff": diff, "low": diff - half, "high": diff + half, "significant": abs(diff) > half}
+
+
+def test_the_physics_verdict_reads_both_sides_of_a_pairing_and_says_which_goals_are_missed():
+    """The leaderboard's "Does physics help?" section: the best physics-constrained predictor by ID ADE,
+    against the paper's best row and the LSTM (a pairing stored either way round), then per OOD table."""
+    from benchmarks.run.report import paired_difference, physics_verdict
+
+    def row(ade, fde=0.09, iou=0.81, learned=True, id_ade=None):
+        r = {"ade": _cell(ade), "fde": _cell(fde), "iou": _cell(iou), "learned": learned}
+        if id_ade is not None:
+            r["id"] = {"ade": _cell(id_ade)}
+            r["ratio_ade"] = ade / id_ade
+        return r
+
+    tables = {
+        "id": {"cv": row(0.06, learned=False), "lstm": row(0.035), "pcmp": row(0.038), "pcmp_st": row(0.030)},
+        "ood": {
+            "cv": row(0.054, learned=False, id_ade=0.061),
+            "lstm": row(0.043, id_ade=0.032),
+            "pcmp_st": row(0.046, id_ade=0.034),
+        },
+        "paired": {
+            # pcmp_st is the best learned in distribution: only the LSTM's row pairs the two
+            "id": {"lstm": {"vs_best_learned": _comparison("pcmp_st", +0.005)}},
+            "ood": {
+                "pcmp_st": {
+                    "vs_best_baseline": _comparison("cv", -0.008),
+                    "vs_best_learned": _comparison("lstm", +0.003),
+                }
+            },
+        },
+    }
+    flipped = paired_difference(tables["paired"]["id"], "pcmp_st", "lstm")
+    assert (
+        flipped["diff"] == -0.005
+        and flipped["low"] == pytest.approx(-0.006)
+        and flipped["high"] == pytest.approx(-0.004)
+    )
+    assert paired_difference(tables["paired"]["id"], "pcmp", "lstm") is None
+    text = physics_verdict({"tables": tables})
+    assert "**In distribution** (met). The best physics-constrained predictor, `pcmp_st`" in text
+    assert "it matches the paper's best row" in text and "it beats the LSTM" in text
+    assert "**Race line** (missed). `pcmp_st`" in text
+    assert "CV 0.0540 (-0.0080 [-0.0090, -0.0070]: better)" in text and "the LSTM 0.0430 (+0.0030" in text
+    assert "(not lower)" in text and "Where a goal is missed" in text
+    # a predictor worse than the paper's best row in FDE does not match it, whatever its ADE
+    tables["id"]["pcmp_st"] = row(0.030, fde=0.2)
+    assert "does not match the paper's best row" in physics_verdict({"tables": tables})
+    assert physics_verdict({"tables": {"id": {"lstm": row(0.03)}}}) == ""
+
+
+def test_physics_predictors_are_paired_with_the_lstm_when_neither_is_the_best_learned():
+    from benchmarks.run.report import _paired
+
+    rng = np.random.default_rng(0)
+    n = 200
+    means = {"cv": 0.06, "lstm": 0.05, "pcmp_st": 0.045, "pcmp_st_curriculum": 0.04}
+    table = {k: {"ade": _cell(m), "learned": k != "cv"} for k, m in means.items()}
+    per_sample = {
+        ("ood_speed", k): {
+            "ade": m + 0.001 * rng.standard_normal((2, n)),
+            "trace": np.repeat(np.arange(20), 10),
+            "window": np.tile(np.arange(10), 20),
+            "sample_id": np.arange(n),
+        }
+        for k, m in means.items()
+    }
+    paired = _paired({"ood_speed": table}, per_sample, PROFILES["smoke"])["ood_speed"]
+    assert paired["pcmp_st"]["vs_lstm"]["against"] == "lstm" and paired["pcmp_st"]["vs_lstm"]["high"] < 0
+    assert "vs_lstm" not in paired["lstm"] and "vs_lstm" not in paired["pcmp_st_curriculum"]  # the best learned
+    assert paired["lstm"]["vs_best_learned"]["against"] == "pcmp_st_curriculum"

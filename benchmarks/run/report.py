@@ -112,7 +112,9 @@ def build_tables(plan: Plan, cache, results: list[dict], profile, conformal: dic
 
 
 def _paired(tables: dict, per_sample: dict, profile) -> dict:
-    """For each table: every learned predictor against the best baseline, and against the best learned one."""
+    """For each table: every learned predictor against the best baseline and against the best learned one,
+    and every physics-constrained one against the LSTM (where neither is the best learned, which already
+    pairs them)."""
     out: dict = {}
     for name in ("id", "id_blocks", "ood", "ood_speed", "tracks"):
         table = tables.get(name)
@@ -128,7 +130,10 @@ def _paired(tables: dict, per_sample: dict, profile) -> dict:
         rows = {}
         for label in learned:
             a = per_sample[(name, label)]
-            for kind, other in best.items():
+            against = dict(best)
+            if is_physics(label) and "lstm" in table and best.get("learned") not in (label, "lstm"):
+                against["lstm"] = "lstm"
+            for kind, other in against.items():
                 if other == label:
                     continue
                 b = per_sample[(name, other)]
@@ -139,7 +144,8 @@ def _paired(tables: dict, per_sample: dict, profile) -> dict:
                     stats.clusters(a["trace"], a["window"]),
                     profile.bootstrap,
                 )
-                rows.setdefault(label, {})[f"vs_best_{kind}"] = {"against": other, **result}
+                key = "vs_lstm" if kind == "lstm" else f"vs_best_{kind}"
+                rows.setdefault(label, {})[key] = {"against": other, **result}
         out[name] = rows
     return out
 
@@ -360,13 +366,107 @@ def paired_table(results: dict) -> str:
                     [
                         name,
                         f"`{label}`",
-                        f"`{c['against']}` (best {kind.removeprefix('vs_best_')})",
+                        f"`{c['against']}`" + ("" if kind == "vs_lstm" else f" (best {kind.removeprefix('vs_best_')})"),
                         f"{c['diff']:+.4f}",
                         f"[{c['low']:+.4f}, {c['high']:+.4f}]",
                         verdict,
                     ]
                 )
     return _table(["table", "predictor", "against", "ADE difference m", "95% interval", "verdict"], rows)
+
+
+def is_physics(label: str) -> bool:
+    """A physics-constrained predictor: PCMP and its variants (a network's controls through a vehicle model)."""
+    return label.startswith("pcmp")
+
+
+def paired_difference(paired: dict, label: str, other: str) -> dict | None:
+    """The paired ADE difference `label` - `other` of one table's comparisons, found from either side."""
+    for c in paired.get(label, {}).values():
+        if c["against"] == other:
+            return c
+    for c in paired.get(other, {}).values():
+        if c["against"] == label:
+            return {**c, "diff": -c["diff"], "low": -c["high"], "high": -c["low"]}
+    return None
+
+
+def _beats(paired: dict, label: str, other: str) -> tuple[bool, str]:
+    """Whether `label` has the lower ADE than `other` with a paired 95% interval below zero, and the evidence."""
+    c = paired_difference(paired, label, other)
+    if c is None:
+        return False, "not paired"
+    return c["high"] < 0, f"{c['diff']:+.4f} [{c['low']:+.4f}, {c['high']:+.4f}]"
+
+
+#: The out-of-distribution tables the physics verdict reads, with how it names each.
+OOD_SPLITS = (("ood", "Race line"), ("ood_speed", "Speed factor 1.0 unseen"), ("tracks", "Held-out tracks"))
+
+
+def physics_verdict(results: dict) -> str:
+    """Does physics help? The best physics-constrained predictor in distribution against the paper's best row
+    and the LSTM, then on each out-of-distribution table against CV and the LSTM, whichever way it comes out;
+    empty without an in-distribution table holding a physics-constrained predictor and the LSTM."""
+    tables, paired = results["tables"], results["tables"].get("paired", {})
+    table = tables.get("id", {})
+    physics = [k for k in table if table[k].get("learned") and is_physics(k)]
+    if not physics or "lstm" not in table:
+        return ""
+    best = min(physics, key=lambda k: table[k]["ade"]["mean"])
+    r = table[best]
+    ade, fde, iou = r["ade"]["mean"], r["fde"]["mean"], r["iou"]["mean"]
+    p_ade, p_fde, p_iou = paper.ID["pcmp_curriculum"]
+    matches = ade <= p_ade and fde <= p_fde and iou >= p_iou
+    beats, evidence = _beats(paired.get("id", {}), best, "lstm")
+    met = matches and beats
+    lines = [
+        f"- **In distribution** ({'met' if met else 'missed'}). The best physics-constrained predictor, "
+        f"`{best}`, reaches ADE {ade:.4f}, FDE {fde:.4f}, IoU {iou:.3f}: it "
+        f"{'matches' if matches else 'does not match'} the paper's best row (PCMP + curriculum, "
+        f"{p_ade:.4f} / {p_fde:.4f} / {p_iou:.4f}). Its ADE minus the LSTM's is {evidence}: it "
+        f"{'beats' if beats else 'does not beat'} the LSTM (goal: a 95% interval below zero)."
+    ]
+    missed = not met
+    for name, title in OOD_SPLITS:
+        ood = tables.get(name, {})
+        if "lstm" not in ood or "cv" not in ood:
+            continue
+        label = (
+            best
+            if best in ood
+            else min((k for k in ood if is_physics(k)), default=None, key=lambda k: ood[k]["ade"]["mean"])
+        )
+        if label is None:
+            continue
+        cv_ok, cv_text = _beats(paired.get(name, {}), label, "cv")
+        lstm_ok, lstm_text = _beats(paired.get(name, {}), label, "lstm")
+        ratio, lstm_ratio = ood[label]["ratio_ade"], ood["lstm"]["ratio_ade"]
+        ok = cv_ok and lstm_ok and ratio < lstm_ratio
+        missed |= not ok
+        stand_in = "" if label == best else f" (`{best}` is not in this table)"
+        lines.append(
+            f"- **{title}** ({'met' if ok else 'missed'}). `{label}`{stand_in}: "
+            f"OOD ADE {ood[label]['ade']['mean']:.4f}, "
+            f"against CV {ood['cv']['ade']['mean']:.4f} ({cv_text}: {'better' if cv_ok else 'not better'}) and "
+            f"the LSTM {ood['lstm']['ade']['mean']:.4f} ({lstm_text}: {'better' if lstm_ok else 'not better'}); "
+            f"OOD / ID ADE {ratio:.2f} against the LSTM's {lstm_ratio:.2f} "
+            f"({'lower' if ratio < lstm_ratio else 'not lower'})."
+        )
+    intro = (
+        "The goals: in distribution, the best physics-constrained predictor matches the paper's best row and "
+        "beats the LSTM; out of distribution, it beats constant velocity and the LSTM with a lower OOD / ID "
+        "ratio than the LSTM's. Differences are paired (cluster bootstrap, as above); `better` needs the "
+        "95% interval below zero."
+    )
+    out = [intro, "", *lines]
+    if missed:
+        out += [
+            "",
+            "Where a goal is missed, the error-by-speed table shows at which speeds the errors grow, the "
+            "error-vs-horizon figure when, and the physics floor (below) the best ADE each vehicle model "
+            "allows any network.",
+        ]
+    return "\n".join(out)
 
 
 def coverage_table(results: dict) -> str:
@@ -592,6 +692,7 @@ def render_leaderboard(results: dict, figures: dict[str, str]) -> str:
             ood_table(results, "tracks") if tables.get("tracks") else "",
         ),
         ("## Paired comparisons (ADE difference on the same test samples, cluster bootstrap)", paired_table(results)),
+        ("## Does physics help? The best physics-constrained predictor against the goals", physics_verdict(results)),
         ("## Conformal regions at 95% (delta = 0.05)", coverage_table(results) if tables.get("coverage") else ""),
         ("## Adaptive conformal inference on the race-line stream", aci_table(results) if tables.get("aci") else ""),
         ("## Error by speed (in distribution)", speed_table(results)),

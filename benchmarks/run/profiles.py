@@ -146,7 +146,8 @@ PROFILES: dict[str, Profile] = {
             side_epochs=100,
             # pcmp_st trains at about half PCMP's speed (docs/performance.md): each single-track predictor
             # adds some 50 CPU-minutes, and both would take the profile past its 2 hours. The curriculum
-            # variant trailed plain pcmp_st in distribution on the quick profile (ADE 0.0358 against 0.0346).
+            # variant trailed plain pcmp_st in distribution on the quick profile (ADE 0.0358 against 0.0346,
+            # benchmarks/results/archive/quick-speedway-pcmp_st-6a2600a.json).
             leave_out=("pcmp_st_curriculum",),
             wheelbases=PAPER_WHEELBASES,
             cross_tracks=(("sweeper", "hairpin", "chicane", "speedway"), ("generated-1", "generated-2")),

@@ -1,5 +1,5 @@
 """Tactical actions for F1Race-v0: the agent picks where across the track to drive and how fast; a built-in
-pure pursuit steers.
+Stanley controller steers.
 
 `TacticalActions(env)` replaces the wrapped env's [steering angle, speed] action by [offset, pace] in
 [-1, 1]^2, decided at the env's decision rate:
@@ -59,8 +59,9 @@ class TacticalConfig:
     loop_gain: float = 0.7
     """Largest share of the heading error one decision corrects: the Stanley terms are scaled by
     min(1, loop_gain L / (v T)) for wheelbase L, speed v and decision time T, since a car turns by about
-    v T / L times its steering angle while one command is held. Unscaled (a gain of v T / L, 1.2 at 8 m/s
-    and 20 Hz), the loop oscillates and leaves the track above about 6 m/s; it does from about 1.2 on."""
+    v T / L times its steering angle while one command is held. Unscaled, that gain reaches 1.2 at 8 m/s and
+    20 Hz, and the car oscillated off the track at pace factors 0.9 (sweeper, chicane) to 1.0 (speedway,
+    hairpin); with loop_gain 1.2 it did again at 1.0 on speedway, sweeper and hairpin, with 0.7 on none."""
 
     def __post_init__(self) -> None:
         positive = ("lateral_speed", "lateral_accel", "max_slope", "stanley_gain", "softening", "loop_gain")
@@ -148,6 +149,21 @@ class TacticalActions(gym.ActionWrapper, gym.utils.RecordConstructorArgs):
         return core.normalize(self._command[None])[0].astype(np.float32)
 
 
+def pace_factor(cfg: TacticalConfig, pace: float) -> float:
+    """The factor of the speed profile that the pace action `pace` in [-1, 1] drives at (linear in
+    `cfg.pace_range`)."""
+    low, high = cfg.pace_range
+    return low + (pace + 1.0) / 2.0 * (high - low)
+
+
+def pace_for_factor(cfg: TacticalConfig, factor: float) -> float:
+    """The pace action in [-1, 1] whose factor of the speed profile is `factor` (inside `cfg.pace_range`)."""
+    low, high = cfg.pace_range
+    if not low <= factor <= high:
+        raise ValueError(f"factor must lie in pace_range {cfg.pace_range}, got {factor!r}")
+    return 2.0 * (factor - low) / (high - low) - 1.0
+
+
 def usable_room(track, s: float, side: float, vehicle, cfg: TacticalConfig) -> float:
     """Metres the car's centre can move from the centerline at arc length `s` towards the left (`side` >= 0)
     or the right edge and keep `cfg.margin` to it."""
@@ -213,7 +229,7 @@ def tactical_command(
 ) -> np.ndarray:
     """[steering angle, speed] that drive a car in `state` (7,) (near centerline arc length `s_guess`) along
     the lateral offset `target` (m, left positive; kept within the usable room), moving sideways at `rate`
-    m/s, at `pace` in [-1, 1], on the track of `tables`.
+    m/s, at `pace` in [-1, 1], on the track of `tables`, for a command held `decision_dt` seconds.
 
     Steering: Stanley from the front axle on the path at offset `target` (heading error against the path's
     heading, which includes the sideways motion atan(rate / v), and the cross-track term
@@ -221,7 +237,8 @@ def tactical_command(
     curvature as feed-forward, atan(L kappa / (1 - kappa d)).
     Speed: the pace's factor of the profile speed at the front axle's projection.
     """
-    low, high = cfg.pace_range
+    if not decision_dt > 0:
+        raise ValueError(f"decision_dt must be > 0 s, got {decision_dt!r}")
     params = np.array(
         [
             vehicle.lf,
@@ -231,7 +248,7 @@ def tactical_command(
             cfg.softening,
             vehicle.s_min,
             vehicle.s_max,
-            low + (pace + 1.0) / 2.0 * (high - low),
+            pace_factor(cfg, pace),
             cfg.loop_gain * (vehicle.lf + vehicle.lr) / decision_dt,
         ]
     )

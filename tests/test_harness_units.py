@@ -217,6 +217,9 @@ def test_profiles_train_every_registered_predictor_but_those_they_leave_out():
     paper = PROFILES["paper"]
     assert set(paper.leave_out) <= set(predictors.available())
     assert set(paper.default_predictors()) == set(predictors.available()) - {"pcmp_st_curriculum"}
+    for bad in ("pcmp_st", ("no_such_predictor",)):  # a bare string would leave out every name it contains
+        with pytest.raises(ValueError, match="leave_out must be a tuple of registered predictors"):
+            paper.replace(leave_out=bad)
     assert PROFILES["smoke"].default_predictors() == PROFILES["smoke"].predictors
 
 
@@ -275,6 +278,11 @@ def test_the_physics_verdict_reads_both_sides_of_a_pairing_and_says_which_goals_
     tables["id"]["pcmp_st"] = row(0.030, fde=0.2)
     assert "does not match the paper's best row" in physics_verdict({"tables": tables})
     assert physics_verdict({"tables": {"id": {"lstm": row(0.03)}}}) == ""
+    # a comparison the run did not make is "not measured", not "missed"
+    tables["ood"]["lstm"] = row(0.2, id_ade=0.03)  # the LSTM degrades 6.7 times, pcmp_st 1.35 times
+    tables["paired"]["ood"] = {"pcmp_st": {"vs_best_baseline": _comparison("cv", -0.008)}}
+    assert "**Race line** (not measured)" in physics_verdict({"tables": tables})
+    assert "the LSTM 0.2000 (not paired)" in physics_verdict({"tables": tables})
 
 
 def test_physics_predictors_are_paired_with_the_lstm_when_neither_is_the_best_learned():

@@ -81,11 +81,17 @@ def test_the_study_races_with_its_own_reward_and_records_it(smoke):
     from benchmarks.rl.arms import make_env
     from benchmarks.rl.cli import section
     from benchmarks.rl.profiles import PROFILES, RL_OVERTAKE, RL_REWARD
+    from benchmarks.rl.train import RLTask, task_env
+    from f1race_env.overtake import OvertakeTask
+    from f1race_env.rewards import RewardConfig
 
-    env = make_env("none", None, "speedway", reward=RL_REWARD, overtake=RL_OVERTAKE).unwrapped
-    assert env.core.config.reward == RL_REWARD and env.overtake == RL_OVERTAKE
     assert RL_OVERTAKE.reward == 20.0 and RL_REWARD.collision == 0.5
     assert all(p.reward == RL_REWARD and p.overtake == RL_OVERTAKE for p in PROFILES.values())
+    # the env a run trains and is evaluated in has its profile's weights, whatever they are
+    profile = PROFILES["smoke"].replace(reward=RewardConfig(collision=3.0), overtake=OvertakeTask(reward=7.0))
+    env = task_env(RLTask("none", 0, profile, "speedway", None)).unwrapped
+    assert env.core.config.reward.collision == 3.0 and env.overtake.reward == 7.0
+    assert make_env("none", None, "speedway").unwrapped.core.config.reward == RL_REWARD  # make_env's default
     _, payload = smoke
     assert payload["profile_config"]["reward"]["collision"] == 0.5
     assert payload["profile_config"]["overtake"]["reward"] == 20.0
@@ -189,6 +195,7 @@ def test_the_rllib_options_are_checked(capsys):
 def test_the_scripted_reference_policies_run_and_dodge_away_from_the_car_ahead(capsys):
     from benchmarks.rl import scripted
     from benchmarks.rl.arms import make_env
+    from f1race_env.tactical import pace_factor
 
     env = make_env("none", None, "speedway")
     env.reset(seed=0)
@@ -196,9 +203,9 @@ def test_the_scripted_reference_policies_run_and_dodge_away_from_the_car_ahead(c
     lead = race.lead_over_opponents()  # negative: the opponent is ahead; at the start the nearest is 5-10 m
     nearest = int(np.argmax(np.where((lead < 0) & race.sim.active[1:], lead, -np.inf)))
     offset, pace = scripted.dodge(env)
-    assert offset == (-0.8 if race.sim.d[1 + nearest] >= 0 else 0.8)
-    low, high = env.config.pace_range
-    assert low + (pace + 1) / 2 * (high - low) == pytest.approx(1.0)
+    d_ahead = race.sim.d[1 + nearest]
+    assert abs(offset) == 0.8 and (offset * d_ahead < 0 or (d_ahead == 0 and offset < 0))  # the other side
+    assert pace_factor(env.config, pace) == pytest.approx(1.0)
     scripted.main(["--episodes", "1"])
     out = capsys.readouterr().out
     assert all(f"| {name} |" in out for name in scripted.POLICIES)

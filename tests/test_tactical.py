@@ -8,7 +8,14 @@ from gymnasium.utils.env_checker import check_env as gym_check_env
 
 import f1race_env  # noqa: F401 (registers the envs)
 from f1race_env.core import race_line
-from f1race_env.tactical import TacticalActions, TacticalConfig, move_target, usable_room
+from f1race_env.tactical import (
+    TacticalActions,
+    TacticalConfig,
+    move_target,
+    pace_factor,
+    pace_for_factor,
+    usable_room,
+)
 
 TRACKS = ("speedway", "sweeper", "hairpin", "chicane")
 
@@ -77,8 +84,8 @@ def test_the_car_stays_on_its_offset_at_the_profile_speed(track):
     env.reset(seed=0)
     core = env.unwrapped.core
     cfg = env.config
-    low, high = cfg.pace_range
-    pace = 2.0 * (1.0 - low) / (high - low) - 1.0
+    pace = pace_for_factor(cfg, 1.0)
+    assert pace_factor(cfg, pace) == pytest.approx(1.0)
     for offset in (0.8, -0.8, 0.0):
         errors = []
         for t in range(240):  # 12 s

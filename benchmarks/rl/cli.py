@@ -201,7 +201,7 @@ def section(payload: dict, figure: str) -> str:
             "",
             f"`{payload['command']}` at commit `{payload['commit']}`, {run_time(payload)} on "
             f"{payload['machine']['cpus']} CPUs with --jobs {payload['jobs']}. Stable-Baselines3 PPO on "
-            f"`F1RaceOvertake-v0` ({task_text(config)}), {ACTION_TEXT[config.get('actions', 'steer')]}, "
+            f"`F1RaceOvertake-v0` ({task_text(payload)}), {ACTION_TEXT[config.get('actions', 'steer')]}, "
             f"{config['timesteps']:,} "
             f"environment steps per run, {config['seeds']} "
             f"seeds per arm, {config['eval_episodes']} evaluation episodes per run on fixed held-out start "
@@ -221,16 +221,20 @@ def section(payload: dict, figure: str) -> str:
     )
 
 
-def task_text(config: dict) -> str:
-    """The overtaking task and its reward as the leaderboard describes them (a run recorded before the reward
-    was part of its profile used F1RaceOvertake-v0's own weights)."""
+def task_text(payload: dict) -> str:
+    """The overtaking task of a run and its reward as the leaderboard describes them (a run recorded before
+    the reward was part of its profile used F1RaceOvertake-v0's own weights)."""
+    config = payload["profile_config"]
     reward = config.get("reward", asdict(RewardConfig()))
     task = config.get("overtake", asdict(OvertakeTask()))
     (fewest, most), (slow, fast) = task["opponents"], task["speed_factors"]
+    costs = (
+        f"a pass earns {task['reward']:g}, a contact costs {reward['collision']:g} and a corner off the track "
+        f"{reward['off_track']:g} per 0.01 s, neither ends the episode"
+    )
     return (
-        f"speedway, {fewest} to {most} opponents at {slow:g} to {fast:g} of their line's speed, 15 s episodes, "
-        f"decisions at 20 Hz; a pass earns {task['reward']:g}, a contact costs {reward['collision']:g} and a "
-        f"corner off the track {reward['off_track']:g} per 0.01 s, neither ends the episode"
+        f"{payload['track']}, {fewest} to {most} opponents at {slow:g} to {fast:g} of their line's speed, "
+        f"15 s episodes, decisions at 20 Hz; {costs}"
     )
 
 

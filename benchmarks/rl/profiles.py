@@ -21,7 +21,7 @@ ACTIONS = ("tactical", "steer")
 #: The overtaking task's reward in the study: a contact costs 0.5 per 0.01 s of touching (a typical contact lasts
 #: about 0.4 s, so about one pass's worth), a corner off the track 10 per 0.01 s, a counted pass earns 20. With
 #: F1RaceOvertake-v0's own weights (10 per 0.01 s of contact against 10 per pass) a single brush outweighs dozens
-#: of passes, and PPO learned to stay behind: 0 overtakes per episode in every arm.
+#: of passes, and PPO learned to stay behind: 0 to 0.02 overtakes per episode over the arms (commit 86d66e8).
 RL_REWARD = RewardConfig(collision=0.5)
 RL_OVERTAKE = OvertakeTask(reward=20.0)
 #: Episode fields Monitor copies into each training episode's row of the learning curve (after the step count

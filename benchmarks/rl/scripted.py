@@ -23,26 +23,29 @@ import numpy as np
 from benchmarks.rl.arms import make_env
 from benchmarks.rl.profiles import EVAL_SEED0
 from benchmarks.rl.train import episode_scores
+from benchmarks.run.cli import DEFAULT_TRACK
+from f1race_env.tactical import TacticalActions, pace_for_factor
 
 #: How near (m of centerline progress) a car ahead must be for `dodge` to move aside.
 DODGE_RANGE = 20.0
 
 
-def pace_action(env, factor: float) -> float:
-    """The pace action in [-1, 1] whose factor of the speed profile is `factor`."""
-    low, high = env.config.pace_range
-    return 2.0 * (factor - low) / (high - low) - 1.0
+#: A policy: the tactical [offset, pace] action for the env's current state.
+Policy = Callable[[TacticalActions], np.ndarray]
 
 
-def follow(env) -> np.ndarray:
-    return np.array([0.0, pace_action(env, 0.8)])
+def follow(env: TacticalActions) -> np.ndarray:
+    """The centerline at pace factor 0.8."""
+    return np.array([0.0, pace_for_factor(env.config, 0.8)])
 
 
-def fast(env) -> np.ndarray:
-    return np.array([0.0, pace_action(env, 1.0)])
+def fast(env: TacticalActions) -> np.ndarray:
+    """The centerline at the profile's full speed."""
+    return np.array([0.0, pace_for_factor(env.config, 1.0)])
 
 
-def dodge(env) -> np.ndarray:
+def dodge(env: TacticalActions) -> np.ndarray:
+    """Full speed, to the side of the track away from the nearest car ahead within `DODGE_RANGE`."""
     race = env.unwrapped
     lead = race.lead_over_opponents()  # negative: the opponent is ahead
     near = (lead < 0) & (-lead < DODGE_RANGE) & race.sim.active[1:]
@@ -50,15 +53,15 @@ def dodge(env) -> np.ndarray:
         return fast(env)
     nearest = int(np.argmax(np.where(near, lead, -np.inf)))
     side = -0.8 if race.sim.d[1 + nearest] >= 0 else 0.8
-    return np.array([side, pace_action(env, 1.0)])
+    return np.array([side, pace_for_factor(env.config, 1.0)])
 
 
-POLICIES: dict[str, Callable] = {"follow": follow, "fast": fast, "dodge": dodge}
+POLICIES: dict[str, Policy] = {"follow": follow, "fast": fast, "dodge": dodge}
 
 
-def evaluate(policy: Callable, episodes: int) -> list[dict]:
+def evaluate(policy: Policy, episodes: int) -> list[dict]:
     """`policy`'s scores (`episode_scores`) on the first `episodes` evaluation starts."""
-    env = make_env("none", None, "speedway")  # the arm "none" with tactical actions: a TacticalActions
+    env = make_env("none", None, DEFAULT_TRACK)  # the arm "none" with tactical actions: a TacticalActions
     scores = []
     for k in range(episodes):
         env.reset(seed=EVAL_SEED0 + k)

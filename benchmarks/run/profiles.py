@@ -91,6 +91,11 @@ class Profile:
             )
         if not self.miss_threshold > 0:
             raise ValueError(f"profile {self.name!r}: miss_threshold must be > 0, got {self.miss_threshold!r}")
+        if not isinstance(self.leave_out, tuple) or any(n not in predictors.available() for n in self.leave_out):
+            raise ValueError(
+                f"profile {self.name!r}: leave_out must be a tuple of registered predictors "
+                f"({', '.join(predictors.available())}), got {self.leave_out!r}"
+            )
         if any(not w > 0 for w in self.wheelbases):
             raise ValueError(f"profile {self.name!r}: wheelbases must be > 0, got {self.wheelbases!r}")
 

@@ -113,8 +113,8 @@ def build_tables(plan: Plan, cache, results: list[dict], profile, conformal: dic
 
 def _paired(tables: dict, per_sample: dict, profile) -> dict:
     """For each table: every learned predictor against the best baseline and against the best learned one,
-    and every physics-constrained one against the LSTM (where neither is the best learned, which already
-    pairs them)."""
+    and every physics-constrained one against the LSTM and CV where those comparisons do not already pair
+    them (`vs_lstm`, `vs_cv`)."""
     out: dict = {}
     for name in ("id", "id_blocks", "ood", "ood_speed", "tracks"):
         table = tables.get(name)
@@ -131,8 +131,11 @@ def _paired(tables: dict, per_sample: dict, profile) -> dict:
         for label in learned:
             a = per_sample[(name, label)]
             against = dict(best)
-            if is_physics(label) and "lstm" in table and best.get("learned") not in (label, "lstm"):
-                against["lstm"] = "lstm"
+            if is_physics(label):  # the physics verdict's comparisons, where the best ones do not make them
+                if "lstm" in table and best.get("learned") not in (label, "lstm"):
+                    against["lstm"] = "lstm"
+                if "cv" in table and best.get("baseline") != "cv":
+                    against["cv"] = "cv"
             for kind, other in against.items():
                 if other == label:
                     continue
@@ -144,7 +147,7 @@ def _paired(tables: dict, per_sample: dict, profile) -> dict:
                     stats.clusters(a["trace"], a["window"]),
                     profile.bootstrap,
                 )
-                key = "vs_lstm" if kind == "lstm" else f"vs_best_{kind}"
+                key = f"vs_{kind}" if kind in ("lstm", "cv") else f"vs_best_{kind}"
                 rows.setdefault(label, {})[key] = {"against": other, **result}
         out[name] = rows
     return out
@@ -366,13 +369,18 @@ def paired_table(results: dict) -> str:
                     [
                         name,
                         f"`{label}`",
-                        f"`{c['against']}`" + ("" if kind == "vs_lstm" else f" (best {kind.removeprefix('vs_best_')})"),
+                        f"`{c['against']}`"
+                        + (f" (best {kind.removeprefix('vs_best_')})" if kind.startswith("vs_best_") else ""),
                         f"{c['diff']:+.4f}",
                         f"[{c['low']:+.4f}, {c['high']:+.4f}]",
                         verdict,
                     ]
                 )
     return _table(["table", "predictor", "against", "ADE difference m", "95% interval", "verdict"], rows)
+
+
+#: The paper's best row (lowest ADE), which the physics verdict holds the best physics-constrained predictor to.
+PAPER_BEST = min(paper.ID, key=lambda k: paper.ID[k][0])
 
 
 def is_physics(label: str) -> bool:
@@ -391,12 +399,21 @@ def paired_difference(paired: dict, label: str, other: str) -> dict | None:
     return None
 
 
-def _beats(paired: dict, label: str, other: str) -> tuple[bool, str]:
-    """Whether `label` has the lower ADE than `other` with a paired 95% interval below zero, and the evidence."""
+def _beats(paired: dict, label: str, other: str) -> tuple[bool | None, str]:
+    """Whether `label` has the lower ADE than `other` with a paired 95% interval below zero (None: the run
+    did not pair them), and the evidence as text."""
     c = paired_difference(paired, label, other)
     if c is None:
-        return False, "not paired"
-    return c["high"] < 0, f"{c['diff']:+.4f} [{c['low']:+.4f}, {c['high']:+.4f}]"
+        return None, "not paired"
+    better = c["high"] < 0
+    return better, f"{c['diff']:+.4f} [{c['low']:+.4f}, {c['high']:+.4f}]: {'better' if better else 'not better'}"
+
+
+def _status(checks: list[bool | None]) -> str:
+    """A goal's mark: met if every check passed, missed if one failed, else not measured."""
+    if any(c is False for c in checks):
+        return "missed"
+    return "met" if all(c is True for c in checks) else "not measured"
 
 
 #: The out-of-distribution tables the physics verdict reads, with how it names each.
@@ -406,7 +423,9 @@ OOD_SPLITS = (("ood", "Race line"), ("ood_speed", "Speed factor 1.0 unseen"), ("
 def physics_verdict(results: dict) -> str:
     """Does physics help? The best physics-constrained predictor in distribution against the paper's best row
     and the LSTM, then on each out-of-distribution table against CV and the LSTM, whichever way it comes out;
-    empty without an in-distribution table holding a physics-constrained predictor and the LSTM."""
+    empty without an in-distribution table holding a physics-constrained predictor and the LSTM. Where the
+    best is not in an OOD table, the physics-constrained predictor of that table with the lowest ID ADE
+    stands in (chosen before looking at its OOD error)."""
     tables, paired = results["tables"], results["tables"].get("paired", {})
     table = tables.get("id", {})
     physics = [k for k in table if table[k].get("learned") and is_physics(k)]
@@ -415,42 +434,35 @@ def physics_verdict(results: dict) -> str:
     best = min(physics, key=lambda k: table[k]["ade"]["mean"])
     r = table[best]
     ade, fde, iou = r["ade"]["mean"], r["fde"]["mean"], r["iou"]["mean"]
-    p_ade, p_fde, p_iou = paper.ID["pcmp_curriculum"]
+    p_ade, p_fde, p_iou = paper.ID[PAPER_BEST]
     matches = ade <= p_ade and fde <= p_fde and iou >= p_iou
     beats, evidence = _beats(paired.get("id", {}), best, "lstm")
-    met = matches and beats
+    status = _status([matches, beats])
+    verb = {True: "beats", False: "does not beat", None: "was not paired with"}[beats]
     lines = [
-        f"- **In distribution** ({'met' if met else 'missed'}). The best physics-constrained predictor, "
-        f"`{best}`, reaches ADE {ade:.4f}, FDE {fde:.4f}, IoU {iou:.3f}: it "
-        f"{'matches' if matches else 'does not match'} the paper's best row (PCMP + curriculum, "
-        f"{p_ade:.4f} / {p_fde:.4f} / {p_iou:.4f}). Its ADE minus the LSTM's is {evidence}: it "
-        f"{'beats' if beats else 'does not beat'} the LSTM (goal: a 95% interval below zero)."
+        f"- **In distribution** ({status}). The best physics-constrained predictor, `{best}`, reaches ADE "
+        f"{ade:.4f}, FDE {fde:.4f}, IoU {iou:.3f}: it {'matches' if matches else 'does not match'} the "
+        f"paper's best row (PCMP + curriculum on {paper.PAPER_TRACK}, {p_ade:.4f} / {p_fde:.4f} / "
+        f"{p_iou:.4f}). Its ADE minus the LSTM's is {evidence}: it {verb} the LSTM (goal: a 95% interval "
+        "below zero)."
     ]
-    missed = not met
+    statuses = [status]
     for name, title in OOD_SPLITS:
         ood = tables.get(name, {})
-        if "lstm" not in ood or "cv" not in ood:
+        candidates = [k for k in ood if ood[k].get("learned") and is_physics(k)]
+        if "lstm" not in ood or "cv" not in ood or not candidates:
             continue
-        label = (
-            best
-            if best in ood
-            else min((k for k in ood if is_physics(k)), default=None, key=lambda k: ood[k]["ade"]["mean"])
-        )
-        if label is None:
-            continue
+        label = best if best in ood else min(candidates, key=lambda k: ood[k]["id"]["ade"]["mean"])
         cv_ok, cv_text = _beats(paired.get(name, {}), label, "cv")
         lstm_ok, lstm_text = _beats(paired.get(name, {}), label, "lstm")
         ratio, lstm_ratio = ood[label]["ratio_ade"], ood["lstm"]["ratio_ade"]
-        ok = cv_ok and lstm_ok and ratio < lstm_ratio
-        missed |= not ok
+        statuses.append(_status([cv_ok, lstm_ok, ratio < lstm_ratio]))
         stand_in = "" if label == best else f" (`{best}` is not in this table)"
         lines.append(
-            f"- **{title}** ({'met' if ok else 'missed'}). `{label}`{stand_in}: "
-            f"OOD ADE {ood[label]['ade']['mean']:.4f}, "
-            f"against CV {ood['cv']['ade']['mean']:.4f} ({cv_text}: {'better' if cv_ok else 'not better'}) and "
-            f"the LSTM {ood['lstm']['ade']['mean']:.4f} ({lstm_text}: {'better' if lstm_ok else 'not better'}); "
-            f"OOD / ID ADE {ratio:.2f} against the LSTM's {lstm_ratio:.2f} "
-            f"({'lower' if ratio < lstm_ratio else 'not lower'})."
+            f"- **{title}** ({statuses[-1]}). `{label}`{stand_in}: OOD ADE {ood[label]['ade']['mean']:.4f}, "
+            f"against CV {ood['cv']['ade']['mean']:.4f} ({cv_text}) and the LSTM "
+            f"{ood['lstm']['ade']['mean']:.4f} ({lstm_text}); OOD / ID ADE {ratio:.2f} against the LSTM's "
+            f"{lstm_ratio:.2f} ({'lower' if ratio < lstm_ratio else 'not lower'})."
         )
     intro = (
         "The goals: in distribution, the best physics-constrained predictor matches the paper's best row and "
@@ -459,7 +471,7 @@ def physics_verdict(results: dict) -> str:
         "95% interval below zero."
     )
     out = [intro, "", *lines]
-    if missed:
+    if any(s != "met" for s in statuses):
         out += [
             "",
             "Where a goal is missed, the error-by-speed table shows at which speeds the errors grow, the "

@@ -118,8 +118,11 @@ def test_the_training_trend_pools_the_first_and_last_fifth_of_every_run():
     curve = [[10, 0.0, 1.0, 0, 0], [20, 0.0, 0.0, 0, 0], [50, 0.0, 1.0, 0, 0], [90, 0.0, 0.0, 0, 0]]
     run = {"timesteps": 100, "curve": curve}
     other = {"timesteps": 100, "curve": [[15, 0.0, 1.0, 0, 0], [85, 0.0, 1.0, 0, 0]]}
+    run["arm"], other["arm"] = "none", "oracle"
     trend = report.training_overtakes([run, other])
-    assert trend == {"share": 0.2, "first": 2 / 3, "last": 0.5}  # steps <= 20: 1, 0, 1; steps > 80: 0, 1
+    assert trend["share"] == 0.2 and trend["first"] == 2 / 3 and trend["last"] == 0.5  # pooled: 1, 0, 1 / 0, 1
+    assert trend["arms"] == {"none": {"first": 0.5, "last": 0.0}, "oracle": {"first": 1.0, "last": 1.0}}
+    assert "per arm, none 0.50 to 0.00, oracle 1.00 to 1.00." in report._training_trend(trend)
     assert "fell away" in report._training_trend(trend) and report.training_overtakes([]) is None
 
 

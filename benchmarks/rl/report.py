@@ -65,16 +65,24 @@ def summarize(results: list[dict]) -> dict:
 
 def training_overtakes(results: list[dict], share: float = 0.2) -> dict | None:
     """Overtakes per training episode over the first and the last `share` of the environment steps, pooled over
-    every run (the learning curves' episodes: rows of steps, return, then `CURVE_FIELDS`)."""
-    rows = [row for r in results for row in r.get("curve", [])]
-    if not rows:
+    every run and per arm (the learning curves' episodes: rows of steps, return, then `CURVE_FIELDS`)."""
+    budget = max((r["timesteps"] for r in results), default=0)
+
+    def trend(runs: list[dict]) -> dict | None:
+        rows = [row for r in runs for row in r.get("curve", [])]
+        if not rows:
+            return None
+        steps, overtakes = np.array([row[0] for row in rows], dtype=float), np.array([row[2] for row in rows])
+        first, last = steps <= share * budget, steps > (1.0 - share) * budget
+        if not first.any() or not last.any():
+            return None
+        return {"first": float(overtakes[first].mean()), "last": float(overtakes[last].mean())}
+
+    pooled = trend(results)
+    if pooled is None:
         return None
-    steps, overtakes = np.array([row[0] for row in rows], dtype=float), np.array([row[2] for row in rows])
-    budget = max(r["timesteps"] for r in results)
-    first, last = steps <= share * budget, steps > (1.0 - share) * budget
-    if not first.any() or not last.any():
-        return None
-    return {"share": share, "first": float(overtakes[first].mean()), "last": float(overtakes[last].mean())}
+    arms = {arm: t for arm in ARMS if (t := trend([r for r in results if r["arm"] == arm])) is not None}
+    return {"share": share, **pooled, "arms": arms}
 
 
 def _mean_of(rows: list[dict], key: str) -> float | None:
@@ -151,6 +159,9 @@ def _training_trend(trend: dict | None) -> str:
         text += (
             ": the passes of the exploring policies fell away as PPO learned to avoid the contacts that passing risks"
         )
+    per_arm = trend.get("arms")  # absent from runs recorded before it was
+    if per_arm:
+        text += "; per arm, " + ", ".join(f"{arm} {t['first']:.2f} to {t['last']:.2f}" for arm, t in per_arm.items())
     return text + "."
 
 
@@ -164,10 +175,11 @@ def _not_measurable(summary: dict) -> str:
             "pass them, so there is no gap between the no-prediction and the oracle arm for predictions to "
             "close (see the learning curves)."
         )
+    rates = {arm: summary["arms"][arm]["scores"]["overtakes"]["mean"] for arm in ("oracle", "none")}
     return (
-        "**Goal not measurable here:** the oracle arm did not overtake more than the no-prediction arm, so "
-        "there is no gap for the learned predictor to close; at this budget PPO has not learned to use "
-        "future information (see the learning curves)."
+        f"**Goal not measurable here:** the oracle arm overtook {rates['oracle']:.2f} cars per episode, not more "
+        f"than the no-prediction arm's {rates['none']:.2f}, so there is no gap for the learned predictor to "
+        "close; at this budget PPO has not learned to use future information (see the learning curves)."
     )
 
 

@@ -70,13 +70,19 @@ def predictions(examples: dict[str, np.ndarray], track, label: str, path: Path) 
     )
 
 
+def line_style(i: int) -> dict:
+    """Colour and dash of the i-th line of a plot: matplotlib's 10 colours, then dashed, then dotted, so that
+    no two of up to 30 lines look alike."""
+    return {"color": f"C{i % 10}", "ls": ("-", "--", ":")[(i // 10) % 3]}
+
+
 def error_vs_horizon(curves: dict, tables: tuple[str, ...], path: Path) -> str:
     present = [t for t in tables if t in curves]
     fig, axes = plt.subplots(1, len(present), figsize=(6 * len(present), 4.2), squeeze=False)
     for ax, name in zip(axes[0], present, strict=True):
-        for label, c in sorted(curves[name].items()):
+        for i, (label, c) in enumerate(sorted(curves[name].items())):
             e = np.asarray(c["error_step"])
-            ax.plot(np.arange(1, len(e) + 1) * 0.01, e, label=label)
+            ax.plot(np.arange(1, len(e) + 1) * 0.01, e, label=label, **line_style(i))
         ax.set_yscale("log")
         ax.set_xlabel("horizon s")
         ax.set_ylabel("mean displacement error m")

@@ -405,8 +405,11 @@ def _beats(paired: dict, label: str, other: str) -> tuple[bool | None, str]:
     c = paired_difference(paired, label, other)
     if c is None:
         return None, "not paired"
-    better = c["high"] < 0
-    return better, f"{c['diff']:+.4f} [{c['low']:+.4f}, {c['high']:+.4f}]: {'better' if better else 'not better'}"
+    return c["high"] < 0, f"{c['diff']:+.4f} [{c['low']:+.4f}, {c['high']:+.4f}]"
+
+
+def _word(better: bool | None) -> str:
+    return "" if better is None else (": better" if better else ": not better")
 
 
 def _status(checks: list[bool | None]) -> str:
@@ -458,10 +461,11 @@ def physics_verdict(results: dict) -> str:
         ratio, lstm_ratio = ood[label]["ratio_ade"], ood["lstm"]["ratio_ade"]
         statuses.append(_status([cv_ok, lstm_ok, ratio < lstm_ratio]))
         stand_in = "" if label == best else f" (`{best}` is not in this table)"
+        versus_cv = f"CV {ood['cv']['ade']['mean']:.4f} ({cv_text}{_word(cv_ok)})"
+        versus_lstm = f"the LSTM {ood['lstm']['ade']['mean']:.4f} ({lstm_text}{_word(lstm_ok)})"
         lines.append(
             f"- **{title}** ({statuses[-1]}). `{label}`{stand_in}: OOD ADE {ood[label]['ade']['mean']:.4f}, "
-            f"against CV {ood['cv']['ade']['mean']:.4f} ({cv_text}) and the LSTM "
-            f"{ood['lstm']['ade']['mean']:.4f} ({lstm_text}); OOD / ID ADE {ratio:.2f} against the LSTM's "
+            f"against {versus_cv} and {versus_lstm}; OOD / ID ADE {ratio:.2f} against the LSTM's "
             f"{lstm_ratio:.2f} ({'lower' if ratio < lstm_ratio else 'not lower'})."
         )
     intro = (

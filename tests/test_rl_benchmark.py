@@ -126,6 +126,20 @@ def test_the_training_trend_pools_the_first_and_last_fifth_of_every_run():
     assert "fell away" in report._training_trend(trend) and report.training_overtakes([]) is None
 
 
+def test_the_reward_weights_can_be_set_from_the_command_line(tmp_path, capsys):
+    """--contact-cost and --pass-reward reach the trained env's reward, the recorded config and the command."""
+    out = tmp_path / "rl"
+    payload = main(["--profile", "smoke", "--arms", "none", "--contact-cost", "2", "--pass-reward", "30",
+                    "--out", str(out), "--jobs", "1"])  # fmt: skip
+    assert payload["profile_config"]["reward"]["collision"] == 2.0
+    assert payload["profile_config"]["overtake"]["reward"] == 30.0
+    assert "--contact-cost 2.0 --pass-reward 30.0" in payload["command"]
+    for bad in ("-1", "nan"):
+        with pytest.raises(SystemExit):
+            main(["--profile", "smoke", "--contact-cost", bad])
+        assert "--contact-cost must be a finite number >= 0" in capsys.readouterr().err
+
+
 def test_bad_arguments_are_refused():
     with pytest.raises(SystemExit):
         main(["--profile", "huge"])

@@ -15,11 +15,12 @@ from __future__ import annotations
 
 import argparse
 import importlib.util
+import math
 import os
 import platform
 import shutil
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
 from benchmarks.rl import report
@@ -53,6 +54,10 @@ class RLOptions:
     """Environment steps per run (None: the profile's)."""
     actions: str | None = None
     """The agent's actions, "tactical" or "steer" (None: the profile's)."""
+    contact_cost: float | None = None
+    """Penalty per 0.01 s of contact with another car (None: the profile's, `RL_REWARD.collision`)."""
+    pass_reward: float | None = None
+    """Reward per counted pass (None: the profile's, `RL_OVERTAKE.reward`)."""
     predictor: str | None = None
     """The learned arms' predictor (None: the harness's best learned one)."""
     jobs: int = os.cpu_count() or 1
@@ -90,6 +95,10 @@ def run_rl(options: RLOptions) -> dict:
     profile = PROFILES[options.profile]
     overrides = (("seeds", options.seeds), ("timesteps", options.timesteps), ("actions", options.actions))
     changes = {k: v for k, v in overrides if v is not None}
+    if options.contact_cost is not None:
+        changes["reward"] = replace(profile.reward, collision=options.contact_cost)
+    if options.pass_reward is not None:
+        changes["overtake"] = replace(profile.overtake, reward=options.pass_reward)
     profile = profile.replace(**changes) if changes else profile
     known = RLLIB_ARMS if options.backend == "rllib" else ARMS
     arms = options.arms or known
@@ -241,7 +250,8 @@ def task_text(payload: dict) -> str:
 def command_of(options: RLOptions) -> str:
     """The command line of `options`' study (the options that change its results)."""
     given = [("--arms", ",".join(options.arms) if options.arms else None)]
-    given += [(f"--{name}", getattr(options, name)) for name in ("seeds", "timesteps", "actions", "predictor")]
+    names = ("seeds", "timesteps", "actions", "contact_cost", "pass_reward", "predictor")
+    given += [(f"--{name.replace('_', '-')}", getattr(options, name)) for name in names]
     return " ".join(
         ["python -m benchmarks.rl", f"--profile {options.profile}"]
         + [f"{flag} {value}" for flag, value in given if value is not None]
@@ -303,6 +313,12 @@ def parser() -> argparse.ArgumentParser:
         help="tactical: the agent picks an offset across the track and a pace, a controller steers; steer: "
         "the env's steering angle and speed (default: the profile's, tactical)",
     )
+    p.add_argument(
+        "--contact-cost",
+        type=float,
+        help="penalty per 0.01 s of contact with another car (default: the profile's, 0.5)",
+    )
+    p.add_argument("--pass-reward", type=float, help="reward per counted pass (default: the profile's, 20)")
     p.add_argument("--predictor", help="the learned arms' predictor (default: the harness's best learned one)")
     p.add_argument("--jobs", type=int, default=os.cpu_count() or 1, help="runs at once (default: CPU count)")
     p.add_argument("--out", help="output folder (default: runs/rl-<profile>)")
@@ -337,6 +353,9 @@ def main(argv: list[str] | None = None) -> dict:
     args = parser().parse_args(argv)
     if args.jobs < 1:
         parser().error(f"--jobs must be >= 1, got {args.jobs}")
+    for flag, value in (("--contact-cost", args.contact_cost), ("--pass-reward", args.pass_reward)):
+        if value is not None and not (math.isfinite(value) and value >= 0):
+            parser().error(f"{flag} must be a finite number >= 0, got {value}")
     if args.backend != "rllib":
         for flag, value, default in (
             ("--policies", args.policies, "shared"),
@@ -354,6 +373,8 @@ def main(argv: list[str] | None = None) -> dict:
         seeds=args.seeds,
         timesteps=args.timesteps,
         actions=args.actions,
+        contact_cost=args.contact_cost,
+        pass_reward=args.pass_reward,
         predictor=args.predictor,
         jobs=args.jobs,
         out=args.out,

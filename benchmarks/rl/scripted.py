@@ -22,7 +22,7 @@ import numpy as np
 
 from benchmarks.rl.arms import make_env
 from benchmarks.rl.profiles import EVAL_SEED0
-from benchmarks.rl.train import episode_scores
+from benchmarks.rl.train import play_episode
 from benchmarks.run.cli import DEFAULT_TRACK
 from f1race_env.tactical import TacticalActions, pace_for_factor
 
@@ -62,16 +62,7 @@ POLICIES: dict[str, Policy] = {"follow": follow, "fast": fast, "dodge": dodge}
 def evaluate(policy: Policy, episodes: int) -> list[dict]:
     """`policy`'s scores (`episode_scores`) on the first `episodes` evaluation starts."""
     env = make_env("none", None, DEFAULT_TRACK)  # the arm "none" with tactical actions: a TacticalActions
-    scores = []
-    for k in range(episodes):
-        env.reset(seed=EVAL_SEED0 + k)
-        total, done = 0.0, False
-        while not done:
-            _, reward, terminated, truncated, info = env.step(policy(env))
-            total += float(reward)
-            done = terminated or truncated
-        scores.append(episode_scores(info, total, env.unwrapped.track.length))
-    return scores
+    return [play_episode(env, EVAL_SEED0 + k, lambda _: policy(env))[0] for k in range(episodes)]
 
 
 def table(episodes: int) -> str:

@@ -10,6 +10,7 @@ next run instead of training again; a run interrupted mid-training starts that t
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -140,21 +141,32 @@ def evaluate(model: PPO, vec: VecNormalize, task: RLTask) -> tuple[list[dict], d
     """The deterministic policy on the evaluation seeds: per-episode scores, the prediction-error diagnostic
     (arms with predictions) and the predictor's seconds per decision."""
     env = task_env(task)
-    length = env.unwrapped.track.length
     episodes, errors = [], []
     for k in range(task.profile.eval_episodes):
-        obs, info = env.reset(seed=EVAL_SEED0 + k)
-        total, done, trace = 0.0, False, []
-        while not done:
-            action, _ = model.predict(vec.normalize_obs(obs), deterministic=True)
-            obs, reward, terminated, truncated, info = env.step(action)
-            total += float(reward)
-            done = terminated or truncated
-            trace.append((info.get("predictions"), env.unwrapped.sim.poses[:, :2]))
-        episodes.append(episode_scores(info, total, length))
+        scores, trace = play_episode(env, EVAL_SEED0 + k, lambda obs: policy_action(model, vec, obs))
+        episodes.append(scores)
         errors.extend(prediction_errors(trace))
     cost = env.seconds / env.calls if hasattr(env, "calls") and env.calls else None
     return episodes, summarize_errors(errors), cost
+
+
+def policy_action(model: PPO, vec: VecNormalize, obs: np.ndarray) -> np.ndarray:
+    """The deterministic policy's action for a raw observation (normalised as in training)."""
+    action, _ = model.predict(vec.normalize_obs(obs), deterministic=True)
+    return action
+
+
+def play_episode(env: gym.Env, seed: int, act: Callable[[np.ndarray], np.ndarray]) -> tuple[dict, list]:
+    """One episode of `env` from start `seed` with actions `act(observation)`: its scores (`episode_scores`)
+    and its trace, (info["predictions"], car positions) after every decision."""
+    obs, info = env.reset(seed=seed)
+    total, done, trace = 0.0, False, []
+    while not done:
+        obs, reward, terminated, truncated, info = env.step(act(obs))
+        total += float(reward)
+        done = terminated or truncated
+        trace.append((info.get("predictions"), env.unwrapped.sim.poses[:, :2]))
+    return episode_scores(info, total, env.unwrapped.track.length), trace
 
 
 def episode_scores(info: dict, total: float, track_length: float) -> dict:

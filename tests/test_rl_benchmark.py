@@ -75,6 +75,22 @@ def test_the_arms_act_tactically_by_default_and_can_steer_themselves():
         PROFILES["smoke"].replace(actions="throttle")
 
 
+def test_a_learned_arms_key_names_the_training_not_the_folder_it_was_saved_in():
+    """A run moved or cloned to another folder is found in its cache again; another predictor is not."""
+    from benchmarks.rl.assets import Assets
+    from benchmarks.rl.profiles import PROFILES
+    from benchmarks.rl.train import RLTask
+
+    def key(arm, train_key, root):
+        assets = Assets("pcmp", train_key, f"{root}/cache/train/{train_key}/model", f"{root}/regions/r", "test")
+        return RLTask(arm, 0, PROFILES["smoke"], "speedway", assets).key()
+
+    assert key("learned", "abc", "/here") == key("learned", "abc", "/elsewhere")
+    assert key("learned", "abc", "/here") != key("learned", "abd", "/here")
+    assert key("learned+regions", "abc", "/here") != key("learned", "abc", "/here")
+    assert key("ctrv", "abc", "/here") == key("ctrv", "abd", "/here")  # the other arms use no learned predictor
+
+
 def test_the_study_races_with_its_own_reward_and_records_it(smoke):
     """The profile's reward weights and pass reward reach the env the agent trains in, the results record
     them, and the leaderboard quotes them (a contact must not outweigh dozens of passes, issue 10)."""

@@ -33,6 +33,8 @@ class Assets:
 
     predictor: str
     """Registry name of the learned predictor."""
+    train_key: str
+    """The harness's cache key of its training: what it is, whatever folder it was saved in."""
     predictor_dir: str
     """Its saved folder (`predictors.load`)."""
     regions_path: str
@@ -82,4 +84,4 @@ def prepare(harness_profile: str, track: str, cache: Path, out: Path, predictor:
         )
         regions.save(regions_path)
         write_json(regions_path.with_suffix(".done.json"), {"train_key": task.train_key()})
-    return Assets(name, str(model_dir), str(regions_path), reason)
+    return Assets(name, task.train_key(), str(model_dir), str(regions_path), reason)

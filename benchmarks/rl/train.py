@@ -53,8 +53,8 @@ class RLTask:
         return f"{self.arm} seed {self.seed}"
 
     def key(self) -> str:
-        """What the run's result depends on (not the logging options)."""
-        learned = self.assets.predictor_dir if self.assets and self.arm.startswith("learned") else None
+        """What the run's result depends on (not the logging options, nor the folders the assets are in)."""
+        learned = self.assets.train_key if self.assets and self.arm.startswith("learned") else None
         return digest(
             {
                 "arm": self.arm,

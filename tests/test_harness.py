@@ -11,10 +11,12 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 import torch
 
 from benchmarks.run.plan import FEATURE_ABLATIONS, FEATURE_REFERENCE
+from f1race_env.tracks import get_track
 
 ROOT = Path(__file__).resolve().parents[1]
 PLUGIN = '''
@@ -122,6 +124,18 @@ def test_smoke_writes_the_documented_results(smoke):
         total = sum(n * a for n, a in zip(speed["counts"], cells, strict=True) if n)
         assert total / sum(speed["counts"]) == pytest.approx(t["id"][label]["ade"]["mean"], rel=1e-9), label
         assert speed["ade_per_speed_s"][label] > 0
+    # ADE along the lap: the same check per test, every bin inside the lap, curvature of the track itself
+    along = payload["curves"]["along_track"]
+    assert set(along["tests"]) == {"id", "ood"} and along["edges"][-1] == pytest.approx(along["length"])
+    track = get_track("speedway")
+    assert along["length"] == pytest.approx(track.length)
+    assert along["curvature"]["kappa"] == pytest.approx(track.curvature(np.asarray(along["curvature"]["s"])).tolist())
+    for test, cells in along["tests"].items():
+        counts = cells["counts"]
+        assert sum(counts) == t[test]["cv"]["n_samples"] and set(cells["ade"]) == set(t[test]), test
+        for label, ade in cells["ade"].items():
+            total = sum(n * a for n, a in zip(counts, ade, strict=True) if n)
+            assert total / sum(counts) == pytest.approx(t[test][label]["ade"]["mean"], rel=1e-9), (test, label)
     for label, kinds in t["coverage"].items():
         assert set(kinds) == {"rectangle", "frenet", "circle"}, label
         for levels in kinds.values():

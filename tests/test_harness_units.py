@@ -285,6 +285,58 @@ def test_the_physics_verdict_reads_both_sides_of_a_pairing_and_says_which_goals_
     assert "the LSTM 0.2000 (not paired)" in physics_verdict({"tables": tables})
 
 
+def test_the_verdict_says_where_on_the_lap_a_physics_predictor_loses():
+    """Stretches of the lap where a predictor's ADE exceeds another's: neighbouring bins merge, ties and
+    empty bins do not count, and the verdict names them for each comparison the predictor loses."""
+    from benchmarks.run.report import physics_verdict, stretches_behind
+
+    along = {
+        "edges": [0.0, 10.0, 20.0, 30.0, 40.0, 50.0],
+        "tests": {
+            "ood": {
+                "counts": [5, 5, 0, 5, 5],
+                "ade": {
+                    "pcmp_st": [0.05, 0.06, None, 0.02, 0.08],
+                    "lstm": [0.04, 0.05, None, 0.02, 0.07],
+                    "cv": [0.09, 0.09, None, 0.09, 0.07],
+                },
+            }
+        },
+    }
+    assert stretches_behind(along, "ood", "pcmp_st", "lstm") == [(0.0, 20.0), (40.0, 50.0)]
+    assert stretches_behind(along, "ood", "pcmp_st", "cv") == [(40.0, 50.0)]
+    assert stretches_behind(along, "ood", "pcmp_st", "ctrv") == [] and stretches_behind({}, "ood", "a", "b") == []
+
+    def row(ade, learned=True, id_ade=0.03):
+        return {
+            "ade": _cell(ade),
+            "fde": _cell(0.09),
+            "iou": _cell(0.8),
+            "learned": learned,
+            "id": {"ade": _cell(id_ade)},
+            "ratio_ade": ade / id_ade,
+        }
+
+    tables = {
+        "id": {"cv": row(0.06, learned=False), "lstm": row(0.03), "pcmp_st": row(0.031)},
+        "ood": {"cv": row(0.07, learned=False), "lstm": row(0.04), "pcmp_st": row(0.045)},
+        "paired": {
+            "id": {"pcmp_st": {"vs_best_learned": _comparison("lstm", +0.001)}},
+            "ood": {
+                "pcmp_st": {
+                    "vs_best_baseline": _comparison("cv", -0.02),
+                    "vs_best_learned": _comparison("lstm", +0.005),
+                }
+            },
+        },
+    }
+    text = physics_verdict({"tables": tables, "curves": {"along_track": along}})
+    race = next(line for line in text.splitlines() if line.startswith("- **Race line**"))
+    assert race.endswith("its ADE exceeds the LSTM's in 3 of 5 stretches, at s = 0-20, 40-50 m.")
+    assert "exceeds CV's" not in race  # it beats CV: no place to show
+    assert "Along the lap" not in physics_verdict({"tables": tables})  # a run without the curves
+
+
 def test_physics_predictors_are_paired_with_the_lstm_when_neither_is_the_best_learned():
     from benchmarks.run.report import _paired
 

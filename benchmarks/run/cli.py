@@ -221,6 +221,10 @@ def _figures(options, plan, payload, conformal_tasks, cache, out) -> dict[str, s
         "error_vs_horizon.png",
         figures.error_vs_horizon(curves["horizon"], ("id", "ood"), folder / "error_vs_horizon.png"),
     )
+    physics = report.best_physics(tables.get("id", {}))
+    if curves.get("along_track") and physics:
+        labels = [label for label in (physics, "lstm", "cv") if label in tables["id"]]
+        add("along_track.png", figures.along_track(curves["along_track"], labels, folder / "along_track.png"))
     if tables.get("wheelbase"):
         add("wheelbase.png", figures.wheelbase(tables["wheelbase"], folder / "wheelbase.png"))
     if any(log.get("epoch") for log in curves["training"].values()):

@@ -86,11 +86,43 @@ def error_vs_horizon(curves: dict, tables: tuple[str, ...], path: Path) -> str:
         ax.set_yscale("log")
         ax.set_xlabel("horizon s")
         ax.set_ylabel("mean displacement error m")
-        ax.set_title({"id": "in distribution (paper's split)", "ood": "OOD: race line held out"}.get(name, name))
+        ax.set_title(TEST_TITLES.get(name, name))
         ax.grid(alpha=0.3)
     axes[0][-1].legend(fontsize=7)
     _save(fig, path)
     return "Mean displacement error at every horizon step (log scale), per predictor: " + ", ".join(present)
+
+
+TEST_TITLES = {"id": "in distribution (paper's split)", "ood": "OOD: race line held out"}
+
+
+def along_track(curves: dict, labels: list[str], path: Path) -> str:
+    """ADE of `labels` by the Frenet s of the last observed step, one panel per test, over the centerline's
+    curvature: where on the lap each predictor's errors occur."""
+    tests = curves["tests"]
+    edges = np.asarray(curves["edges"])
+    centres = (edges[:-1] + edges[1:]) / 2
+    fig, axes = plt.subplots(len(tests) + 1, 1, figsize=(9, 2.6 * (len(tests) + 1)), sharex=True)
+    for ax, (name, t) in zip(axes, tests.items(), strict=False):
+        for i, label in enumerate(label for label in labels if label in t["ade"]):
+            ade = np.array([np.nan if v is None else v for v in t["ade"][label]])
+            ax.plot(centres, ade, marker=".", label=label, **line_style(i))
+        ax.set_ylabel("ADE m")
+        ax.set_title(f"{TEST_TITLES.get(name, name)}: {sum(t['counts']):,} test windows", fontsize=9)
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7)
+    bottom = axes[-1]
+    bottom.plot(curves["curvature"]["s"], curves["curvature"]["kappa"], color="0.3")
+    bottom.axhline(0.0, color="k", lw=0.6)
+    bottom.set_ylabel("centerline curvature 1/m")
+    bottom.set_xlabel(f"Frenet s of the last observed step m (lap {curves['length']:.1f} m)")
+    bottom.grid(alpha=0.3)
+    _save(fig, path)
+    return (
+        f"Where on the lap the errors occur: ADE of {', '.join(labels)} by the centerline position of the last "
+        f"observed step ({len(edges) - 1} bins), {' and '.join(TEST_TITLES.get(n, n) for n in tests)}, above "
+        "the centerline's curvature"
+    )
 
 
 def coverage_vs_horizon(coverage: dict, label: str, path: Path) -> str:

@@ -4,7 +4,7 @@ The tables (see docs/harness.md for the JSON shape): "id" (the paper's split), "
 line held out, with the in-distribution reference and the OOD / ID ratio), "ood_speed", "tracks", "paired"
 (bootstrap intervals of ADE differences), "ablations", "features" (inputs ablated on the race-line split),
 "wheelbase", "coverage" and "aci"; plus the
-per-horizon curves and the training records the figures draw.
+per-horizon and along-the-track curves and the training records the figures draw.
 """
 
 from __future__ import annotations
@@ -99,6 +99,7 @@ def build_tables(plan: Plan, cache, results: list[dict], profile, conformal: dic
             per_sample[("tracks", label)] = runs
     tables["paired"] = _paired(tables, per_sample, profile)
     tables["speed"] = _by_speed(plan, per_sample, tables.get("id", {}))
+    curves["along_track"] = _along_track(plan, per_sample)
     if plan.ablations:
         tables["ablations"] = _ablations(plan, cache, tables, per_sample, profile)
     if plan.features:
@@ -251,6 +252,46 @@ def _by_speed(plan: Plan, per_sample: dict, id_table: dict) -> dict:
     return out
 
 
+#: Bins of the Frenet s along the lap for the where-on-the-track curves.
+ALONG_TRACK_BINS = 48
+#: The tests whose errors are placed along the track: the paper's split and the held-out race line.
+ALONG_TRACK_TESTS = ("id", "ood")
+
+
+def _along_track(plan: Plan, per_sample: dict) -> dict:
+    """Where on the track the errors occur: every predictor's ADE (mean over runs and the windows of a bin) by
+    the centerline's Frenet s at the last observed step, on the in-distribution and race-line tests, with the
+    centerline's curvature along the lap to read the bends from."""
+    tests = [name for name in ALONG_TRACK_TESTS if any(key == name for key, _ in per_sample)]
+    if not tests:
+        return {}
+    ds = plan.data.load(progress=False)
+    track = plan.data.tracks[0].load()
+    position = {int(i): k for k, i in enumerate(ds.meta["sample_id"])}
+    edges = np.linspace(0.0, track.length, ALONG_TRACK_BINS + 1)
+    grid = np.linspace(0.0, track.length, 8 * ALONG_TRACK_BINS, endpoint=False)
+    out = {
+        "length": track.length,
+        "edges": edges.tolist(),
+        "curvature": {"s": grid.tolist(), "kappa": track.curvature(grid).tolist()},
+        "tests": {},
+    }
+    for name in tests:
+        labels = [label for key, label in per_sample if key == name]
+        some = per_sample[(name, labels[0])]
+        s = ds.context[[position[int(i)] for i in some["sample_id"]], -1].astype(np.float64)
+        bins = np.clip(np.digitize(s, edges[1:-1]), 0, ALONG_TRACK_BINS - 1)
+        counts = np.bincount(bins, minlength=ALONG_TRACK_BINS)
+        ade = {}
+        for label in labels:
+            runs = per_sample[(name, label)]
+            _same_samples(runs, some, "along-track", label, labels[0])
+            sums = np.bincount(bins, weights=runs["ade"].mean(axis=0), minlength=ALONG_TRACK_BINS)
+            ade[label] = [float(v / n) if n else None for v, n in zip(sums, counts, strict=True)]
+        out["tests"][name] = {"counts": counts.tolist(), "ade": ade}
+    return out
+
+
 def _wheelbase(plan: Plan, cache) -> dict:
     points = []
     for (_, _), tasks in _group(plan.wheelbase).items():
@@ -388,6 +429,12 @@ def is_physics(label: str) -> bool:
     return label.startswith("pcmp")
 
 
+def best_physics(table: dict) -> str | None:
+    """The learned physics-constrained predictor of `table` with the lowest ADE (None: there is none)."""
+    physics = [k for k in table if table[k].get("learned") and is_physics(k)]
+    return min(physics, key=lambda k: table[k]["ade"]["mean"]) if physics else None
+
+
 def paired_difference(paired: dict, label: str, other: str) -> dict | None:
     """The paired ADE difference `label` - `other` of one table's comparisons, found from either side."""
     for c in paired.get(label, {}).values():
@@ -431,10 +478,9 @@ def physics_verdict(results: dict) -> str:
     stands in (chosen before looking at its OOD error)."""
     tables, paired = results["tables"], results["tables"].get("paired", {})
     table = tables.get("id", {})
-    physics = [k for k in table if table[k].get("learned") and is_physics(k)]
-    if not physics or "lstm" not in table:
+    best = best_physics(table)
+    if best is None or "lstm" not in table:
         return ""
-    best = min(physics, key=lambda k: table[k]["ade"]["mean"])
     r = table[best]
     ade, fde, iou = r["ade"]["mean"], r["fde"]["mean"], r["iou"]["mean"]
     p_ade, p_fde, p_iou = paper.ID[PAPER_BEST]
@@ -467,6 +513,11 @@ def physics_verdict(results: dict) -> str:
             f"- **{title}** ({statuses[-1]}). `{label}`{stand_in}: OOD ADE {ood[label]['ade']['mean']:.4f}, "
             f"against {versus_cv} and {versus_lstm}; OOD / ID ADE {ratio:.2f} against the LSTM's "
             f"{lstm_ratio:.2f} ({'lower' if ratio < lstm_ratio else 'not lower'})."
+            + "".join(
+                _where_behind(results.get("curves", {}).get("along_track", {}), name, label, other)
+                for other, ok in (("cv", cv_ok), ("lstm", lstm_ok))
+                if ok is False
+            )
         )
     intro = (
         "The goals: in distribution, the best physics-constrained predictor matches the paper's best row and "
@@ -479,10 +530,47 @@ def physics_verdict(results: dict) -> str:
         out += [
             "",
             "Where a goal is missed, the error-by-speed table shows at which speeds the errors grow, the "
-            "error-vs-horizon figure when, and the physics floor (below) the best ADE each vehicle model "
-            "allows any network.",
+            "error-vs-horizon figure when, the error-along-the-track figure where on the lap, and the physics "
+            "floor (below) the best ADE each vehicle model allows any network.",
         ]
     return "\n".join(out)
+
+
+def stretches_behind(along: dict, test: str, label: str, other: str) -> list[tuple[float, float]]:
+    """The stretches of the lap (start and end s, m; neighbouring bins merged) where `label`'s ADE on `test`
+    exceeds `other`'s, from the along-the-track curves."""
+    t = along.get("tests", {}).get(test, {}).get("ade", {})
+    if label not in t or other not in t:
+        return []
+    edges, out = along["edges"], []
+    for i, (a, b) in enumerate(zip(t[label], t[other], strict=True)):
+        if a is None or b is None or a <= b:
+            continue
+        if out and out[-1][1] == edges[i]:
+            out[-1] = (out[-1][0], edges[i + 1])
+        else:
+            out.append((edges[i], edges[i + 1]))
+    return out
+
+
+#: How the verdict names the predictors it compares with.
+NAMES = {"cv": "CV", "lstm": "the LSTM"}
+
+
+def _where_behind(along: dict, test: str, label: str, other: str) -> str:
+    """Where on the lap `label` loses to `other` (a sentence; empty without along-the-track curves)."""
+    if test not in along.get("tests", {}):
+        return ""
+    stretches = stretches_behind(along, test, label, other)
+    name = NAMES.get(other, f"`{other}`")
+    if not stretches:
+        return f" Along the lap its mean ADE is at most {name}'s in every stretch."
+    where = ", ".join(f"{lo:.0f}-{hi:.0f}" for lo, hi in stretches)
+    n = round(sum(hi - lo for lo, hi in stretches) / (along["edges"][1] - along["edges"][0]))
+    return (
+        f" Along the lap (the error-along-the-track figure) its ADE exceeds {name}'s in {n} of "
+        f"{len(along['edges']) - 1} stretches, at s = {where} m."
+    )
 
 
 def coverage_table(results: dict) -> str:

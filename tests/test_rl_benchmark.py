@@ -143,17 +143,23 @@ def test_the_training_trend_pools_the_first_and_last_fifth_of_every_run():
 
 
 def test_the_reward_weights_can_be_set_from_the_command_line(tmp_path, capsys):
-    """--contact-cost and --pass-reward reach the trained env's reward, the recorded config and the command."""
+    """--contact-cost, --pass-reward and --ent-coef reach the trained env's reward and PPO, the recorded config,
+    the command and the leaderboard's text."""
+    from benchmarks.rl.cli import section
+
     out = tmp_path / "rl"
     payload = main(["--profile", "smoke", "--arms", "none", "--contact-cost", "2", "--pass-reward", "30",
-                    "--out", str(out), "--jobs", "1"])  # fmt: skip
+                    "--ent-coef", "0.01", "--out", str(out), "--jobs", "1"])  # fmt: skip
     assert payload["profile_config"]["reward"]["collision"] == 2.0
     assert payload["profile_config"]["overtake"]["reward"] == 30.0
-    assert "--contact-cost 2.0 --pass-reward 30.0" in payload["command"]
+    assert payload["profile_config"]["ppo"]["ent_coef"] == 0.01
+    assert "--contact-cost 2.0 --pass-reward 30.0 --ent-coef 0.01" in payload["command"]
+    assert "environment steps per run (entropy bonus 0.01)" in section(payload, "c.png")
     for bad in ("-1", "nan"):
-        with pytest.raises(SystemExit):
-            main(["--profile", "smoke", "--contact-cost", bad])
-        assert "--contact-cost must be a finite number >= 0" in capsys.readouterr().err
+        for flag in ("--contact-cost", "--ent-coef"):
+            with pytest.raises(SystemExit):
+                main(["--profile", "smoke", flag, bad])
+            assert f"{flag} must be a finite number >= 0" in capsys.readouterr().err
 
 
 def test_bad_arguments_are_refused():

@@ -58,6 +58,8 @@ class RLOptions:
     """Penalty per 0.01 s of contact with another car (None: the profile's, `RL_REWARD.collision`)."""
     pass_reward: float | None = None
     """Reward per counted pass (None: the profile's, `RL_OVERTAKE.reward`)."""
+    ent_coef: float | None = None
+    """PPO's entropy bonus (None: the profile's, `PPOConfig.ent_coef`)."""
     predictor: str | None = None
     """The learned arms' predictor (None: the harness's best learned one)."""
     jobs: int = os.cpu_count() or 1
@@ -99,6 +101,8 @@ def run_rl(options: RLOptions) -> dict:
         changes["reward"] = replace(profile.reward, collision=options.contact_cost)
     if options.pass_reward is not None:
         changes["overtake"] = replace(profile.overtake, reward=options.pass_reward)
+    if options.ent_coef is not None:
+        changes["ppo"] = replace(profile.ppo, ent_coef=options.ent_coef)
     profile = profile.replace(**changes) if changes else profile
     known = RLLIB_ARMS if options.backend == "rllib" else ARMS
     arms = options.arms or known
@@ -132,6 +136,7 @@ def run_rl(options: RLOptions) -> dict:
             "actions": profile.actions,
             "reward": asdict(profile.reward),
             "overtake": asdict(profile.overtake),
+            "ppo": asdict(profile.ppo),
         },
         "track": track,
         "commit": current_commit(),
@@ -212,7 +217,7 @@ def section(payload: dict, figure: str) -> str:
             f"{payload['machine']['cpus']} CPUs with --jobs {payload['jobs']}. Stable-Baselines3 PPO on "
             f"`F1RaceOvertake-v0` ({task_text(payload)}), {ACTION_TEXT[config.get('actions', 'steer')]}, "
             f"{config['timesteps']:,} "
-            f"environment steps per run, {config['seeds']} "
+            f"environment steps per run{ppo_text(config)}, {config['seeds']} "
             f"seeds per arm, {config['eval_episodes']} evaluation episodes per run on fixed held-out start "
             f"seeds.{chosen} Cells: mean ± sd over seeds [95% t-interval]; rates are shares of evaluation "
             "episodes with at least one car contact, or with a corner off the track; lap time is the track "
@@ -228,6 +233,13 @@ def section(payload: dict, figure: str) -> str:
             RL_END,
         ]
     )
+
+
+def ppo_text(config: dict) -> str:
+    """What the section says of the PPO settings: the entropy bonus when there is one (a run recorded before
+    the settings were part of its results had none)."""
+    ent_coef = config.get("ppo", {}).get("ent_coef", 0.0)
+    return f" (entropy bonus {ent_coef:g})" if ent_coef else ""
 
 
 def task_text(payload: dict) -> str:
@@ -250,7 +262,7 @@ def task_text(payload: dict) -> str:
 def command_of(options: RLOptions) -> str:
     """The command line of `options`' study (the options that change its results)."""
     given = [("--arms", ",".join(options.arms) if options.arms else None)]
-    names = ("seeds", "timesteps", "actions", "contact_cost", "pass_reward", "predictor")
+    names = ("seeds", "timesteps", "actions", "contact_cost", "pass_reward", "ent_coef", "predictor")
     given += [(f"--{name.replace('_', '-')}", getattr(options, name)) for name in names]
     return " ".join(
         ["python -m benchmarks.rl", f"--profile {options.profile}"]
@@ -319,6 +331,7 @@ def parser() -> argparse.ArgumentParser:
         help="penalty per 0.01 s of contact with another car (default: the profile's, 0.5)",
     )
     p.add_argument("--pass-reward", type=float, help="reward per counted pass (default: the profile's, 20)")
+    p.add_argument("--ent-coef", type=float, help="PPO's entropy bonus (default: the profile's, 0)")
     p.add_argument("--predictor", help="the learned arms' predictor (default: the harness's best learned one)")
     p.add_argument("--jobs", type=int, default=os.cpu_count() or 1, help="runs at once (default: CPU count)")
     p.add_argument("--out", help="output folder (default: runs/rl-<profile>)")
@@ -353,7 +366,11 @@ def main(argv: list[str] | None = None) -> dict:
     args = parser().parse_args(argv)
     if args.jobs < 1:
         parser().error(f"--jobs must be >= 1, got {args.jobs}")
-    for flag, value in (("--contact-cost", args.contact_cost), ("--pass-reward", args.pass_reward)):
+    for flag, value in (
+        ("--contact-cost", args.contact_cost),
+        ("--pass-reward", args.pass_reward),
+        ("--ent-coef", args.ent_coef),
+    ):
         if value is not None and not (math.isfinite(value) and value >= 0):
             parser().error(f"{flag} must be a finite number >= 0, got {value}")
     if args.backend != "rllib":
@@ -375,6 +392,7 @@ def main(argv: list[str] | None = None) -> dict:
         actions=args.actions,
         contact_cost=args.contact_cost,
         pass_reward=args.pass_reward,
+        ent_coef=args.ent_coef,
         predictor=args.predictor,
         jobs=args.jobs,
         out=args.out,

@@ -234,6 +234,7 @@ def test_help_documents_every_option(env):
         "--seeds",
         "--noise-seeds",
         "--epochs",
+        "--speeds",
         "--jobs",
         "--out",
         "--import",
@@ -260,3 +261,21 @@ def test_bad_input_is_named(env):
     assert proc.returncode == 2 and "unknown predictor 'nonesuch'" in proc.stderr
     proc = failing(env, "--track", "no/such/file.csv")
     assert proc.returncode == 2 and "no/such/file.csv" in proc.stderr
+    for speeds, problem in (("0.5", "at least two distinct"), ("0.5,x", "could not convert"), ("0.5,3", "in (0, 2]")):
+        proc = failing(env, "--speeds", speeds)
+        assert proc.returncode == 2 and f"--speeds {speeds!r}" in proc.stderr and problem in proc.stderr, speeds
+
+
+def test_speeds_set_the_grid_and_the_tables_say_so(env, smoke, tmp_path):
+    """--speeds drives every trace at the factors given: the speed shift holds out the fastest of them, the
+    test windows are as much slower as the factors say, and the leaderboard names them."""
+    out = tmp_path / "slow"
+    run(env, "--profile", "smoke", "--predictors", "cv,ctrv", "--speeds", "0.4,0.5", "--no-figures", "--out", str(out))
+    slow, default = (json.loads((folder / "results.json").read_text()) for folder in (out, smoke))
+    assert slow["config"]["speeds"] == [0.4, 0.5] and default["config"]["speeds"] is None
+    # the default grid is 0.75, 0.85, 1.0: its test windows average about 0.87 / 0.45 as fast, under braking
+    ratio = slow["tables"]["speed"]["mean_speed"] / default["tables"]["speed"]["mean_speed"]
+    assert 0.45 / 0.87 * 0.8 < ratio < 0.45 / 0.87 * 1.2, ratio
+    board = (out / "leaderboard.md").read_text()
+    assert "## Speed shift: trained on speed factors 0.4, tested on 0.5" in board
+    assert "16 traces of" in board and "x 2 speed factors (0.4 and 0.5, set with --speeds)" in board

@@ -90,7 +90,8 @@ def run_benchmark(options: RunOptions) -> dict:
     refs = options.predictors or profile.default_predictors()
     for ref in refs:
         factory_of(ref)  # unknown names and broken plug-ins fail now, before any work
-    out = Path(options.out or Path("runs") / f"{profile.name}-{source.name}")
+    speeds = "" if profile.speeds is None else "-speeds-" + "-".join(f"{v:g}" for v in profile.speeds)
+    out = Path(options.out or Path("runs") / f"{profile.name}-{source.name}{speeds}")
     cache = out / "cache"
     problems = problems_of(source)
     if problems:
@@ -291,6 +292,12 @@ def parser() -> argparse.ArgumentParser:
         "--epochs", type=int, default=None, help="training epochs of every learned predictor (default: the profile's)"
     )
     p.add_argument(
+        "--speeds",
+        default=None,
+        help="comma-separated speed factors of every dataset's grid, at least two (e.g. 0.32,0.36,0.42: about the "
+        "paper's mean speed on the default track) (default: the dataset's, 0.75,0.85,1.0)",
+    )
+    p.add_argument(
         "--jobs",
         type=int,
         default=DEFAULT_JOBS,
@@ -310,7 +317,12 @@ def parser() -> argparse.ArgumentParser:
         help="with --backend ray: the Ray cluster to join, e.g. 'auto' or 'ray://head:10001' "
         "(default: start a local Ray)",
     )
-    p.add_argument("--out", type=Path, default=None, help="output folder (default runs/<profile>-<track>)")
+    p.add_argument(
+        "--out",
+        type=Path,
+        default=None,
+        help="output folder (default runs/<profile>-<track>, plus -speeds-<factors> with --speeds)",
+    )
     p.add_argument(
         "--import",
         dest="imports",
@@ -343,6 +355,12 @@ def main(argv: list[str] | None = None) -> dict:
             changes[field_name] = value
     if "epochs" in changes:
         changes["side_epochs"] = None  # --epochs sets every training's epochs
+    if args.speeds is not None:
+        try:
+            changes["speeds"] = tuple(float(v) for v in args.speeds.split(","))
+            profile.replace(speeds=changes["speeds"])
+        except ValueError as error:
+            parser().error(f"--speeds {args.speeds!r}: {error}")
     if args.jobs < 1:
         parser().error(f"--jobs must be >= 1, got {args.jobs}")
     if args.address is not None and args.backend != "ray":

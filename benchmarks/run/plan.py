@@ -107,14 +107,17 @@ def problems_of(source: TrackSource) -> list[str]:
 
 @dataclass(frozen=True)
 class DataSpec:
-    """A dataset of the harness: the paper's grid on one or more tracks, `samples` windows per track."""
+    """A dataset of the harness: the paper's grid on one or more tracks, `samples` windows per track, at the
+    speed factors `speeds` (None: the dataset's own)."""
 
     tracks: tuple[TrackSource, ...]
     samples: int
+    speeds: tuple[float, ...] | None = None
 
     def config(self, source: TrackSource) -> DatasetConfig:
         track = source.load() if source.centerline is not None else source.spec
-        return DatasetConfig(track=track, raceline=source.raceline).for_samples(self.samples)
+        speeds = {} if self.speeds is None else {"speeds": self.speeds}
+        return DatasetConfig(track=track, raceline=source.raceline, **speeds).for_samples(self.samples)
 
     def load(self, progress: bool = False) -> RacingDataset:
         """The dataset (simulated once, then read from the dataset cache)."""
@@ -131,7 +134,10 @@ class DataSpec:
         return "+".join(keys)
 
     def to_json(self) -> dict:
-        return {"tracks": [asdict(t) for t in self.tracks], "samples": self.samples}
+        """What a task's cache key records of its data (`speeds` only when set, so that the keys of runs at the
+        dataset's own speeds did not change when the option came)."""
+        out = {"tracks": [asdict(t) for t in self.tracks], "samples": self.samples}
+        return out if self.speeds is None else {**out, "speeds": list(self.speeds)}
 
 
 def split_indices(ds: RacingDataset, split: str, test_tracks: tuple[str, ...] = ()) -> dict[str, np.ndarray]:
@@ -344,7 +350,7 @@ class Plan:
 def build_plan(profile, source: TrackSource, refs: tuple[str, ...]) -> Plan:
     """The tasks of a run of `profile` on the track `source` for the predictors `refs` (names or plug-ins)."""
     noise = tuple(range(profile.noise_seeds))
-    data = DataSpec((source,), profile.samples)
+    data = DataSpec((source,), profile.samples, profile.speeds)
     entries = tuple(entry(ref, ref) for ref in refs)
 
     code = {ref: source_hash(ref) for ref in {*refs, "pcmp"}}
@@ -408,7 +414,7 @@ def build_plan(profile, source: TrackSource, refs: tuple[str, ...]) -> Plan:
     if profile.cross_tracks is not None and chosen:
         train_tracks, test_tracks = profile.cross_tracks
         sources = tuple(track_source(t) for t in (*train_tracks, *test_tracks))
-        cross_data = DataSpec(sources, profile.cross_samples)
+        cross_data = DataSpec(sources, profile.cross_samples, profile.speeds)
         cross = tasks(
             [entry(r, r, "cross") for r in chosen],
             "tracks",

@@ -58,6 +58,10 @@ class Profile:
     for none."""
     wheelbases: tuple[float, ...] = ()
     """PCMP wheelbases of the sweep (the paper's figure); empty for none."""
+    speeds: tuple[float, ...] | None = None
+    """Speed factors of every dataset's grid (fractions of each line's speed profile, at least two: the speed
+    shift holds out the fastest); None: the dataset's own, `f1race_env.controllers.SPEED_FACTORS` (0.75, 0.85,
+    1.0). `--speeds 0.32,0.36,0.42` drives the default track at about the paper's mean speed."""
     cross_tracks: tuple[tuple[str, ...], tuple[str, ...]] | None = None
     """(training tracks, held-out test tracks) of the across-tracks table; None for none."""
     cross_samples: int = 0
@@ -98,6 +102,14 @@ class Profile:
             )
         if any(not w > 0 for w in self.wheelbases):
             raise ValueError(f"profile {self.name!r}: wheelbases must be > 0, got {self.wheelbases!r}")
+        if self.speeds is not None:
+            speeds = tuple(float(v) for v in self.speeds)
+            if len(set(speeds)) < 2 or any(not 0.0 < v <= 2.0 for v in speeds):
+                raise ValueError(
+                    f"profile {self.name!r}: speeds must be at least two distinct speed factors in (0, 2], got "
+                    f"{self.speeds!r}"
+                )
+            object.__setattr__(self, "speeds", tuple(sorted(set(speeds))))
 
     def default_predictors(self) -> tuple[str, ...]:
         """The predictors of the main tables when `--predictors` is not given."""

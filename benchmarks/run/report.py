@@ -25,6 +25,7 @@ from benchmarks.run.plan import (
     feature_label,
 )
 from benchmarks.run.tasks import METRICS, load_eval, load_record
+from f1race_env.controllers import SPEED_FACTORS
 
 COLUMNS = ("ade", "fde", "iou", "heading", "miss")
 
@@ -467,7 +468,24 @@ def _status(checks: list[bool | None]) -> str:
 
 
 #: The out-of-distribution tables the physics verdict reads, with how it names each.
-OOD_SPLITS = (("ood", "Race line"), ("ood_speed", "Speed factor 1.0 unseen"), ("tracks", "Held-out tracks"))
+OOD_SPLITS = (("ood", "Race line"), ("ood_speed", "Speed factor {fastest} unseen"), ("tracks", "Held-out tracks"))
+
+
+def speed_factors(results: dict) -> tuple[float, ...]:
+    """The speed factors of a run's datasets (the dataset's own unless the run set them with --speeds)."""
+    return tuple(results.get("config", {}).get("speeds") or SPEED_FACTORS)
+
+
+def _factor(value: float) -> str:
+    """A speed factor as the leaderboard writes it: 0.85, 1.0."""
+    text = f"{value:g}"
+    return text if "." in text else f"{text}.0"
+
+
+def _listed(values) -> str:
+    """'a', 'a and b', 'a, b and c' of speed factors."""
+    words = [_factor(v) for v in values]
+    return words[0] if len(words) == 1 else ", ".join(words[:-1]) + " and " + words[-1]
 
 
 def physics_verdict(results: dict) -> str:
@@ -496,7 +514,9 @@ def physics_verdict(results: dict) -> str:
         "below zero)."
     ]
     statuses = [status]
+    fastest = _factor(max(speed_factors(results)))
     for name, title in OOD_SPLITS:
+        title = title.format(fastest=fastest)
         ood = tables.get(name, {})
         candidates = [k for k in ood if ood[k].get("learned") and is_physics(k)]
         if "lstm" not in ood or "cv" not in ood or not candidates:
@@ -751,6 +771,7 @@ def render_leaderboard(results: dict, figures: dict[str, str]) -> str:
     c = results["config"]
     m = results["machine"]
     tables = results["tables"]
+    speeds = sorted(speed_factors(results))
     out = [
         "# f1race leaderboard",
         "",
@@ -758,8 +779,10 @@ def render_leaderboard(results: dict, figures: dict[str, str]) -> str:
         f"({c['profile_description']}), on {m['cpus']} CPUs ({m['platform']}), started {results['started']}, "
         f"{run_time(results)}. Do not edit by hand: rerun the command.",
         "",
-        f"Track `{results['track']}`; {c['samples']:,} windows requested ({c['n_samples']:,} generated: 24 traces of "
-        f"{c['duration_s']:g} s = 4 lines x 2 drivers x 3 speed factors); epochs "
+        f"Track `{results['track']}`; {c['samples']:,} windows requested ({c['n_samples']:,} generated: "
+        f"{4 * 2 * len(speeds)} traces of {c['duration_s']:g} s = 4 lines x 2 drivers x {len(speeds)} speed factors"
+        f"{'' if c.get('speeds') is None else f' ({_listed(speeds)}, set with --speeds)'}"
+        "); epochs "
         f"{c['epochs'] if c['epochs'] is not None else 'each predictor’s own'}; {c['train_seeds']} training "
         f"seed(s) on the paper's tables, {c['noise_seeds']} noise seeds (sigma 0.01 on x, y, theta, v of the "
         f"inputs). Cells are mean ± std over training seeds x noise seeds of the test-set mean. The paper's "
@@ -785,7 +808,7 @@ def render_leaderboard(results: dict, figures: dict[str, str]) -> str:
             id_table(results, "id_blocks") if tables.get("id_blocks") else "",
         ),
         (
-            "## Speed shift: trained on speed factors 0.75 and 0.85, tested on 1.0",
+            f"## Speed shift: trained on speed factors {_listed(speeds[:-1])}, tested on {_factor(speeds[-1])}",
             ood_table(results, "ood_speed") if tables.get("ood_speed") else "",
         ),
         (

@@ -2,6 +2,8 @@
 it adds (speed shift, across tracks), the stage cache (damage and stale inputs are never used), dataset sizes
 by target count, and tracks given as F1TENTH racetracks folders."""
 
+import json
+
 import numpy as np
 import pytest
 
@@ -146,7 +148,9 @@ def test_front_page_numbers_come_from_the_committed_results():
     from benchmarks.run import publish, report
     from benchmarks.run.store import read_json
 
-    files = sorted(f for f in publish.RESULTS_DIR.glob("*.json") if f.name.split("-")[0] in PROFILES)  # harness runs
+    files = sorted(
+        f for f in publish.RESULTS_DIR.glob("*.json") if f.name.split("-")[0] in PROFILES and "-speeds-" not in f.name
+    )  # harness runs at the dataset's own speeds (a run with --speeds writes only its own section)
     if not files:
         pytest.skip("no published run yet")
     board = (publish.ROOT / "leaderboard.md").read_text()
@@ -172,6 +176,7 @@ def test_front_page_numbers_come_from_the_committed_results():
     for f in files:
         results = read_json(f)
         rel = f.relative_to(publish.ROOT).as_posix()
+        kept[publish.SPEEDS_START, publish.SPEEDS_END] = publish.speeds_block(f.stem)  # against this run's tables
         expected = report.render_leaderboard(results, results["figures"])
         for start, end in publish.KEPT_SECTIONS:
             if kept[start, end] is not None:
@@ -335,6 +340,52 @@ def test_the_verdict_says_where_on_the_lap_a_physics_predictor_loses():
     assert race.endswith("its ADE exceeds the LSTM's in 3 of 5 stretches, at s = 0-20, 40-50 m.")
     assert "exceeds CV's" not in race  # it beats CV: no place to show
     assert "Along the lap" not in physics_verdict({"tables": tables})  # a run without the curves
+
+
+def test_a_run_at_the_papers_speeds_publishes_its_own_section_beside_the_run_at_the_default_speeds(tmp_path):
+    """`--speeds ... --publish` keeps the leaderboard and README, writes its results beside the default run's and
+    a section comparing both with the paper's rows (within 20% of ADE and FDE counts as reproduced)."""
+    from benchmarks.run import publish
+
+    def run(speeds, rows, mean_speed):
+        table = {k: {m: _cell(v) for m, v in zip(("ade", "fde", "iou"), r, strict=True)} for k, r in rows.items()}
+        return {
+            "profile": "paper",
+            "track": "speedway",
+            "command": "python -m benchmarks.run --profile paper" + (" --speeds 0.32,0.36,0.42" if speeds else ""),
+            "commit": "abc1234",
+            "duration_s": 600.0,
+            "machine": {"jobs": 2},
+            "config": {"speeds": speeds, "train_seeds": 1, "epochs": 350, "noise_seeds": 30},
+            "tables": {"id": table, "speed": {"mean_speed": mean_speed}, "training": {}},
+            "figures": {},
+        }
+
+    results = tmp_path / "benchmarks" / "results"
+    results.mkdir(parents=True)
+    default = run(None, {"pcmp_paper": (0.0566, 0.1361, 0.755), "cv": (0.06, 0.16, 0.75)}, 6.75)
+    (results / "paper-speedway.json").write_text(json.dumps(default))
+    (tmp_path / "leaderboard.md").write_text("# f1race leaderboard\n\ntables\n")
+    (tmp_path / "README.md").write_text("untouched\n")
+    out = tmp_path / "slow"
+    out.mkdir()
+    rows = {"pcmp_paper": (0.050, 0.125, 0.78), "ctrv_paper": (0.40, 1.1, 0.35), "cv": (0.03, 0.08, 0.8)}
+    (out / "results.json").write_text(json.dumps(run([0.32, 0.36, 0.42], rows, 2.86)))
+    target = publish.publish(out, root=tmp_path)
+    assert target.name == "paper-speedway-speeds-0.32-0.36-0.42.json" and target.is_file()
+    assert json.loads((results / "paper-speedway.json").read_text()) == default
+    board = (tmp_path / "leaderboard.md").read_text()
+    assert board.startswith("# f1race leaderboard\n\ntables\n")
+    assert (tmp_path / "README.md").read_text() == "untouched\n"
+    section = publish.find_block(board, publish.SPEEDS_START, publish.SPEEDS_END)
+    assert publish.SPEEDS_TITLE in section and "--speeds 0.32,0.36,0.42` at commit `abc1234`" in section
+    assert "speed factors 0.32, 0.36 and 0.42" in section
+    assert "average 2.86 m/s, those of the tables above 6.75" in section
+    row = "| `pcmp_paper` | 0.0492 / 0.1202 / 0.7825 | 0.0500 / 0.1250 / 0.780 | 1.02, 1.04 | 0.0566 / 0.1361 / 0.755 "
+    assert row + "| 1.15, 1.13 | yes |" in section
+    assert "`cv`" not in section  # the paper has no row for it
+    summary = "At these speeds 1 of 2 reproduce the paper's row (`pcmp_paper`); at the default speeds 1 (`pcmp_paper`)."
+    assert summary in section
 
 
 def test_physics_predictors_are_paired_with_the_lstm_when_neither_is_the_best_learned():

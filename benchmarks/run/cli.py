@@ -157,7 +157,8 @@ def run_benchmark(options: RunOptions) -> dict:
     write_json(out / RESULTS_FILE, payload)
     atomic_write_text(out / LEADERBOARD_FILE, report.render_leaderboard(payload, figure_paths))
     if options.publish:
-        print(f"published {publish(out)}, leaderboard.md and README.md's headline", file=sys.stderr)
+        written = "its section of leaderboard.md" if profile.speeds else "leaderboard.md and README.md's headline"
+        print(f"published {publish(out)} and {written}", file=sys.stderr)
     print(report.terminal_summary(payload))
     print(
         f"\nwrote {out / RESULTS_FILE}, {out / LEADERBOARD_FILE}"

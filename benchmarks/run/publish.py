@@ -26,12 +26,29 @@ RL_END = "<!-- rl end -->"
 #: The markers of the physics floor's section (`python -m benchmarks.floor --publish`).
 FLOOR_START = "<!-- floor: written by `python -m benchmarks.floor --publish` from benchmarks/results -->"
 FLOOR_END = "<!-- floor end -->"
+#: The markers of the section on runs at other speed factors (`python -m benchmarks.run --speeds ... --publish`).
+SPEEDS_START = "<!-- speeds: written by `python -m benchmarks.run --speeds ... --publish` from benchmarks/results -->"
+SPEEDS_END = "<!-- speeds end -->"
+SPEEDS_TITLE = "## At the paper's speeds: the rows the paper has, driven slower"
 #: Sections of leaderboard.md that other commands write and a publish of the harness keeps, in this order.
-KEPT_SECTIONS = ((FLOOR_START, FLOOR_END), (RL_START, RL_END))
+KEPT_SECTIONS = ((SPEEDS_START, SPEEDS_END), (FLOOR_START, FLOOR_END), (RL_START, RL_END))
 
 
 def run_name(results: dict) -> str:
-    return f"{results['profile']}-{results['track']}"
+    """`<profile>-<track>`, with `-speeds-<factors>` for a run that set its speed factors."""
+    speeds = results["config"].get("speeds")
+    suffix = "" if speeds is None else "-speeds-" + "-".join(f"{v:g}" for v in speeds)
+    return f"{results['profile']}-{results['track']}{suffix}"
+
+
+def speeds_block(default_name: str, results_dir: Path = RESULTS_DIR) -> str | None:
+    """The speeds section from the published runs `<default_name>-speeds-*.json` beside the published run
+    `<default_name>.json` (None without such runs)."""
+    runs = [read_json(f) for f in sorted(results_dir.glob(f"{default_name}-speeds-*.json"))]
+    if not runs:
+        return None
+    default = read_json(results_dir / f"{default_name}.json")
+    return "\n".join([SPEEDS_START, SPEEDS_TITLE, "", report.speeds_section(runs, default), SPEEDS_END])
 
 
 def headline(results: dict, source: str) -> str:
@@ -91,11 +108,14 @@ def update_readme(text: str, block: str) -> str:
 
 
 def publish(out: Path, root: Path = ROOT) -> Path:
-    """Publish the run in `out` (see the module docstring); returns the path of the results JSON."""
+    """Publish the run in `out` (see the module docstring); returns the path of the results JSON. A run at
+    other speed factors (`--speeds`) is published beside the run of its profile and track: its results and
+    figures are copied, and it writes only the leaderboard's speeds section."""
     results = read_json(Path(out) / "results.json")
     if results is None:
         raise ValueError(f"{out} holds no results.json to publish")
     name = run_name(results)
+    default_name = f"{results['profile']}-{results['track']}"
     results_dir = root / "benchmarks" / "results"
     figure_dir = results_dir / "figures" / name
     if figure_dir.exists():
@@ -111,11 +131,17 @@ def publish(out: Path, root: Path = ROOT) -> Path:
     write_json(target, results)
     board = root / "leaderboard.md"
     old = board.read_text() if board.exists() else ""
+    if name != default_name:
+        atomic_write_text(board, set_section(old, SPEEDS_START, SPEEDS_END, speeds_block(default_name, results_dir)))
+        return target
     text = report.render_leaderboard(results, figures)
-    for start, end in KEPT_SECTIONS:  # the floor's and the RL benchmark's sections
+    for start, end in KEPT_SECTIONS:  # the speeds, floor and RL benchmark sections
         kept = find_block(old, start, end)
         if kept is not None:
             text = set_section(text, start, end, kept)
+    speeds = speeds_block(default_name, results_dir)  # against this run's tables now
+    if speeds is not None:
+        text = set_section(text, SPEEDS_START, SPEEDS_END, speeds)
     atomic_write_text(board, text)
     readme = root / "README.md"
     atomic_write_text(readme, update_readme(readme.read_text(), headline(results, target.relative_to(root).as_posix())))

@@ -593,6 +593,71 @@ def _where_behind(along: dict, test: str, label: str, other: str) -> str:
     )
 
 
+#: How far (relative) from the paper's ADE and FDE a row may be to count as reproducing it (issue 14's bar).
+REPRODUCED_WITHIN = 0.2
+
+
+def _test_speed(results: dict) -> float | None:
+    return results["tables"].get("speed", {}).get("mean_speed")
+
+
+def speeds_section(runs: list[dict], default: dict | None) -> str:
+    """The body of the leaderboard's section on runs at other speed factors (`--speeds`): for each run, every
+    predictor the paper has a row for, its in-distribution ADE, FDE and IoU beside the paper's and beside the
+    same predictor at the dataset's own speeds (`default`, the published run of the same profile and track,
+    if any), and whether it comes within `REPRODUCED_WITHIN` of the paper's ADE and FDE."""
+    low, high = paper.PAPER_MEAN_SPEED
+    out = [
+        f"Every error grows with the distance a car covers in the 0.6 s horizon (the error-by-speed table), and "
+        f"the tables above drive the default track more than twice as fast as the paper's traces ({low:.1f} to "
+        f"{high:.1f} m/s on {paper.PAPER_TRACK}). These runs drive it slower (`--speeds`), to compare with the "
+        f"paper's columns at the paper's speeds. A row reproduces the paper when its ADE and FDE both lie within "
+        f"{REPRODUCED_WITHIN:.0%} of the paper's."
+    ]
+    base = default["tables"].get("id", {}) if default else {}
+    for run in runs:
+        c, table = run["config"], run["tables"].get("id", {})
+        speed, base_speed = _test_speed(run), _test_speed(default) if default else None
+        out += [
+            "",
+            f"`{run['command']}` at commit `{run['commit']}`, {run_time(run)}: speed factors "
+            f"{_listed(speed_factors(run))}, {c['train_seeds']} training seed(s), {c['epochs']} epochs, "
+            f"{c['noise_seeds']} noise seeds; its in-distribution test windows average {speed:.2f} m/s"
+            + (f", those of the tables above {base_speed:.2f} m/s." if base_speed else "."),
+            "",
+        ]
+        heads = ["predictor", "paper ADE / FDE / IoU", "ADE / FDE / IoU here", "x paper (ADE, FDE)", "reproduced"]
+        if base:
+            heads[3:3] = ["at the default speeds", "x paper (ADE, FDE)"]
+        rows, reproduced = [], {"here": [], "default": []}
+        for label in _sorted(table):
+            ref = paper.ID.get(paper.paper_row(label) or "")
+            if ref is None:
+                continue
+            cells = [f"`{label}`", f"{ref[0]:.4f} / {ref[1]:.4f} / {ref[2]:.4f}"]
+            for where, row in (("here", table[label]), ("default", base.get(label))):
+                if where == "default" and not base:
+                    continue
+                if row is None:
+                    cells += ["", ""]
+                    continue
+                ade, fde, iou = (row[m]["mean"] for m in ("ade", "fde", "iou"))
+                ratios = (ade / ref[0], fde / ref[1])
+                if all(abs(r - 1.0) <= REPRODUCED_WITHIN for r in ratios):
+                    reproduced[where].append(label)
+                cells += [f"{ade:.4f} / {fde:.4f} / {iou:.3f}", f"{ratios[0]:.2f}, {ratios[1]:.2f}"]
+            cells.append("yes" if label in reproduced["here"] else "no")
+            rows.append(cells)
+        out.append(_table(heads, rows))
+        named = ", ".join(f"`{k}`" for k in reproduced["here"]) or "none"
+        line = f"At these speeds {len(reproduced['here'])} of {len(rows)} reproduce the paper's row ({named})"
+        if base:
+            named = ", ".join(f"`{k}`" for k in reproduced["default"]) or "none"
+            line += f"; at the default speeds {len(reproduced['default'])} ({named})"
+        out += ["", line + "."]
+    return "\n".join(out)
+
+
 def coverage_table(results: dict) -> str:
     rows = []
     for label, kinds in results["tables"].get("coverage", {}).items():

@@ -384,8 +384,19 @@ def test_a_run_at_the_papers_speeds_publishes_its_own_section_beside_the_run_at_
     row = "| `pcmp_paper` | 0.0492 / 0.1202 / 0.7825 | 0.0500 / 0.1250 / 0.780 | 1.02, 1.04 | 0.0566 / 0.1361 / 0.755 "
     assert row + "| 1.15, 1.13 | yes |" in section
     assert "`cv`" not in section  # the paper has no row for it
-    summary = "At these speeds 1 of 2 reproduce the paper's row (`pcmp_paper`); at the default speeds 1 (`pcmp_paper`)."
-    assert summary in section
+    assert (
+        "| `ctrv_paper` | 0.2568 / 0.7400 / 0.4364 | 0.4000 / 1.1000 / 0.350 | 1.56, 1.49 |  |  | no: higher error |"
+        in section
+    )
+    assert (
+        "At these speeds 1 of 2 reproduce the paper's row (`pcmp_paper`); lower error than the paper's: none; "
+        in section
+    )
+    assert "higher: `ctrv_paper`. At the default speeds 1 of 1 reproduce the paper's row (`pcmp_paper`)" in section
+    assert (
+        "Constant velocity, which the paper does not report, scores ADE 0.0300 here and 0.0600 at the default"
+        in section
+    )
 
 
 def test_physics_predictors_are_paired_with_the_lstm_when_neither_is_the_best_learned():

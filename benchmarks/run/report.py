@@ -601,6 +601,31 @@ def _test_speed(results: dict) -> float | None:
     return results["tables"].get("speed", {}).get("mean_speed")
 
 
+def _reproduction(ratios: tuple[float, ...]) -> str:
+    """ "yes" when every ratio to the paper's number lies within `REPRODUCED_WITHIN` of 1, else "no" with the
+    direction when all ratios share one."""
+    if all(abs(r - 1.0) <= REPRODUCED_WITHIN for r in ratios):
+        return "yes"
+    if all(r < 1.0 for r in ratios):
+        return "no: lower error"
+    return "no: higher error" if all(r > 1.0 for r in ratios) else "no"
+
+
+def _reproduction_summary(where: str, verdicts: dict[str, str]) -> str:
+    """One sentence: which rows reproduce the paper's, and which miss it on either side."""
+
+    def named(labels) -> str:
+        return ", ".join(f"`{k}`" for k in labels) or "none"
+
+    yes = [k for k, v in verdicts.items() if v == "yes"]
+    lower = [k for k, v in verdicts.items() if v == "no: lower error"]
+    higher = [k for k, v in verdicts.items() if v == "no: higher error"]
+    return (
+        f"{where} {len(yes)} of {len(verdicts)} reproduce the paper's row ({named(yes)}); lower error than the "
+        f"paper's: {named(lower)}; higher: {named(higher)}."
+    )
+
+
 def speeds_section(runs: list[dict], default: dict | None) -> str:
     """The body of the leaderboard's section on runs at other speed factors (`--speeds`): for each run, every
     predictor the paper has a row for, its in-distribution ADE, FDE and IoU beside the paper's and beside the
@@ -629,7 +654,7 @@ def speeds_section(runs: list[dict], default: dict | None) -> str:
         heads = ["predictor", "paper ADE / FDE / IoU", "ADE / FDE / IoU here", "x paper (ADE, FDE)", "reproduced"]
         if base:
             heads[3:3] = ["at the default speeds", "x paper (ADE, FDE)"]
-        rows, reproduced = [], {"here": [], "default": []}
+        rows, verdicts = [], {"here": {}, "default": {}}
         for label in _sorted(table):
             ref = paper.ID.get(paper.paper_row(label) or "")
             if ref is None:
@@ -643,18 +668,19 @@ def speeds_section(runs: list[dict], default: dict | None) -> str:
                     continue
                 ade, fde, iou = (row[m]["mean"] for m in ("ade", "fde", "iou"))
                 ratios = (ade / ref[0], fde / ref[1])
-                if all(abs(r - 1.0) <= REPRODUCED_WITHIN for r in ratios):
-                    reproduced[where].append(label)
+                verdicts[where][label] = _reproduction(ratios)
                 cells += [f"{ade:.4f} / {fde:.4f} / {iou:.3f}", f"{ratios[0]:.2f}, {ratios[1]:.2f}"]
-            cells.append("yes" if label in reproduced["here"] else "no")
+            cells.append(verdicts["here"][label])
             rows.append(cells)
-        out.append(_table(heads, rows))
-        named = ", ".join(f"`{k}`" for k in reproduced["here"]) or "none"
-        line = f"At these speeds {len(reproduced['here'])} of {len(rows)} reproduce the paper's row ({named})"
+        out += [_table(heads, rows), "", _reproduction_summary("At these speeds", verdicts["here"])]
         if base:
-            named = ", ".join(f"`{k}`" for k in reproduced["default"]) or "none"
-            line += f"; at the default speeds {len(reproduced['default'])} ({named})"
-        out += ["", line + "."]
+            out[-1] += " " + _reproduction_summary("At the default speeds", verdicts["default"])
+        if "cv" in table:
+            out[-1] += (
+                f" Constant velocity, which the paper does not report, scores ADE {table['cv']['ade']['mean']:.4f}"
+                + (f" here and {base['cv']['ade']['mean']:.4f} at the default speeds" if "cv" in base else " here")
+                + ": how much a track at a speed asks of a predictor."
+            )
     return "\n".join(out)
 
 

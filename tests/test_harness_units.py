@@ -381,6 +381,8 @@ def test_a_run_at_the_papers_speeds_publishes_its_own_section_beside_the_run_at_
     assert publish.SPEEDS_TITLE in section and "--speeds 0.32,0.36,0.42` at commit `abc1234`" in section
     assert "speed factors 0.32, 0.36 and 0.42" in section
     assert "average 2.86 m/s, those of the tables above 6.75" in section
+    heads = "| predictor | paper ADE / FDE / IoU | ADE / FDE / IoU here | x paper (ADE, FDE) | at the default speeds |"
+    assert heads + " x paper (ADE, FDE) | reproduced |" in section
     row = "| `pcmp_paper` | 0.0492 / 0.1202 / 0.7825 | 0.0500 / 0.1250 / 0.780 | 1.02, 1.04 | 0.0566 / 0.1361 / 0.755 "
     assert row + "| 1.15, 1.13 | yes |" in section
     assert "`cv`" not in section  # the paper has no row for it

@@ -653,7 +653,7 @@ def speeds_section(runs: list[dict], default: dict | None) -> str:
         ]
         heads = ["predictor", "paper ADE / FDE / IoU", "ADE / FDE / IoU here", "x paper (ADE, FDE)", "reproduced"]
         if base:
-            heads[3:3] = ["at the default speeds", "x paper (ADE, FDE)"]
+            heads[4:4] = ["at the default speeds", "x paper (ADE, FDE)"]
         rows, verdicts = [], {"here": {}, "default": {}}
         for label in _sorted(table):
             ref = paper.ID.get(paper.paper_row(label) or "")

@@ -399,6 +399,14 @@ def test_a_run_at_the_papers_speeds_publishes_its_own_section_beside_the_run_at_
         "Constant velocity, which the paper does not report, scores ADE 0.0300 here and 0.0600 at the default"
         in section
     )
+    # a run on another track: after the default track's, without the default speeds' columns
+    tight = run([0.36, 0.48], {"pcmp_paper": (0.04, 0.11, 0.8)}, 2.9)
+    tight["track"] = "generated-tight-2"
+    (out / "results.json").write_text(json.dumps(tight))
+    assert publish.publish(out, root=tmp_path).name == "paper-generated-tight-2-speeds-0.36-0.48.json"
+    section = publish.find_block((tmp_path / "leaderboard.md").read_text(), publish.SPEEDS_START, publish.SPEEDS_END)
+    assert section.index("track `speedway`") < section.index("track `generated-tight-2`")
+    assert "| `pcmp_paper` | 0.0492 / 0.1202 / 0.7825 | 0.0400 / 0.1100 / 0.800 | 0.81, 0.92 | yes |" in section
 
 
 def test_physics_predictors_are_paired_with_the_lstm_when_neither_is_the_best_learned():

@@ -18,6 +18,7 @@ import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
+from benchmarks.dataset import DEFAULT_TRACK
 from benchmarks.run import figures, report
 from benchmarks.run.executor import run_tasks
 from benchmarks.run.plan import SPLITS, Plan, build_plan, factory_of, problems_of, track_source
@@ -27,7 +28,6 @@ from benchmarks.run.store import read_arrays, write_json
 from benchmarks.run.tasks import ConformalTask, conformal, examples_path, load_eval, train_eval
 from f1race_env.storage import atomic_write_text
 
-DEFAULT_TRACK = "speedway"
 DEFAULT_JOBS = max(1, os.cpu_count() or 1)
 RESULTS_FILE, LEADERBOARD_FILE = "results.json", "leaderboard.md"
 BACKENDS = ("local", "ray")

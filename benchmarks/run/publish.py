@@ -11,6 +11,7 @@ from __future__ import annotations
 import shutil
 from pathlib import Path
 
+from benchmarks.dataset import DEFAULT_TRACK
 from benchmarks.run import report
 from benchmarks.run.store import read_json, write_json
 from f1race_env.storage import atomic_write_text
@@ -42,12 +43,15 @@ def run_name(results: dict) -> str:
 
 
 def speeds_block(default_name: str, results_dir: Path = RESULTS_DIR) -> str | None:
-    """The speeds section from the published runs `<default_name>-speeds-*.json` beside the published run
-    `<default_name>.json` (None without such runs)."""
-    runs = [read_json(f) for f in sorted(results_dir.glob(f"{default_name}-speeds-*.json"))]
+    """The speeds section from the published runs of the same profile at other speed factors (any track; the
+    default track's first) beside the published run `<default_name>.json` (None without such runs)."""
+    default = read_json(results_dir / f"{default_name}.json")
+    profile = default_name.split("-", 1)[0]
+    runs = [read_json(f) for f in sorted(results_dir.glob(f"{profile}-*-speeds-*.json"))]
+    runs = [r for r in runs if r is not None and r["profile"] == profile]
     if not runs:
         return None
-    default = read_json(results_dir / f"{default_name}.json")
+    runs.sort(key=lambda r: (f"{r['profile']}-{r['track']}" != default_name, r["track"]))
     return "\n".join([SPEEDS_START, SPEEDS_TITLE, "", report.speeds_section(runs, default), SPEEDS_END])
 
 
@@ -132,6 +136,8 @@ def publish(out: Path, root: Path = ROOT) -> Path:
     board = root / "leaderboard.md"
     old = board.read_text() if board.exists() else ""
     if name != default_name:
+        if not (results_dir / f"{default_name}.json").exists():  # another track: beside the default track's run
+            default_name = f"{results['profile']}-{DEFAULT_TRACK}"
         atomic_write_text(board, set_section(old, SPEEDS_START, SPEEDS_END, speeds_block(default_name, results_dir)))
         return target
     text = report.render_leaderboard(results, figures)

@@ -628,24 +628,25 @@ def _reproduction_summary(where: str, verdicts: dict[str, str]) -> str:
 
 def speeds_section(runs: list[dict], default: dict | None) -> str:
     """The body of the leaderboard's section on runs at other speed factors (`--speeds`): for each run, every
-    predictor the paper has a row for, its in-distribution ADE, FDE and IoU beside the paper's and beside the
-    same predictor at the dataset's own speeds (`default`, the published run of the same profile and track,
-    if any), and whether it comes within `REPRODUCED_WITHIN` of the paper's ADE and FDE."""
+    predictor the paper has a row for, its in-distribution ADE, FDE and IoU beside the paper's and, for a run
+    on the track of `default` (the published run at the dataset's own speeds, if any), beside the same
+    predictor there; and whether it comes within `REPRODUCED_WITHIN` of the paper's ADE and FDE."""
     low, high = paper.PAPER_MEAN_SPEED
     out = [
         f"Every error grows with the distance a car covers in the 0.6 s horizon (the error-by-speed table), and "
         f"the tables above drive the default track more than twice as fast as the paper's traces ({low:.1f} to "
-        f"{high:.1f} m/s on {paper.PAPER_TRACK}). These runs drive it slower (`--speeds`), to compare with the "
+        f"{high:.1f} m/s on {paper.PAPER_TRACK}). These runs drive slower (`--speeds`), to compare with the "
         f"paper's columns at the paper's speeds. A row reproduces the paper when its ADE and FDE both lie within "
         f"{REPRODUCED_WITHIN:.0%} of the paper's."
     ]
-    base = default["tables"].get("id", {}) if default else {}
     for run in runs:
         c, table = run["config"], run["tables"].get("id", {})
-        speed, base_speed = _test_speed(run), _test_speed(default) if default else None
+        same_track = default is not None and default["track"] == run["track"]
+        base = default["tables"].get("id", {}) if same_track else {}
+        speed, base_speed = _test_speed(run), _test_speed(default) if same_track else None
         out += [
             "",
-            f"`{run['command']}` at commit `{run['commit']}`, {run_time(run)}: speed factors "
+            f"`{run['command']}` at commit `{run['commit']}`, {run_time(run)}: track `{run['track']}`, speed factors "
             f"{_listed(speed_factors(run))}, {c['train_seeds']} training seed(s), {c['epochs']} epochs, "
             f"{c['noise_seeds']} noise seeds; its in-distribution test windows average {speed:.2f} m/s"
             + (f", those of the tables above {base_speed:.2f} m/s." if base_speed else "."),

@@ -235,8 +235,8 @@ class PCMPSTNet(PCMPNet):
         if self.highlevel:
             speed = u[..., 1] + history[:, -1:, 3]
             states = st.rollout_highlevel(state0, u[..., 0], speed, self.params, self.dt, 1, self.method)
-        elif self.method == "rk4":  # the fused kernels: the same states, a hand-written backward
-            states = fused_rollout(state0, u, self.params, self.dt)
+        elif self.method == "rk4":  # the fused kernels: the same poses, a hand-written backward
+            return fused_rollout(state0, u, self.params, self.dt, POSE_COLUMNS)
         else:
             states = st.rollout(state0, u, self.params, self.dt, 1, self.method)
         return states[..., list(POSE_COLUMNS)]

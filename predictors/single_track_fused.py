@@ -5,12 +5,14 @@
 the raw `inputs`, without building an autograd graph of thousands of small torch operations per step:
 
 - **Forward**: `f1race_env.vehicle`'s own RK4 step of the single-track model (its `_rhs`, input constraints
-  inside), in float64 whatever the tensors' dtype; the states after every step are kept.
+  inside), in float64 whatever the tensors' dtype; the states after every step and the three inner stage
+  states of every step are kept for the backward pass. `columns` picks the state columns returned (PCMP-ST
+  needs the pose only), so that no gather of the (B, T, 7) states runs in torch, nor its backward.
 - **Backward**: reverse-mode through each RK4 step. For x' = x + dt / 6 (k1 + 2 k2 + 2 k3 + k4) with
   k1 = f(x, u), k2 = f(x + dt/2 k1, u), k3 = f(x + dt/2 k2, u), k4 = f(x + dt k3, u), the adjoint of
   x' (lambda) gives the stages' adjoints g4 = dt/6 lambda, then for k = 4, 3, 2, 1 the vector-Jacobian product
   of f at that stage (`_rhs_vjp`: both branches, the limits as in `_constrain`) adds to the adjoints of x,
-  of u and of the previous stage. The stages are recomputed from the stored step states.
+  of u and of the previous stage, at the stage states the forward pass kept.
 
 `_rhs_vjp` differentiates `_rhs` by hand, branch by branch; the limits give subgradients as torch's clamps
 and `where`s do (1 inside a clamp's range, 0 outside it, 0 for an input pushed past a limit). A test checks
@@ -30,10 +32,20 @@ from torch import Tensor
 from f1race_env.layout import DT
 from f1race_env.vehicle import DEFAULT_PARAMS, GRAVITY, STATE_DIM, VehicleParams, _rhs, _unpack
 
+#: Every column of the state.
+ALL_COLUMNS = tuple(range(STATE_DIM))
 
-def fused_rollout(state0: Tensor, inputs: Tensor, params: VehicleParams = DEFAULT_PARAMS, dt: float = DT) -> Tensor:
-    """States (B, T, 7) after each of T RK4 steps of dt from `state0` (B, 7) with raw `inputs` (B, T, 2) held
-    over each step (module docstring); differentiable with respect to both."""
+
+def fused_rollout(
+    state0: Tensor,
+    inputs: Tensor,
+    params: VehicleParams = DEFAULT_PARAMS,
+    dt: float = DT,
+    columns: tuple[int, ...] = ALL_COLUMNS,
+) -> Tensor:
+    """The state `columns` (B, T, len(columns); all 7 by default) after each of T RK4 steps of dt from `state0`
+    (B, 7) with raw `inputs` (B, T, 2) held over each step (module docstring); differentiable with respect to
+    both."""
     if state0.ndim != 2 or state0.shape[1] != STATE_DIM or inputs.ndim != 3 or inputs.shape[0] != state0.shape[0]:
         raise ValueError(
             f"fused_rollout needs state0 (B, 7) and inputs (B, T, 2), got {tuple(state0.shape)} and "
@@ -41,37 +53,46 @@ def fused_rollout(state0: Tensor, inputs: Tensor, params: VehicleParams = DEFAUL
         )
     if inputs.shape[2] != 2 or not dt > 0:
         raise ValueError(f"inputs must be (B, T, 2) and dt > 0, got {tuple(inputs.shape)} and dt={dt!r}")
-    return _FusedRollout.apply(state0, inputs, params, float(dt))
+    if not columns or any(not 0 <= c < STATE_DIM for c in columns):
+        raise ValueError(f"columns must be state columns in [0, {STATE_DIM}), got {columns!r}")
+    return _FusedRollout.apply(state0, inputs, params, float(dt), np.asarray(columns, dtype=np.int64))
 
 
 def rollout_states(state0: np.ndarray, inputs: np.ndarray, params: VehicleParams = DEFAULT_PARAMS, dt: float = DT):
     """float64 states (B, T + 1, 7), `state0` first, of the forward kernel (no autograd): bit for bit
     `f1race_env.vehicle.step_single_track` iterated T times."""
+    return _run_forward(state0, inputs, params, dt, keep_stages=False)[0]
+
+
+def _run_forward(state0, inputs, params: VehicleParams, dt: float, keep_stages: bool):
+    """(states (B, T + 1, 7), stages (B, T, 3, 7) or an empty array) of the forward kernel, in float64."""
     u = np.ascontiguousarray(inputs, dtype=np.float64)
     states = np.empty((u.shape[0], u.shape[1] + 1, STATE_DIM))
     states[:, 0] = state0
-    _forward(states, u, float(dt), params._vector)
-    return states
+    stages = np.empty(u.shape[:2] + (3, STATE_DIM) if keep_stages else (0, 0, 3, STATE_DIM))
+    _forward(states, stages, u, float(dt), params._vector)
+    return states, stages
 
 
 class _FusedRollout(torch.autograd.Function):
     @staticmethod
-    def forward(ctx, state0, inputs, params, dt):
+    def forward(ctx, state0, inputs, params, dt, columns):
         u = np.ascontiguousarray(inputs.detach().numpy(), dtype=np.float64)
-        states = rollout_states(state0.detach().numpy(), u, params, dt)
-        ctx.save_for_backward(torch.from_numpy(states), torch.from_numpy(u))
-        ctx.params, ctx.dt, ctx.dtype = params, dt, state0.dtype
-        return torch.from_numpy(states[:, 1:]).to(state0.dtype)
+        states, stages = _run_forward(state0.detach().numpy(), u, params, dt, keep_stages=True)
+        ctx.save_for_backward(torch.from_numpy(states), torch.from_numpy(stages), torch.from_numpy(u))
+        ctx.params, ctx.dt, ctx.dtype, ctx.columns = params, dt, state0.dtype, columns
+        return torch.from_numpy(states[:, 1:, columns]).to(state0.dtype)
 
     @staticmethod
     @torch.autograd.function.once_differentiable
     def backward(ctx, grad):
-        states, u = ctx.saved_tensors
-        g = np.ascontiguousarray(grad.numpy(), dtype=np.float64)
+        states, stages, u = ctx.saved_tensors
+        g = np.zeros(u.shape[:2] + (STATE_DIM,))
+        g[..., ctx.columns] = grad.numpy()
         g_state0 = np.empty((u.shape[0], STATE_DIM))
         g_inputs = np.empty(u.shape)
-        _backward(states.numpy(), u.numpy(), g, ctx.dt, ctx.params._vector, g_state0, g_inputs)
-        return torch.from_numpy(g_state0).to(ctx.dtype), torch.from_numpy(g_inputs).to(ctx.dtype), None, None
+        _backward(states.numpy(), stages.numpy(), u.numpy(), g, ctx.dt, ctx.params._vector, g_state0, g_inputs)
+        return torch.from_numpy(g_state0).to(ctx.dtype), torch.from_numpy(g_inputs).to(ctx.dtype), None, None, None
 
 
 # --- kernels -----------------------------------------------------------------------------------------------
@@ -102,15 +123,26 @@ def _rk4_stages(s, vd, a, h, p):
     return x1, x2, x3, x4, k1, k2, k3, k4
 
 
+@njit(cache=True, inline="always")
+def _stage(a, i, t, j):
+    return (a[i, t, j, 0], a[i, t, j, 1], a[i, t, j, 2], a[i, t, j, 3], a[i, t, j, 4], a[i, t, j, 5],
+            a[i, t, j, 6])  # fmt: skip
+
+
 @njit(cache=True)
-def _forward(states, u, h, pv):
+def _forward(states, stages, u, h, pv):
+    """RK4 steps from states[:, 0] into states[:, 1:]; the stage states x2, x3, x4 of every step into `stages`
+    (B, T, 3, 7) unless it is empty."""
     p = _unpack(pv)
+    keep = stages.shape[0] > 0
     for i in range(states.shape[0]):
         for t in range(u.shape[1]):
             s = _row(states, i, t)
-            _, _, _, _, k1, k2, k3, k4 = _rk4_stages(s, u[i, t, 0], u[i, t, 1], h, p)
+            _, x2, x3, x4, k1, k2, k3, k4 = _rk4_stages(s, u[i, t, 0], u[i, t, 1], h, p)
             for k in range(7):
                 states[i, t + 1, k] = s[k] + h / 6.0 * (k1[k] + 2.0 * k2[k] + 2.0 * k3[k] + k4[k])
+                if keep:
+                    stages[i, t, 0, k], stages[i, t, 1, k], stages[i, t, 2, k] = x2[k], x3[k], x4[k]
 
 
 @njit(cache=True, inline="always")
@@ -121,14 +153,19 @@ def _combo(cx, x, cy, y):
 
 
 @njit(cache=True)
-def _backward(states, u, grad, h, pv, g_state0, g_inputs):
+def _backward(states, stages, u, grad, h, pv, g_state0, g_inputs):
     p = _unpack(pv)
     for i in range(states.shape[0]):
         lam = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)  # the adjoint of the state after step t
         for t in range(u.shape[1] - 1, -1, -1):
             lam = _combo(1.0, lam, 1.0, _row(grad, i, t))  # plus the loss's own gradient on that state
             vd, a = u[i, t, 0], u[i, t, 1]
-            x1, x2, x3, x4, _, _, _, _ = _rk4_stages(_row(states, i, t), vd, a, h, p)
+            x1, x2, x3, x4 = (
+                _row(states, i, t),
+                _stage(stages, i, t, 0),
+                _stage(stages, i, t, 1),
+                _stage(stages, i, t, 2),
+            )
             # x' = x + h/6 (k1 + 2 k2 + 2 k3 + k4), stage k+1 evaluated at x + c h k_k: backwards from k4
             gx4, gvd4, ga4 = _rhs_vjp(x4, vd, a, _combo(h / 6.0, lam, 0.0, lam), p)
             gx3, gvd3, ga3 = _rhs_vjp(x3, vd, a, _combo(h / 3.0, lam, h, gx4), p)

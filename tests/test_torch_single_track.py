@@ -406,3 +406,25 @@ def test_the_fused_rollout_passes_gradcheck_and_keeps_the_dtype():
     assert out.dtype == torch.float32 and out.shape == (6, 5, 7)
     with pytest.raises(ValueError, match=r"state0 \(B, 7\) and inputs \(B, T, 2\)"):
         fused_rollout(_t(state0[:, :5]), _t(u))
+
+
+def test_the_fused_rollout_returns_the_columns_asked_for_with_the_same_gradients():
+    """`columns` (PCMP-ST's pose) gives exactly the full states' columns, in their order, and exactly the
+    gradients of selecting them afterwards."""
+    from predictors.single_track_fused import fused_rollout
+
+    rng = np.random.default_rng(14)
+    state0 = _random_states(rng, 64)  # every regime, at and beyond the limits
+    u = _random_inputs(rng, (64, 20))
+    columns = (0, 1, 4, 3)
+    weights = _t(rng.normal(size=(64, 20, len(columns))), torch.float32)
+    results = []
+    for picked in (True, False):
+        x, v = _t(state0, torch.float32, grad=True), _t(u, torch.float32, grad=True)
+        out = fused_rollout(x, v, P, columns=columns) if picked else fused_rollout(x, v, P)[..., list(columns)]
+        (out * weights).sum().backward()
+        results.append((out.detach(), x.grad, v.grad))
+    for a, b in zip(*results, strict=True):
+        assert torch.equal(a, b)
+    with pytest.raises(ValueError, match="columns must be state columns in \\[0, 7\\), got \\(0, 7\\)"):
+        fused_rollout(_t(state0), _t(u), columns=(0, 7))

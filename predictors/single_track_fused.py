@@ -123,12 +123,6 @@ def _rk4_stages(s, vd, a, h, p):
     return x1, x2, x3, x4, k1, k2, k3, k4
 
 
-@njit(cache=True, inline="always")
-def _stage(a, i, t, j):
-    return (a[i, t, j, 0], a[i, t, j, 1], a[i, t, j, 2], a[i, t, j, 3], a[i, t, j, 4], a[i, t, j, 5],
-            a[i, t, j, 6])  # fmt: skip
-
-
 @njit(cache=True)
 def _forward(states, stages, u, h, pv):
     """RK4 steps from states[:, 0] into states[:, 1:]; the stage states x2, x3, x4 of every step into `stages`
@@ -160,12 +154,8 @@ def _backward(states, stages, u, grad, h, pv, g_state0, g_inputs):
         for t in range(u.shape[1] - 1, -1, -1):
             lam = _combo(1.0, lam, 1.0, _row(grad, i, t))  # plus the loss's own gradient on that state
             vd, a = u[i, t, 0], u[i, t, 1]
-            x1, x2, x3, x4 = (
-                _row(states, i, t),
-                _stage(stages, i, t, 0),
-                _stage(stages, i, t, 1),
-                _stage(stages, i, t, 2),
-            )
+            kept = stages[i]  # (T, 3, 7): this sample's stage states x2, x3, x4 of every step
+            x1, x2, x3, x4 = _row(states, i, t), _row(kept, t, 0), _row(kept, t, 1), _row(kept, t, 2)
             # x' = x + h/6 (k1 + 2 k2 + 2 k3 + k4), stage k+1 evaluated at x + c h k_k: backwards from k4
             gx4, gvd4, ga4 = _rhs_vjp(x4, vd, a, _combo(h / 6.0, lam, 0.0, lam), p)
             gx3, gvd3, ga3 = _rhs_vjp(x3, vd, a, _combo(h / 3.0, lam, h, gx4), p)

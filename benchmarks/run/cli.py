@@ -90,8 +90,7 @@ def run_benchmark(options: RunOptions) -> dict:
     refs = options.predictors or profile.default_predictors()
     for ref in refs:
         factory_of(ref)  # unknown names and broken plug-ins fail now, before any work
-    speeds = "" if profile.speeds is None else "-speeds-" + "-".join(f"{v:g}" for v in profile.speeds)
-    out = Path(options.out or Path("runs") / f"{profile.name}-{source.name}{speeds}")
+    out = Path(options.out or Path("runs") / f"{profile.name}-{source.name}{profile.speeds_suffix}")
     cache = out / "cache"
     problems = problems_of(source)
     if problems:

@@ -111,6 +111,11 @@ class Profile:
                 )
             object.__setattr__(self, "speeds", tuple(sorted(set(speeds))))
 
+    @property
+    def speeds_suffix(self) -> str:
+        """What names a run at its own speed factors: "" for the dataset's, else "-speeds-<factors>"."""
+        return speeds_suffix(self.speeds)
+
     def default_predictors(self) -> tuple[str, ...]:
         """The predictors of the main tables when `--predictors` is not given."""
         if self.predictors is not None:
@@ -173,3 +178,9 @@ PROFILES: dict[str, Profile] = {
     )
 }
 DEFAULT_PROFILE = "quick"
+
+
+def speeds_suffix(speeds) -> str:
+    """ "-speeds-0.32-0.36-0.42" for speed factors set with --speeds, "" for None (the dataset's own): the suffix
+    of a run's default output folder and of its published name."""
+    return "" if speeds is None else "-speeds-" + "-".join(f"{v:g}" for v in speeds)

@@ -13,6 +13,7 @@ from pathlib import Path
 
 from benchmarks.dataset import DEFAULT_TRACK
 from benchmarks.run import report
+from benchmarks.run.profiles import speeds_suffix
 from benchmarks.run.store import read_json, write_json
 from f1race_env.storage import atomic_write_text
 
@@ -37,9 +38,7 @@ KEPT_SECTIONS = ((SPEEDS_START, SPEEDS_END), (FLOOR_START, FLOOR_END), (RL_START
 
 def run_name(results: dict) -> str:
     """`<profile>-<track>`, with `-speeds-<factors>` for a run that set its speed factors."""
-    speeds = results["config"].get("speeds")
-    suffix = "" if speeds is None else "-speeds-" + "-".join(f"{v:g}" for v in speeds)
-    return f"{results['profile']}-{results['track']}{suffix}"
+    return f"{results['profile']}-{results['track']}{speeds_suffix(results['config'].get('speeds'))}"
 
 
 def speeds_block(default_name: str, results_dir: Path = RESULTS_DIR) -> str | None:

@@ -16,20 +16,33 @@ Controls (``controls``):
   P controller), turned into raw inputs by the gym's controllers (`single_track.highlevel_to_raw`) at every
   step. Its steering is bang-bang, so no gradient reaches the steering command: only the speed learns.
 
-Initial state (``initial_state``): the model needs the steering angle delta, yaw rate psi_dot and slip beta
-at the last observed step, which the history (x, y, theta, v, d; noisy) does not hold.
+Initial state: the model needs a start pose and the steering angle delta, yaw rate psi_dot and slip beta at
+the last observed step, which the history (x, y, theta, v, d; noisy) does not hold.
 
-- ``"history"`` (default): estimated from the history (`estimate_initial_state`, linear filters of the
-  samples, `fit_filters`): psi_dot is the slope of a least-squares polynomial of degree ``fit_degree``
-  through the headings (at the last step); beta is the direction of the CoG velocity minus the heading, both
-  from line fits at the middle of the window (one time for both; the slip varies slowly); delta follows
-  from the kinematic relation psi_dot = v cos(beta) tan(delta) / L, clipped to the steering limits.
+Start pose (``start``):
+
+- ``"fit"`` (default): the end values of least-squares lines through the history's x, y, theta and v
+  (`fitted_last_pose`): with the sensor noise sigma on every sample, its error is 0.59 sigma instead of sigma.
+  (Every predictor here that starts from the last sample, the LSTM included, carries the full noise of that
+  sample at the first horizon step: about 0.0125 m at sigma 0.01.)
+- ``"last"``: the last (noisy) sample.
+
+Hidden states (``initial_state``):
+
+- ``"history"``: estimated from the history (`estimate_initial_state`, linear filters of the samples,
+  `fit_filters`): psi_dot is the slope of a least-squares polynomial of degree ``fit_degree`` through the
+  headings (at the last step); beta is the direction of the CoG velocity minus the heading, both from line
+  fits at the middle of the window (one time for both; the slip varies slowly); delta follows from the
+  kinematic relation psi_dot = v cos(beta) tan(delta) / L, clipped to the steering limits.
 - ``"network"``: the history estimate plus corrections the network predicts (3 more head outputs, bounded by
   w tanh(z / 2) with w = `STATE_CORRECTION`).
+- ``"network_pose"`` (default): as ``"network"``, and corrections to the start pose too (4 more outputs:
+  along and across its heading, the heading, the speed; bounds `POSE_CORRECTION`).
 
-How the choices were made (chicane track, `DatasetConfig(track="chicane", laps=0.5)`, "id" split: 4,917
-training / 754 validation / 754 test samples; default training, seed 0, one thread; ADE in m on the clean
-validation histories and on the test histories with sensor noise sigma 0.01, as the harness evaluates):
+How the choices were made. First (chicane track, `DatasetConfig(track="chicane", laps=0.5)`, "id" split:
+4,917 training / 754 validation / 754 test samples; default training, seed 0, one thread; ADE in m on the
+clean validation histories and on the test histories with sensor noise sigma 0.01, as the harness
+evaluates; start from the last sample):
 
     6 epochs                          val (clean)   test (noisy)
     raw, history, degree 2              0.040         0.096
@@ -45,14 +58,27 @@ validation histories and on the test histories with sensor noise sigma 0.01, as 
     raw, history, degree 2              0.042         0.089         0.093
 
 (*: an earlier estimate whose slip compared the window's mean velocity direction with the heading at the
-end, a bias of 0.045 s x psi_dot; now both are taken at the middle.) Hence:
+end, a bias of 0.045 s x psi_dot; now both are taken at the middle.) Then the start pose, on the harness's
+quick scale (speedway, the paper's grid, 43,344 windows, "id" split, 20 epochs, raw controls, degree 1; test
+ADE and FDE in m, mean of noise seeds 0-4; training seeds 0 and 1):
+
+    start, initial_state              ADE seed 0 / 1     FDE seed 0 / 1     error at step 1 / 10 / 60
+    last, history (the old default)   0.0346 / 0.0346    0.0707 / 0.0694    0.0129 / 0.0171 / 0.0707
+    fit, history                      0.0331 / 0.0326    0.0714 / 0.0706    0.0080 / 0.0133 / 0.0714
+    fit, network                      0.0316 / 0.0323    0.0691 / 0.0707    0.0080 / 0.0127 / 0.0691
+    fit, network_pose                 0.0306 / 0.0316    0.0657 / 0.0688    0.0084 / 0.0126 / 0.0657
+    lstm (for reference)              0.0347 / 0.0351    0.0700 / 0.0716    0.0125 / 0.0160 / 0.0700
+
+(the step errors are seed 0's). A fitted heading in place of the last sample's (x, y and v fitted) gave
+0.0335 against 0.0331. Hence:
 
 - ``controls="raw"``: the high-level commands cannot learn to steer (bang-bang controller, zero gradient).
 - ``fit_degree=1``: with the noise of the data (sigma 0.01 on theta every 0.01 s) the quadratic's yaw rate
   at the end has 0.33 rad/s mean error against 0.16 rad/s for the line, whose clean-data bias (it gives the
   yaw rate 0.045 s late: 0.13 rad/s mean error on chicane traces) the controls absorb better than noise.
-- ``initial_state="history"``: on the noisy test the network's corrections gained 0.003 m (degree 1) and
-  lost 0.002 m (degree 2), one 6-epoch seed each: no clear benefit for 3 more outputs. Both remain options.
+- ``start="fit"`` and ``initial_state="network_pose"``: together 0.0035 m (10%) below the old default in
+  both seeds. The harness's ablations (`benchmarks.run.plan.ABLATIONS`) measure both choices at every
+  profile's scale.
 
 `predict` runs without torch's autograd: the network by PCMP's numba kernels, the estimate by a numba kernel,
 the rollout by `f1race_env.vehicle.step_single_track` (float64), so every sample's prediction is the same
@@ -94,11 +120,15 @@ from predictors.pcmp import PCMP, PCMPNet
 from predictors.single_track_fused import fused_rollout, rollout_states
 
 CONTROLS = ("raw", "highlevel")
-INITIAL_STATES = ("history", "network")
+INITIAL_STATES = ("history", "network", "network_pose")
+STARTS = ("last", "fit")
 #: Degree of the least-squares polynomials whose end-point derivatives estimate the yaw rate and velocity.
 FIT_DEGREE = 1
 #: Bounds of the network's corrections to the estimated (delta, psi_dot, beta) with initial_state="network".
 STATE_CORRECTION = (0.1, 1.0, 0.05)
+#: Bounds of the corrections to the start pose with initial_state="network_pose": along and across the start
+#: heading (m), the heading (rad) and the speed (m/s); 5 times the fitted pose's error (`fitted_last_pose`).
+POSE_CORRECTION = (0.03, 0.03, 0.03, 0.03)
 #: Pose columns [x, y, theta, v] of the single-track state.
 POSE_COLUMNS = (0, 1, PSI, V)
 
@@ -159,14 +189,38 @@ def estimate_initial_state(
     return out
 
 
+def fitted_last_pose(history: np.ndarray, dt: float = DT) -> np.ndarray:
+    """(B, 4) float64 [x, y, theta, v] at the last step of least-squares lines through each history's samples
+    (B, l, >= 4): with sensor noise sigma on every sample its error is sqrt(4 l - 2) / sqrt(l (l + 1)) sigma
+    (0.58 sigma for l = 10) instead of sigma, for a bias of the pose's curvature over the window. Headings are
+    taken relative to the last one, wrapped to (-pi, pi], so a window across the +-pi seam fits as well."""
+    if history.ndim != 3 or history.shape[2] < 4 or history.shape[1] < 2:
+        raise ValueError(f"history must be (B, l >= 2, >= 4), got {history.shape}")
+    last = history[:, -1:, :4].astype(np.float64)
+    offsets = history[..., :4].astype(np.float64) - last
+    offsets[..., 2] = np.angle(np.exp(1j * offsets[..., 2]))
+    weights = fit_filters(history.shape[1], dt, 1)[0]
+    return last[:, 0] + np.einsum("k,bkd->bd", weights, offsets)
+
+
 def initial_states(
-    history: Tensor, estimate: Tensor, correction: Tensor | None, params: VehicleParams = DEFAULT_PARAMS
+    history: Tensor,
+    estimate: Tensor,
+    correction: Tensor | None,
+    params: VehicleParams = DEFAULT_PARAMS,
+    pose: Tensor | None = None,
 ) -> Tensor:
-    """Single-track states (B, 7) at the last observed step: its pose, and the estimated [delta, psi_dot, beta]
-    (B, 3) plus the network's `correction` (B, 3) if any, the steering angle clipped to its limits."""
+    """Single-track states (B, 7) at the last observed step: `pose` (B, 4) [x, y, theta, v] (default the last
+    sample's), and the estimated [delta, psi_dot, beta] (B, 3) plus the network's `correction` (B, 3) if any,
+    the steering angle clipped to its limits."""
+    x, y, theta, v = (history[:, -1, :4] if pose is None else pose).unbind(-1)
+    if correction is not None and correction.shape[-1] == len(POSE_CORRECTION) + 3:
+        along, across, turn, faster = correction[:, :4].unbind(-1)
+        cos, sin = torch.cos(theta), torch.sin(theta)
+        x, y = x + cos * along - sin * across, y + sin * along + cos * across
+        theta, v, correction = theta + turn, v + faster, correction[:, 4:]
     if correction is not None:
         estimate = estimate + correction
-    x, y, theta, v = history[:, -1, :4].unbind(-1)
     delta, psi_dot, beta = estimate.unbind(-1)
     columns = {0: x, 1: y, DELTA: delta.clamp(params.s_min, params.s_max), V: v, PSI: theta}
     columns.update({PSI_DOT: psi_dot, BETA: beta})
@@ -177,16 +231,17 @@ def initial_states(
 class PCMPSTConfig(NeuralConfig):
     vehicle: Any = None
     controls: str = "raw"
-    initial_state: str = "history"
+    initial_state: str = "network_pose"
     fit_degree: int = FIT_DEGREE
     integrator: str = "rk4"
+    start: str = "fit"
 
     def __post_init__(self) -> None:
         super().__post_init__()
         if self.fit_degree not in (1, 2) or self.fit_degree >= self.history_len:
             raise ValueError(f"fit_degree must be 1 or 2 (and < history_len), got {self.fit_degree!r}")
         self.vehicle = vehicle_params(self.vehicle)
-        for name, choices in (("controls", CONTROLS), ("initial_state", INITIAL_STATES)):
+        for name, choices in (("controls", CONTROLS), ("initial_state", INITIAL_STATES), ("start", STARTS)):
             if getattr(self, name) not in choices:
                 raise ValueError(f"{name} must be one of {choices}, got {getattr(self, name)!r}")
         if self.integrator not in st.METHODS:
@@ -209,29 +264,39 @@ class PCMPSTNet(PCMPNet):
         dt: float = DT,
         params: VehicleParams = DEFAULT_PARAMS,
         controls: str = "raw",
-        initial_state: str = "history",
+        initial_state: str = "network_pose",
         integrator: str = "rk4",
         fit_degree: int = FIT_DEGREE,
+        start: str = "fit",
     ):
         """`network`: the arguments of `PCMPNet.build_network` (n_features, context_dim, horizon, hidden, layers, mlp,
         context_mode, frame, standardize), as `PCMPST.network_args` gives them."""
         nn.Module.__init__(self)
-        extra = 3 if initial_state == "network" else 0
+        corrections = {"history": (), "network": STATE_CORRECTION, "network_pose": POSE_CORRECTION + STATE_CORRECTION}
+        extra = len(corrections[initial_state])
         self.build_network(*network, extra_outputs=extra)
         self.params, self.dt, self.method, self.fit_degree = params, float(dt), integrator, int(fit_degree)
         self.highlevel = controls == "highlevel"
+        self.fit_start = start == "fit"
         self.register_buffer("bounds", torch.tensor(control_bounds(params, controls), dtype=torch.float32))
-        self.register_buffer("correction_bounds", torch.tensor(STATE_CORRECTION[:extra], dtype=torch.float32))
+        self.register_buffer("correction_bounds", torch.tensor(corrections[initial_state], dtype=torch.float32))
 
     def _estimate(self, history: np.ndarray) -> np.ndarray:
         return estimate_initial_state(history, self.dt, self.params, self.fit_degree)
+
+    def _start_pose(self, history: np.ndarray) -> np.ndarray | None:
+        """The pose the rollout starts from: None for the last sample's, or the fitted one (`start="fit"`)."""
+        return fitted_last_pose(history, self.dt) if self.fit_start else None
 
     def _correction(self, extra: Tensor | None) -> Tensor | None:
         return None if extra is None else (2.0 * torch.sigmoid(extra) - 1.0) * self.correction_bounds
 
     def physics(self, history: Tensor, u: Tensor, extra: Tensor | None) -> Tensor:
-        estimate = torch.from_numpy(self._estimate(history.detach().numpy())).to(history.dtype)
-        state0 = initial_states(history, estimate, self._correction(extra), self.params)
+        array = history.detach().numpy()
+        estimate = torch.from_numpy(self._estimate(array)).to(history.dtype)
+        pose = self._start_pose(array)
+        pose = None if pose is None else torch.from_numpy(pose).to(history.dtype)
+        state0 = initial_states(history, estimate, self._correction(extra), self.params, pose)
         if self.highlevel:
             speed = u[..., 1] + history[:, -1:, 3]
             states = st.rollout_highlevel(state0, u[..., 0], speed, self.params, self.dt, 1, self.method)
@@ -252,7 +317,9 @@ class PCMPSTNet(PCMPNet):
         `extra` holds the bounded corrections (the kernel applies the bounds)."""
         estimate = torch.from_numpy(self._estimate(history))
         correction = None if extra is None else torch.from_numpy(extra.astype(np.float64))
-        state = initial_states(torch.from_numpy(history).double(), estimate, correction, self.params).numpy()
+        pose = self._start_pose(history)
+        pose = None if pose is None else torch.from_numpy(pose)
+        state = initial_states(torch.from_numpy(history).double(), estimate, correction, self.params, pose).numpy()
         u = u.astype(np.float64)
         if not self.highlevel and self.method == "rk4":  # one kernel call, the same steps
             return rollout_states(state, u, self.params, self.dt)[:, 1:, POSE_COLUMNS].astype(np.float32)
@@ -269,7 +336,7 @@ class PCMPSTNet(PCMPNet):
 
     def extra_repr(self) -> str:
         kind = "highlevel" if self.highlevel else "raw"
-        return f"controls={kind!r}, initial_state={'network' if self.correction_bounds.numel() else 'history'!r}"
+        return f"controls={kind!r}, corrections={self.correction_bounds.numel()}, fit_start={self.fit_start}"
 
 
 class PCMPST(PCMP):
@@ -290,6 +357,7 @@ class PCMPST(PCMP):
             initial_state=c.initial_state,
             integrator=c.integrator,
             fit_degree=c.fit_degree,
+            start=c.start,
         )
 
     @property

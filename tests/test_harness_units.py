@@ -228,6 +228,27 @@ def test_profiles_train_every_registered_predictor_but_those_they_leave_out():
     assert PROFILES["smoke"].default_predictors() == PROFILES["smoke"].predictors
 
 
+def test_each_ablated_predictor_gets_its_variants_and_each_variant_is_the_predictor_with_its_overrides():
+    import predictors
+    from benchmarks.run.plan import ABLATIONS, build_plan
+
+    plan = build_plan(PROFILES["smoke"], track_source("speedway"), ("cv", "pcmp", "pcmp_st"))
+    labels = [t.entry.label for t in plan.ablations]
+    assert labels == [label for ref in ("pcmp", "pcmp_st") for label, _ in ABLATIONS[ref]]
+    for task in plan.ablations:
+        made = task.entry.make()
+        assert made.name == task.entry.predictor and task.split == "id"
+        assert made.config == predictors.make(task.entry.predictor, **task.entry.config).config
+        for name, value in task.entry.config.items():
+            assert made.config[name] == value
+    first_st = dict(ABLATIONS["pcmp_st"])["pcmp_st: start from the last sample, no corrections (the first pcmp_st)"]
+    assert first_st == {"start": "last", "initial_state": "history"}
+    # without the predictor in the run, no ablation of it
+    assert {
+        t.entry.predictor for t in build_plan(PROFILES["smoke"], track_source("speedway"), ("pcmp",)).ablations
+    } == {"pcmp"}
+
+
 def _cell(mean):
     return {"mean": mean, "std": 0.0}
 

@@ -24,6 +24,7 @@ import numpy as np
 
 import predictors
 from benchmarks.dataset import DatasetConfig, RacingDataset, concat_datasets, config_key, load_dataset, resolve_track
+from benchmarks.run.sources import source_hash
 from f1race_env.io import read_centerline_csv
 from f1race_env.track import Track
 from f1race_env.tracks import get_track, track_problems
@@ -216,22 +217,6 @@ def factory_of(ref: str):
     return make
 
 
-def source_hash(ref: str) -> str:
-    """sha256 of the code a predictor runs: the `predictors` package, the metrics, and a plug-in's module."""
-    digest = hashlib.sha256()
-    roots = [Path(predictors.__file__).parent, Path(__file__).parent.parent / "metrics.py"]
-    if ":" in ref:
-        module = importlib.import_module(ref.partition(":")[0])
-        if getattr(module, "__file__", None):
-            roots.append(Path(module.__file__))
-    for root in roots:
-        files = sorted(root.rglob("*.py")) if root.is_dir() else [root]
-        for f in files:
-            digest.update(f.name.encode())
-            digest.update(f.read_bytes())
-    return digest.hexdigest()[:16]
-
-
 # --- tasks -------------------------------------------------------------------------------------------------
 
 
@@ -296,15 +281,26 @@ def digest(obj) -> str:
 
 # --- the plan of a run -------------------------------------------------------------------------------------
 
-#: The PCMP ablations the paper leaves open: (label, config overrides of the default "pcmp").
-ABLATION_REFERENCE = "pcmp: defaults (reference)"
-ABLATIONS = (
-    (ABLATION_REFERENCE, {}),
-    ("pcmp: printed (v + L/2) bicycle", {"dynamics": "paper"}),
-    ("pcmp: Euler instead of RK4", {"integrator": "euler"}),
-    ("pcmp: vehicle limits as bounds", {"bounds": "vehicle"}),
-    ("pcmp: world-frame inputs", {"frame": "world"}),
-)
+#: The ablations in distribution, per predictor: (label, config overrides of its defaults), the reference (its
+#: defaults) first. PCMP's are what the paper leaves open; PCMP-ST's take away its start-pose fit and the
+#: network's corrections of the initial state (`predictors.pcmp_st`), to show what they contribute.
+ABLATIONS = {
+    "pcmp": (
+        ("pcmp: defaults (reference)", {}),
+        ("pcmp: printed (v + L/2) bicycle", {"dynamics": "paper"}),
+        ("pcmp: Euler instead of RK4", {"integrator": "euler"}),
+        ("pcmp: vehicle limits as bounds", {"bounds": "vehicle"}),
+        ("pcmp: world-frame inputs", {"frame": "world"}),
+    ),
+    "pcmp_st": (
+        ("pcmp_st: defaults (reference)", {}),
+        ("pcmp_st: no initial-state corrections by the network", {"initial_state": "history"}),
+        (
+            "pcmp_st: start from the last sample, no corrections (the first pcmp_st)",
+            {"start": "last", "initial_state": "history"},
+        ),
+    ),
+}
 #: The feature ablations on the race-line split ("ood_line": trained on center/left/right, tested on the race
 #: line): (variant, config overrides), trained for every predictor of `Profile.feature_ablations`. A network
 #: can tell the recorded lines apart by their constant offset d and learn where it is on the track from the
@@ -388,10 +384,11 @@ def build_plan(profile, source: TrackSource, refs: tuple[str, ...]) -> Plan:
             main += tasks(entries, split, profile.side_seeds)
     with_pcmp = "pcmp" in refs
     ablations = []
-    if profile.ablations and with_pcmp:
-        ablations = tasks(
-            [entry(label, "pcmp", "ablation", **cfg) for label, cfg in ABLATIONS], "id", profile.side_seeds
-        )
+    if profile.ablations:
+        ablated = [
+            entry(label, ref, "ablation", **cfg) for ref in ABLATIONS if ref in refs for label, cfg in ABLATIONS[ref]
+        ]
+        ablations = tasks(ablated, "id", profile.side_seeds)
     features = tasks(
         [
             entry(feature_label(ref, variant), ref, "features", **cfg)

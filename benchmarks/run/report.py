@@ -16,7 +16,7 @@ import numpy as np
 
 from benchmarks.run import paper, stats
 from benchmarks.run.plan import (
-    ABLATION_REFERENCE,
+    ABLATIONS,
     FEATURE_ABLATIONS,
     FEATURE_REFERENCE,
     SPLITS,
@@ -161,23 +161,29 @@ def _same_samples(a, b, name, la, lb) -> None:
 
 
 def _ablations(plan: Plan, cache, tables: dict, per_sample: dict, profile) -> dict:
+    """Every ablation row, with its ADE difference to its predictor's reference row (`vs_<predictor>`)."""
     out = {}
     groups = _group(plan.ablations)
-    reference = _runs(groups[(ABLATION_REFERENCE, "id")], cache, "test")
-    for (label, _), tasks in groups.items():
-        runs = reference if label == ABLATION_REFERENCE else _runs(tasks, cache, "test")
-        row = _row(runs, len(tasks))
-        row["config"] = tasks[0].entry.config
-        row["epochs"] = tasks[0].epochs
-        if label != ABLATION_REFERENCE:
-            _same_samples(runs, reference, "ablations", label, "pcmp")
-            row["vs_pcmp"] = stats.paired_bootstrap(
-                runs["ade"].mean(axis=0),
-                reference["ade"].mean(axis=0),
-                stats.clusters(runs["trace"], runs["window"]),
-                profile.bootstrap,
-            )
-        out[label] = row
+    for ref, variants in ABLATIONS.items():
+        reference_label = variants[0][0]
+        if (reference_label, "id") not in groups:
+            continue
+        reference = _runs(groups[(reference_label, "id")], cache, "test")
+        for label, _ in variants:
+            tasks = groups[(label, "id")]
+            runs = reference if label == reference_label else _runs(tasks, cache, "test")
+            row = _row(runs, len(tasks))
+            row["config"] = tasks[0].entry.config
+            row["epochs"] = tasks[0].epochs
+            if label != reference_label:
+                _same_samples(runs, reference, "ablations", label, ref)
+                row[f"vs_{ref}"] = stats.paired_bootstrap(
+                    runs["ade"].mean(axis=0),
+                    reference["ade"].mean(axis=0),
+                    stats.clusters(runs["trace"], runs["window"]),
+                    profile.bootstrap,
+                )
+            out[label] = row
     if "ctrv" in tables.get("id", {}) and "ctrv_paper" in tables.get("id", {}):
         a, b = per_sample[("id", "ctrv_paper")], per_sample[("id", "ctrv")]
         out["ctrv: yaw rate from the last two samples (paper)"] = {
@@ -738,8 +744,8 @@ def aci_table(results: dict) -> str:
 def ablation_table(results: dict) -> str:
     rows = []
     for label, r in results["tables"].get("ablations", {}).items():
-        c = r.get("vs_pcmp") or r.get("vs_ctrv")
-        ref = "pcmp" if "vs_pcmp" in r else "ctrv"
+        key = next((k for k in r if k.startswith("vs_")), None)
+        c, ref = (None, "") if key is None else (r[key], key.removeprefix("vs_"))
         rows.append(
             [
                 label,

@@ -1,8 +1,8 @@
 """Physics floor: the best ADE / FDE / IoU any network could reach through each physics layer.
 
 A physics-constrained predictor (PCMP, `predictors.pcmp`; PCMP-ST, `predictors.pcmp_st`) can only output
-trajectories its physics layer produces from bounded controls, integrated from the last observed (noisy) pose.
-Whatever the network, its error is at least that of the best such trajectory. `fit_controls` finds it per
+trajectories its physics layer produces from bounded controls, integrated from its start pose. Whatever the
+network, its error is at least that of the best such trajectory. `fit_controls` finds it per
 sample: the 60 x 2 control sequence fitted directly to the true future by a batched optimiser, with the
 controls bounded and parameterised as the predictors bound them (w tanh(z / 2)) and the rollout started from
 what the predictor starts from:
@@ -11,8 +11,10 @@ what the predictor starts from:
   `VehicleParams`) on [steering angle, acceleration], w = (s_max, a_max) (PCMP's ``bounds="vehicle"``), from
   the last row of the noisy history;
 - "single_track": the single-track model (`predictors.single_track`, RK4) on raw [steering rate,
-  acceleration], w = (sv_max, a_max), from the 7-state pcmp_st builds from the noisy history
-  (`predictors.pcmp_st.estimate_initial_state`: its pose, and delta, psi_dot, beta estimated by line fits).
+  acceleration], w = (sv_max, a_max), from the 7-state pcmp_st builds from the noisy history by default:
+  the fitted start pose (`predictors.pcmp_st.fitted_last_pose`) and delta, psi_dot, beta estimated by line
+  fits (`estimate_initial_state`). The default pcmp_st's network may also correct that state by a little
+  (`POSE_CORRECTION`, `STATE_CORRECTION`), which this fit leaves fixed: its floor can lie a little lower.
 
 The objective is the mean Euclidean position error over the horizon (the ADE itself, smoothed by 1e-6 m at
 0) summed over the samples, which decouples them: every sample is its own problem, batched for speed. The
@@ -59,7 +61,13 @@ from f1race_env.vehicle import DEFAULT_PARAMS, VehicleParams
 from predictors import bicycle
 from predictors import single_track as st
 from predictors.base import DT
-from predictors.pcmp_st import POSE_COLUMNS, control_bounds, estimate_initial_state, initial_states
+from predictors.pcmp_st import (
+    POSE_COLUMNS,
+    control_bounds,
+    estimate_initial_state,
+    fitted_last_pose,
+    initial_states,
+)
 from predictors.tensor_ops import torch_threads
 
 LAYERS = ("cog", "paper", "rear", "single_track")
@@ -102,11 +110,12 @@ def check_layer(layer: str) -> str:
 def _physics(
     layer: str, history: np.ndarray, horizon: int, params: VehicleParams, dt: float, dtype: torch.dtype
 ) -> _Physics:
-    """The layer's bounds, warm start and rollout from the last observed pose of `history` (B, l, >= 4)."""
+    """The layer's bounds, warm start and rollout from the start of `history` (B, l, >= 4) (module docstring)."""
     estimate = estimate_initial_state(history, dt, params)  # [delta, psi_dot, beta]
     hist = torch.from_numpy(np.ascontiguousarray(history[:, -1:, :4])).to(dtype)
     if layer == "single_track":
-        state0 = initial_states(hist, torch.from_numpy(estimate).to(dtype), None, params)
+        pose = torch.from_numpy(fitted_last_pose(history, dt)).to(dtype)
+        state0 = initial_states(hist, torch.from_numpy(estimate).to(dtype), None, params, pose)
 
         def roll(u: Tensor) -> Tensor:
             return st.rollout(state0, u, params, dt)[..., list(POSE_COLUMNS)]
@@ -152,11 +161,11 @@ def fit_controls(
     """The control sequences that bring `layer` (`LAYERS`) closest to each true `future` (B, T, >= 2).
 
     The rollout starts from the last row of `history` (B, l, >= 4) [x, y, theta, v, ...] (pass the noisy
-    history the predictors see), and for "single_track" from pcmp_st's estimate of the initial state from the
-    history. Controls u = w tanh(z / 2) per step (module docstring), z fitted by Adam (`lr`, cosine decay to
-    lr / 100) or L-BFGS (strong Wolfe line search) over `iterations`, minimising the sum over the samples of
-    their mean position error: `loss` "ade" (Euclidean), "l1" (|dx| + |dy|, as the predictors train) or
-    "mse" (squared). Every sample keeps its best iterate.
+    history the predictors see), and for "single_track" from pcmp_st's default initial state: the fitted
+    start pose and the estimated hidden states. Controls u = w tanh(z / 2) per step (module docstring), z
+    fitted by Adam (`lr`, cosine decay to lr / 100) or L-BFGS (strong Wolfe line search) over `iterations`,
+    minimising the sum over the samples of their mean position error: `loss` "ade" (Euclidean), "l1"
+    (|dx| + |dy|, as the predictors train) or "mse" (squared). Every sample keeps its best iterate.
     """
     check_layer(layer)
     if loss not in LOSSES:

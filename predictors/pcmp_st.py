@@ -69,16 +69,16 @@ ADE and FDE in m, mean of noise seeds 0-4; training seeds 0 and 1):
     fit, network_pose                 0.0306 / 0.0316    0.0657 / 0.0688    0.0084 / 0.0126 / 0.0657
     lstm (for reference)              0.0347 / 0.0351    0.0700 / 0.0716    0.0125 / 0.0160 / 0.0700
 
-(the step errors are seed 0's). A fitted heading in place of the last sample's (x, y and v fitted) gave
-0.0335 against 0.0331. Hence:
+(the step errors are seed 0's). Fitting x, y and v but taking the heading from the last sample ("fit,
+history" otherwise) gave 0.0335 against 0.0331 with the heading fitted too (seed 0). Hence:
 
 - ``controls="raw"``: the high-level commands cannot learn to steer (bang-bang controller, zero gradient).
 - ``fit_degree=1``: with the noise of the data (sigma 0.01 on theta every 0.01 s) the quadratic's yaw rate
   at the end has 0.33 rad/s mean error against 0.16 rad/s for the line, whose clean-data bias (it gives the
   yaw rate 0.045 s late: 0.13 rad/s mean error on chicane traces) the controls absorb better than noise.
 - ``start="fit"`` and ``initial_state="network_pose"``: together 0.0035 m (10%) below the old default in
-  both seeds. The harness's ablations (`benchmarks.run.plan.ABLATIONS`) measure both choices at every
-  profile's scale.
+  both seeds. The harness's ablations (`benchmarks.run.plan.ABLATIONS`) measure both choices at the scale
+  of the quick and paper profiles' side tables.
 
 `predict` runs without torch's autograd: the network by PCMP's numba kernels, the estimate by a numba kernel,
 the rollout by `f1race_env.vehicle.step_single_track` (float64), so every sample's prediction is the same
@@ -124,7 +124,8 @@ INITIAL_STATES = ("history", "network", "network_pose")
 STARTS = ("last", "fit")
 #: Degree of the least-squares polynomials whose end-point derivatives estimate the yaw rate and velocity.
 FIT_DEGREE = 1
-#: Bounds of the network's corrections to the estimated (delta, psi_dot, beta) with initial_state="network".
+#: Bounds of the network's corrections to the estimated (delta, psi_dot, beta) (initial_state "network" and
+#: "network_pose").
 STATE_CORRECTION = (0.1, 1.0, 0.05)
 #: Bounds of the corrections to the start pose with initial_state="network_pose": along and across the start
 #: heading (m), the heading (rad) and the speed (m/s); 5 times the fitted pose's error (`fitted_last_pose`).
@@ -192,7 +193,7 @@ def estimate_initial_state(
 def fitted_last_pose(history: np.ndarray, dt: float = DT) -> np.ndarray:
     """(B, 4) float64 [x, y, theta, v] at the last step of least-squares lines through each history's samples
     (B, l, >= 4): with sensor noise sigma on every sample its error is sqrt(4 l - 2) / sqrt(l (l + 1)) sigma
-    (0.58 sigma for l = 10) instead of sigma, for a bias of the pose's curvature over the window. Headings are
+    (0.59 sigma for l = 10) instead of sigma, for a bias of the pose's curvature over the window. Headings are
     taken relative to the last one, wrapped to (-pi, pi], so a window across the +-pi seam fits as well."""
     if history.ndim != 3 or history.shape[2] < 4 or history.shape[1] < 2:
         raise ValueError(f"history must be (B, l >= 2, >= 4), got {history.shape}")
@@ -211,8 +212,10 @@ def initial_states(
     pose: Tensor | None = None,
 ) -> Tensor:
     """Single-track states (B, 7) at the last observed step: `pose` (B, 4) [x, y, theta, v] (default the last
-    sample's), and the estimated [delta, psi_dot, beta] (B, 3) plus the network's `correction` (B, 3) if any,
-    the steering angle clipped to its limits."""
+    sample's), and the estimated [delta, psi_dot, beta] (B, 3), the steering angle clipped to its limits.
+    The network's `correction`, if any, is (B, 3), added to the estimate, or (B, 7): first [along, across,
+    turn, faster] moving the pose along and across its heading, turning it and changing its speed, then the
+    3 added to the estimate."""
     x, y, theta, v = (history[:, -1, :4] if pose is None else pose).unbind(-1)
     if correction is not None and correction.shape[-1] == len(POSE_CORRECTION) + 3:
         along, across, turn, faster = correction[:, :4].unbind(-1)

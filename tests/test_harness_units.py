@@ -238,11 +238,9 @@ def test_each_ablated_predictor_gets_its_variants_and_each_variant_is_the_predic
     for task in plan.ablations:
         made = task.entry.make()
         assert made.name == task.entry.predictor and task.split == "id"
-        assert made.config == predictors.make(task.entry.predictor, **task.entry.config).config
-        for name, value in task.entry.config.items():
-            assert made.config[name] == value
-    first_st = dict(ABLATIONS["pcmp_st"])["pcmp_st: start from the last sample, no corrections (the first pcmp_st)"]
-    assert first_st == {"start": "last", "initial_state": "history"}
+        defaults = predictors.make(task.entry.predictor).config
+        changed = {k for k in made.config if made.config[k] != defaults[k]}
+        assert changed == set(task.entry.config)  # each variant differs from its reference in its overrides only
     # without the predictor in the run, no ablation of it
     assert {
         t.entry.predictor for t in build_plan(PROFILES["smoke"], track_source("speedway"), ("pcmp",)).ablations

@@ -64,7 +64,9 @@ def test_the_physics_layer_is_the_single_track_rollout_of_the_controls():
     poses = net.physics(h, torch.from_numpy(u), None).numpy()
     est = estimate_initial_state(history, 0.01, params)
     np.testing.assert_allclose(est, 0.0, atol=1e-9)
-    state0 = initial_states(h, torch.from_numpy(est), None, params)
+    pose = fitted_last_pose(history)  # the default start
+    np.testing.assert_allclose(pose, history[:, -1, :4], atol=1e-9)
+    state0 = initial_states(h, torch.from_numpy(est), None, params, torch.from_numpy(pose))
     reference = st.rollout(state0, torch.from_numpy(u), params).numpy()[..., list(POSE_COLUMNS)]
     np.testing.assert_array_equal(poses, reference)
     numba = simulate(state0.numpy(), u, params)[..., list(POSE_COLUMNS)]
@@ -103,6 +105,34 @@ def test_the_fitted_start_has_the_error_of_a_least_squares_end_point():
     expected = np.sqrt((4 * length - 2) / (length * (length + 1))) * sigma
     np.testing.assert_allclose(error.std(axis=0), expected, rtol=4 / np.sqrt(2 * n))
     np.testing.assert_allclose(error.mean(axis=0), 0.0, atol=4 * expected / np.sqrt(n))
+
+
+def test_the_torch_and_numpy_physics_agree_on_noisy_histories_with_every_correction():
+    """`physics` (torch, logits in) and `physics_numpy` (numba, bounded corrections in) from the fitted start
+    with all 7 corrections nonzero, on noisy curved histories: the same poses to float32 rounding."""
+    rng = np.random.default_rng(3)
+    n = 16
+    net = PCMPST(n_features=5, context_dim=6).module.double()
+    t = np.arange(10) * 0.01
+    speed = rng.uniform(3.0, 7.0, (n, 1))
+    psi = rng.uniform(-3.0, 3.0, (n, 1)) + rng.uniform(-1.0, 1.0, (n, 1)) * t
+    history = np.zeros((n, 10, 5))
+    history[..., 0] = np.cumsum(speed * np.cos(psi) * 0.01, axis=1)
+    history[..., 1] = np.cumsum(speed * np.sin(psi) * 0.01, axis=1)
+    history[..., 2], history[..., 3] = psi, speed
+    history[..., :4] += 0.01 * rng.standard_normal((n, 10, 4))
+    u = np.stack([rng.uniform(-3.0, 3.0, (n, 60)), rng.uniform(-8.0, 8.0, (n, 60))], axis=-1)
+    logits = rng.normal(0.0, 1.0, (n, 7))
+    with torch.no_grad():
+        poses = net.physics(torch.from_numpy(history), torch.from_numpy(u), torch.from_numpy(logits)).numpy()
+        bounded = net._correction(torch.from_numpy(logits)).numpy()
+    assert (np.abs(bounded) > 1e-4).all()
+    numba = net.physics_numpy(history.astype(np.float32), u.astype(np.float32), bounded.astype(np.float32))
+    np.testing.assert_allclose(numba, poses, atol=2e-4)
+    start_last = PCMPST(n_features=5, context_dim=6, start="last").module.double()
+    with torch.no_grad():
+        other = start_last.physics(torch.from_numpy(history), torch.from_numpy(u), torch.from_numpy(logits)).numpy()
+    assert np.abs(other - poses).max() > 1e-3  # the start matters
 
 
 def test_the_pose_corrections_move_the_start_along_and_across_its_heading():

@@ -11,7 +11,7 @@ import pytest
 
 import predictors
 from benchmarks.dataset import DatasetConfig, load_dataset
-from benchmarks.run.sources import PACKAGE, predictor_files, source_hash
+from benchmarks.run.sources import PACKAGE, normalized_source, predictor_files, source_hash
 
 ROOT = PACKAGE.parent
 
@@ -36,15 +36,28 @@ def called_files(fn) -> set[Path]:
     finally:
         sys.setprofile(None)
     files = {Path(f).resolve() for f in seen if not f.startswith("<")}
-    return {f for f in files if f.is_relative_to(ROOT / "predictors") or f == ROOT / "benchmarks" / "metrics.py"}
+    watched = (ROOT / "predictors", ROOT / "f1race_env")
+    return {f for f in files if any(f.is_relative_to(w) for w in watched) or f == ROOT / "benchmarks" / "metrics.py"}
 
 
-@pytest.mark.parametrize("name", ["cv", "ctrv", "lstm", "pcmp", "pcmp_st"])
-def test_every_function_a_predictor_runs_is_in_a_hashed_file(name, data):
+@pytest.mark.parametrize(
+    ("name", "config"),
+    [
+        ("cv", {}),
+        ("ctrv", {}),
+        ("lstm", {}),
+        ("pcmp", {}),
+        ("pcmp", {"integrator": "euler"}),
+        ("pcmp_st", {}),
+        ("pcmp_st", {"integrator": "euler", "controls": "highlevel"}),
+    ],
+)
+def test_every_function_a_predictor_runs_is_in_a_hashed_file(name, config, data):
+    """Numba kernels run compiled, out of the trace's sight; they live in the modules that call them."""
     from benchmarks.metrics import trajectory_metrics
 
     def run():
-        p = predictors.make(name)
+        p = predictors.make(name, **config)
         p.fit(data, data, epochs=1, progress=False) if hasattr(p, "module") else p.fit(data)
         trajectory_metrics(p.predict(data.history, data.context), data.future)
 
@@ -55,6 +68,8 @@ def test_every_function_a_predictor_runs_is_in_a_hashed_file(name, data):
 
 def test_a_predictor_hashes_its_own_physics_and_not_the_others():
     lstm, pcmp, st = (set(predictor_files(n)) for n in ("lstm", "pcmp", "pcmp_st"))
+    integrate, vehicle = ROOT / "f1race_env" / "integrate.py", ROOT / "f1race_env" / "vehicle.py"
+    assert {integrate, vehicle} <= st and integrate in pcmp and integrate not in lstm
     single_track = {PACKAGE / "single_track.py", PACKAGE / "single_track_fused.py", PACKAGE / "pcmp_st.py"}
     assert single_track <= st and not single_track & (lstm | pcmp)
     assert PACKAGE / "bicycle.py" in pcmp and PACKAGE / "bicycle.py" not in lstm
@@ -64,13 +79,34 @@ def test_a_predictor_hashes_its_own_physics_and_not_the_others():
     assert source_hash("pcmp_paper") == source_hash("pcmp") != source_hash("pcmp_st") != source_hash("lstm")
 
 
-def test_a_plug_in_hashes_its_module_and_what_it_imports(tmp_path, monkeypatch):
-    module = tmp_path / "my_plugin_predictor.py"
-    module.write_text("from predictors.ctrv import CTRV\n\n\ndef make(**config):\n    return CTRV(**config)\n")
+def test_a_plug_in_hashes_its_package_and_what_it_imports_and_not_its_docstrings(tmp_path, monkeypatch):
+    """A plug-in package `myplug` whose factory (a `functools.partial`) lives in `myplug.factories`, which
+    imports a helper relatively and CTRV absolutely."""
+    package = tmp_path / "myplug"
+    package.mkdir()
+    (package / "__init__.py").write_text("")
+    (package / "helpers.py").write_text("SCALE = 1.0\n")
+    factories = package / "factories.py"
+    factories.write_text(
+        '"""Plug-in factories."""\n\nimport functools\n\nfrom predictors.ctrv import CTRV\n\n'
+        "from .helpers import SCALE\n\n\ndef build(scale, **config):\n    return CTRV(**config)\n\n\n"
+        "make = functools.partial(build, SCALE)\n"
+    )
     monkeypatch.syspath_prepend(str(tmp_path))
-    ref = "my_plugin_predictor:make"
+    ref = "myplug.factories:make"
     files = set(predictor_files(ref))
-    assert module.resolve() in files and PACKAGE / "ctrv.py" in files and PACKAGE / "lstm.py" not in files
+    assert {factories.resolve(), (package / "helpers.py").resolve(), PACKAGE / "ctrv.py"} <= files
+    assert PACKAGE / "lstm.py" not in files
     before, lstm = source_hash(ref), source_hash("lstm")
-    module.write_text(module.read_text() + "# changed\n")
+    factories.write_text(factories.read_text().replace("Plug-in factories.", "Factories.") + "# a comment\n")
+    assert source_hash(ref) == before  # docstrings and comments are not code
+    (package / "helpers.py").write_text("SCALE = 2.0\n")
     assert source_hash(ref) != before and source_hash("lstm") == lstm
+
+
+def test_normalized_source_drops_docstrings_and_comments_but_not_code_or_strings():
+    base = 'def f(x):\n    """Doc."""\n    return x + 1\n'
+    assert normalized_source(base) == normalized_source('def f(x):\n    """Other doc."""\n    return x + 1  # c\n')
+    assert normalized_source(base) == normalized_source("def f(x):\n    return x + 1\n")
+    assert normalized_source(base) != normalized_source('def f(x):\n    """Doc."""\n    return x + 2\n')
+    assert normalized_source('x = "a"\n') != normalized_source('x = "b"\n')  # a string that is not a docstring

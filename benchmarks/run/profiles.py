@@ -51,7 +51,8 @@ class Profile:
     side_epochs: int | None = None
     """Epochs of the side tables' trainings; None means `epochs`."""
     ablations: bool = True
-    """Train the PCMP ablations the paper leaves open (dynamics, integrator, bounds, input frame)."""
+    """Train the ablations in distribution (`benchmarks.run.plan.ABLATIONS`) of the predictors in the run: PCMP's
+    the paper leaves open (dynamics, integrator, bounds, input frame), `pcmp_st`'s start and corrections."""
     feature_ablations: tuple[str, ...] = ("lstm", "pcmp")
     """Predictors (those in the run) of the feature ablations on the race-line split
     (`benchmarks.run.plan.FEATURE_ABLATIONS`: which inputs let a predictor fail out of distribution); empty

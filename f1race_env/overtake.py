@@ -11,7 +11,12 @@ The ego car starts behind 1 to 3 slower scripted opponents, all rolling, and sco
   opponent's; the pass counts once the ego car has *stayed* ahead for `hold` seconds. An opponent that
   gets back ahead after a counted pass costs the place again (``places_lost``), and a pass-and-fall-back
   within `hold` counts nothing. Crashed opponents are obstacles, not places.
-- **Reward**: the race's reward terms plus ``overtake``: +`reward` per counted pass, -`reward` per lost place.
+- **Reward**: the race's reward terms plus ``overtake``: +`reward` per counted pass, -`reward` per lost place;
+  and with `chase` > 0 the term ``chase``, a potential-based shaping term (`chase_potential`): `chase` per
+  metre by which the ego car's lead over each racing opponent grows on the step, the lead clipped to
+  +-`chase_reach` metres, so closing on a car ahead pays, and so does pulling away until `chase_reach`. The
+  potential's change over an episode is bounded (by 2 `chase_reach` per opponent), so the shaping cannot
+  outweigh what it leads to; dropping behind costs what closing in earned.
 """
 
 from __future__ import annotations
@@ -42,6 +47,10 @@ class OvertakeTask:
     """Seconds the ego car must stay ahead of an opponent for the pass to count."""
     reward: float = 10.0
     """Reward per counted pass (and penalty per place lost again)."""
+    chase: float = 0.0
+    """Shaping reward per metre of lead gained on each racing opponent (module docstring); 0 for none."""
+    chase_reach: float = 10.0
+    """Metres of lead (either way) beyond which the shaping stops counting."""
 
     def __post_init__(self) -> None:
         lo, hi = (check_int("opponents", n, 0) for n in self.opponents)
@@ -57,9 +66,17 @@ class OvertakeTask:
         if self.speed_factors[1] > 2.0:
             raise ValueError(f"speed_factors must lie in (0, 2], got {self.speed_factors!r}")
         object.__setattr__(self, "opponents", (lo, hi))
-        coerce_finite_fields(self, ("hold", "reward"))
+        coerce_finite_fields(self, ("hold", "reward", "chase", "chase_reach"))
         if self.hold < 0:
             raise ValueError(f"hold must be >= 0 s, got {self.hold!r}")
+        if self.chase < 0 or self.chase_reach <= 0:
+            raise ValueError(f"chase must be >= 0 and chase_reach > 0 m, got {self.chase!r} and {self.chase_reach!r}")
+
+
+def chase_potential(lead: np.ndarray, racing: np.ndarray, reach: float) -> float:
+    """The shaping potential: the sum over the racing opponents of the ego car's lead (m; negative behind)
+    clipped to [-reach, reach]."""
+    return float(np.clip(lead[racing], -reach, reach).sum())
 
 
 def overtake_start(

@@ -11,7 +11,7 @@ from f1race_env.config import RaceConfig, env_config
 from f1race_env.controllers import DRIVER_KINDS, SPEED_FACTORS, DriverSpec, ScriptedCars
 from f1race_env.core import CoreEnvMixin, RaceCore, race_line
 from f1race_env.display import RENDER_MODES, Display, DisplayMixin, with_render_fps
-from f1race_env.overtake import TASKS, OvertakeTask, PassCounter, overtake_start
+from f1race_env.overtake import TASKS, OvertakeTask, PassCounter, chase_potential, overtake_start
 from f1race_env.racelines import RACELINE_KINDS
 from f1race_env.starts import start_states
 from f1race_env.validation import check_int
@@ -88,7 +88,9 @@ class F1RaceEnv(CoreEnvMixin, DisplayMixin, gym.Env):
     rolling start with the ego car behind 1 to 3 opponents at speed factors 0.7 to 0.9
     on their own lines (`f1race_env.overtake.OvertakeTask`, ``overtake=``); a pass counts once the ego car
     has stayed ahead in Frenet progress for 1 s, and the reward gains the term ``overtake`` (+10 per pass,
-    -10 per place lost again). ``info`` adds ``overtakes``, ``places_lost`` and ``opponents_ahead``.
+    -10 per place lost again), and with ``OvertakeTask(chase=w)`` the potential-based shaping term ``chase``
+    (w per metre of lead gained on each opponent, leads clipped to +-10 m). ``info`` adds ``overtakes``,
+    ``places_lost`` and ``opponents_ahead``.
 
     ## Info
 
@@ -265,6 +267,7 @@ class F1RaceEnv(CoreEnvMixin, DisplayMixin, gym.Env):
         self.opponent_specs, self.opponents, self.inputs = specs, opponents, inputs
         self.passes = PassCounter(self.n_opponents, self.overtake.hold) if overtaking else None
         self._head_start = head_start
+        self._last_lead = self.lead_over_opponents() if overtaking else None  # the chase term's previous leads
         self._contacts = 0
         self._off_track_decisions = 0
         if opponents is not None:
@@ -298,6 +301,9 @@ class F1RaceEnv(CoreEnvMixin, DisplayMixin, gym.Env):
         if self.passes is not None:
             terms["overtake"] = self._count_passes()
             reward += terms["overtake"]
+            if self.overtake.chase:
+                terms["chase"] = self._chase()
+                reward += terms["chase"]
         info = self._info()
         info["reward_terms"] = terms
         self._display.after_step()
@@ -309,6 +315,16 @@ class F1RaceEnv(CoreEnvMixin, DisplayMixin, gym.Env):
         racing = sim.active[1:] & ~sim.crashed[1:]
         gained, lost = self.passes.update(self.lead_over_opponents(), racing, sim.time)
         return self.overtake.reward * (gained - lost)
+
+    def _chase(self) -> float:
+        """The step's ``chase`` shaping term: `chase` times the change of `chase_potential`, both ends taken
+        over the opponents racing now (an opponent that crashes leaves both)."""
+        sim, task = self.core.sim, self.overtake
+        racing = sim.active[1:] & ~sim.crashed[1:]
+        lead = self.lead_over_opponents()
+        before = chase_potential(self._last_lead, racing, task.chase_reach)
+        self._last_lead = lead
+        return task.chase * (chase_potential(lead, racing, task.chase_reach) - before)
 
     def _drive_opponents(self, inputs: np.ndarray) -> None:
         """Write the scripted opponents' inputs (rows 1..M of `inputs`) in the env's action type."""

@@ -8,7 +8,7 @@ from gymnasium.utils.env_checker import check_env
 import f1race_env  # noqa: F401 (registers the envs)
 from f1race_env.controllers import DriverSpec, ScriptedCars
 from f1race_env.core import race_line
-from f1race_env.overtake import OvertakeTask, PassCounter
+from f1race_env.overtake import OvertakeTask, PassCounter, chase_potential
 
 DT = 0.05  # one check per 20 Hz decision
 RACING = np.array([True])
@@ -107,3 +107,40 @@ def test_contacts_and_off_track_decisions_are_counted():
     for _ in range(200):
         *_, info = env.step(np.array([1.0, 1.0], np.float32))  # full lock at full speed: off the track
     assert info["off_track_decisions"] > 0 and info["contacts"] == 0
+
+
+def test_the_chase_term_telescopes_to_the_change_of_its_potential():
+    """Potential-based shaping: over an episode the chase terms sum to chase x (final - initial potential) of
+    the clipped leads (no opponent crashes: the same cars race throughout); the car drives the centerline
+    by pure pursuit past slower opponents, so the potential rises; without `chase` there is no such term."""
+    task = OvertakeTask(chase=0.5, chase_reach=10.0)
+    env = gym.make("F1RaceOvertake-v0", overtake=task, opponent_lines=("right",), opponent_drivers=("pure_pursuit",))
+    game = env.unwrapped
+    core = game.core
+    line = race_line(core.track, "center", core.vehicle)
+    ego = ScriptedCars([DriverSpec(line, "pure_pursuit", 1.0)], [0], 4, core.vehicle)
+    for seed in range(2):
+        env.reset(seed=seed)
+        ego.reset(core.sim.state)
+        racing = core.sim.active[1:] & ~core.sim.crashed[1:]
+        start = chase_potential(game.lead_over_opponents(), racing, task.chase_reach)
+        total, done = 0.0, False
+        while not done:
+            _, _, terminated, truncated, info = env.step(core.normalize(ego.act(core.sim))[0].astype(np.float32))
+            total += info["reward_terms"]["chase"]
+            done = terminated or truncated
+        assert not core.sim.crashed[1:].any()
+        end = chase_potential(game.lead_over_opponents(), racing, task.chase_reach)
+        assert total == pytest.approx(task.chase * (end - start), abs=1e-9)
+        assert end > start
+    plain = gym.make("F1RaceOvertake-v0")
+    plain.reset(seed=0)
+    assert "chase" not in plain.step(plain.action_space.sample())[4]["reward_terms"]
+
+
+def test_the_chase_potential_clips_each_lead_and_skips_cars_not_racing():
+    lead = np.array([-25.0, -3.0, 4.0, 30.0])
+    assert chase_potential(lead, np.array([True, True, True, True]), 10.0) == pytest.approx(-10 - 3 + 4 + 10)
+    assert chase_potential(lead, np.array([False, True, False, True]), 10.0) == pytest.approx(-3 + 10)
+    with pytest.raises(ValueError, match="chase"):
+        OvertakeTask(chase=-1.0)

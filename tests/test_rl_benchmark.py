@@ -149,17 +149,37 @@ def test_the_reward_weights_can_be_set_from_the_command_line(tmp_path, capsys):
 
     out = tmp_path / "rl"
     payload = main(["--profile", "smoke", "--arms", "none", "--contact-cost", "2", "--pass-reward", "30",
-                    "--ent-coef", "0.01", "--out", str(out), "--jobs", "1"])  # fmt: skip
+                    "--chase", "0.5", "--ent-coef", "0.01", "--out", str(out), "--jobs", "1"])  # fmt: skip
     assert payload["profile_config"]["reward"]["collision"] == 2.0
     assert payload["profile_config"]["overtake"]["reward"] == 30.0
+    assert payload["profile_config"]["overtake"]["chase"] == 0.5
     assert payload["profile_config"]["ppo"]["ent_coef"] == 0.01
-    assert "--contact-cost 2.0 --pass-reward 30.0 --ent-coef 0.01" in payload["command"]
-    assert "environment steps per run (entropy bonus 0.01)" in section(payload, "c.png")
+    assert "--contact-cost 2.0 --pass-reward 30.0 --chase 0.5 --ent-coef 0.01" in payload["command"]
+    text = section(payload, "c.png")
+    assert "environment steps per run (entropy bonus 0.01)" in text
+    assert "a shaping term pays 0.5 per metre of lead gained on each opponent within 10 m" in text
     for bad in ("-1", "nan"):
-        for flag in ("--contact-cost", "--ent-coef"):
+        for flag in ("--contact-cost", "--ent-coef", "--chase"):
             with pytest.raises(SystemExit):
                 main(["--profile", "smoke", flag, bad])
             assert f"{flag} must be a finite number >= 0" in capsys.readouterr().err
+
+
+def test_a_runs_key_records_the_chase_shaping_only_when_it_is_on():
+    """Runs from before the option keep their keys: the shaping's fields enter the key only when chase > 0."""
+    from dataclasses import asdict, replace
+
+    from benchmarks.rl.profiles import PROFILES
+    from benchmarks.rl.train import RLTask, profile_identity
+
+    profile = PROFILES["smoke"]
+    before = asdict(profile)
+    for name in ("chase", "chase_reach"):
+        before["overtake"].pop(name)
+    assert profile_identity(profile) == before
+    chased = profile.replace(overtake=replace(profile.overtake, chase=0.5))
+    assert profile_identity(chased)["overtake"]["chase"] == 0.5
+    assert RLTask("none", 0, chased, "speedway", None).key() != RLTask("none", 0, profile, "speedway", None).key()
 
 
 def test_bad_arguments_are_refused():

@@ -58,6 +58,8 @@ class RLOptions:
     """Penalty per 0.01 s of contact with another car (None: the profile's, `RL_REWARD.collision`)."""
     pass_reward: float | None = None
     """Reward per counted pass (None: the profile's, `RL_OVERTAKE.reward`)."""
+    chase: float | None = None
+    """Shaping reward per metre of lead gained on an opponent (`OvertakeTask.chase`; None: the profile's, 0)."""
     ent_coef: float | None = None
     """PPO's entropy bonus (None: the profile's, `PPOConfig.ent_coef`)."""
     predictor: str | None = None
@@ -99,8 +101,10 @@ def run_rl(options: RLOptions) -> dict:
     changes = {k: v for k, v in overrides if v is not None}
     if options.contact_cost is not None:
         changes["reward"] = replace(profile.reward, collision=options.contact_cost)
-    if options.pass_reward is not None:
-        changes["overtake"] = replace(profile.overtake, reward=options.pass_reward)
+    task_changes = {"reward": options.pass_reward, "chase": options.chase}
+    task_changes = {k: v for k, v in task_changes.items() if v is not None}
+    if task_changes:
+        changes["overtake"] = replace(profile.overtake, **task_changes)
     if options.ent_coef is not None:
         changes["ppo"] = replace(profile.ppo, ent_coef=options.ent_coef)
     profile = profile.replace(**changes) if changes else profile
@@ -253,6 +257,11 @@ def task_text(payload: dict) -> str:
         f"a pass earns {task['reward']:g}, a contact costs {reward['collision']:g} and a corner off the track "
         f"{reward['off_track']:g} per 0.01 s, neither ends the episode"
     )
+    if task.get("chase"):
+        costs += (
+            f"; a shaping term pays {task['chase']:g} per metre of lead gained on each opponent within "
+            f"{task['chase_reach']:g} m (potential-based)"
+        )
     return (
         f"{payload['track']}, {fewest} to {most} opponents at {slow:g} to {fast:g} of their line's speed, "
         f"15 s episodes, decisions at 20 Hz; {costs}"
@@ -262,7 +271,7 @@ def task_text(payload: dict) -> str:
 def command_of(options: RLOptions) -> str:
     """The command line of `options`' study (the options that change its results)."""
     given = [("--arms", ",".join(options.arms) if options.arms else None)]
-    names = ("seeds", "timesteps", "actions", "contact_cost", "pass_reward", "ent_coef", "predictor")
+    names = ("seeds", "timesteps", "actions", "contact_cost", "pass_reward", "chase", "ent_coef", "predictor")
     given += [(f"--{name.replace('_', '-')}", getattr(options, name)) for name in names]
     return " ".join(
         ["python -m benchmarks.rl", f"--profile {options.profile}"]
@@ -331,6 +340,11 @@ def parser() -> argparse.ArgumentParser:
         help="penalty per 0.01 s of contact with another car (default: the profile's, 0.5)",
     )
     p.add_argument("--pass-reward", type=float, help="reward per counted pass (default: the profile's, 20)")
+    p.add_argument(
+        "--chase",
+        type=float,
+        help="shaping reward per metre of lead gained on each opponent within 10 m (default: the profile's, 0)",
+    )
     p.add_argument("--ent-coef", type=float, help="PPO's entropy bonus (default: the profile's, 0)")
     p.add_argument("--predictor", help="the learned arms' predictor (default: the harness's best learned one)")
     p.add_argument("--jobs", type=int, default=os.cpu_count() or 1, help="runs at once (default: CPU count)")
@@ -369,6 +383,7 @@ def main(argv: list[str] | None = None) -> dict:
     for flag, value in (
         ("--contact-cost", args.contact_cost),
         ("--pass-reward", args.pass_reward),
+        ("--chase", args.chase),
         ("--ent-coef", args.ent_coef),
     ):
         if value is not None and not (math.isfinite(value) and value >= 0):
@@ -392,6 +407,7 @@ def main(argv: list[str] | None = None) -> dict:
         actions=args.actions,
         contact_cost=args.contact_cost,
         pass_reward=args.pass_reward,
+        chase=args.chase,
         ent_coef=args.ent_coef,
         predictor=args.predictor,
         jobs=args.jobs,

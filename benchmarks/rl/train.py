@@ -59,11 +59,21 @@ class RLTask:
             {
                 "arm": self.arm,
                 "seed": self.seed,
-                "profile": asdict(self.profile),
+                "profile": profile_identity(self.profile),
                 "track": self.track,
                 "predictor": learned,
             }
         )
+
+
+def profile_identity(profile: RLProfile) -> dict:
+    """The profile as a run's key records it: without the overtaking task's chase shaping when it is off, so
+    that runs from before the option keep their keys."""
+    fields = asdict(profile)
+    if not profile.overtake.chase:
+        for name in ("chase", "chase_reach"):
+            fields["overtake"].pop(name)
+    return fields
 
 
 def task_env(task: RLTask) -> gym.Env:

@@ -307,6 +307,15 @@ def test_the_physics_verdict_reads_both_sides_of_a_pairing_and_says_which_goals_
     tables["paired"]["ood"] = {"pcmp_st": {"vs_best_baseline": _comparison("cv", -0.008)}}
     assert "**Race line** (not measured)" in physics_verdict({"tables": tables})
     assert "the LSTM 0.2000 (not paired)" in physics_verdict({"tables": tables})
+    # better than the LSTM on both sides, more so in distribution: the ratio goal is missed, and why is said
+    tables["ood"]["lstm"] = row(0.040, id_ade=0.0244)
+    tables["ood"]["pcmp_st"] = row(0.039, id_ade=0.0228)
+    tables["paired"]["ood"]["pcmp_st"]["vs_best_learned"] = _comparison("lstm", -0.0007, half=0.0002)
+    text = physics_verdict({"tables": tables})
+    assert "**Race line** (missed)" in text and "OOD / ID ADE 1.71 against the LSTM's 1.64 (not lower)" in text
+    assert "by 6.6% in distribution (the ratio's denominator) and 2.5% out of it" in text
+    tables["ood"]["pcmp_st"] = row(0.039, id_ade=0.0238)  # equal to 2 digits: the ratios get a third
+    assert "OOD / ID ADE 1.639 against the LSTM's 1.639" in physics_verdict({"tables": tables})
 
 
 def test_the_verdict_says_where_on_the_lap_a_physics_predictor_loses():

@@ -535,10 +535,12 @@ def physics_verdict(results: dict) -> str:
         stand_in = "" if label == best else f" (`{best}` is not in this table)"
         versus_cv = f"CV {ood['cv']['ade']['mean']:.4f} ({cv_text}{_word(cv_ok)})"
         versus_lstm = f"the LSTM {ood['lstm']['ade']['mean']:.4f} ({lstm_text}{_word(lstm_ok)})"
+        digits = 2 if round(ratio, 2) != round(lstm_ratio, 2) else 3
         lines.append(
             f"- **{title}** ({statuses[-1]}). `{label}`{stand_in}: OOD ADE {ood[label]['ade']['mean']:.4f}, "
-            f"against {versus_cv} and {versus_lstm}; OOD / ID ADE {ratio:.2f} against the LSTM's "
-            f"{lstm_ratio:.2f} ({'lower' if ratio < lstm_ratio else 'not lower'})."
+            f"against {versus_cv} and {versus_lstm}; OOD / ID ADE {ratio:.{digits}f} against the LSTM's "
+            f"{lstm_ratio:.{digits}f} ({'lower' if ratio < lstm_ratio else 'not lower'})."
+            + _ratio_reason(ood, label, lstm_ok, ratio >= lstm_ratio)
             + "".join(
                 _where_behind(results.get("curves", {}).get("along_track", {}), name, label, other)
                 for other, ok in (("cv", cv_ok), ("lstm", lstm_ok))
@@ -605,6 +607,20 @@ REPRODUCED_WITHIN = 0.2
 
 def _test_speed(results: dict) -> float | None:
     return results["tables"].get("speed", {}).get("mean_speed")
+
+
+def _ratio_reason(ood: dict, label: str, beats_lstm: bool | None, ratio_missed: bool) -> str:
+    """Why a predictor that beats the LSTM out of distribution can miss the ratio goal: its in-distribution
+    error (the denominator) is lower by more, in proportion."""
+    if not (beats_lstm and ratio_missed):
+        return ""
+    mine, lstm = ood[label], ood["lstm"]
+    id_gain = 1.0 - mine["id"]["ade"]["mean"] / lstm["id"]["ade"]["mean"]
+    ood_gain = 1.0 - mine["ade"]["mean"] / lstm["ade"]["mean"]
+    return (
+        f" It beats the LSTM on both sides, by {100 * id_gain:.1f}% in distribution (the ratio's denominator) and "
+        f"{100 * ood_gain:.1f}% out of it, so its ratio is the higher one."
+    )
 
 
 def _reproduction(ratios: tuple[float, ...]) -> str:

@@ -299,32 +299,30 @@ class F1RaceEnv(CoreEnvMixin, DisplayMixin, gym.Env):
         self._contacts += bool(core.sim.collided[0])
         self._off_track_decisions += bool(core.sim.off_track[0])
         if self.passes is not None:
-            terms["overtake"] = self._count_passes()
+            sim = core.sim
+            lead, racing = self.lead_over_opponents(), sim.active[1:] & ~sim.crashed[1:]
+            terms["overtake"] = self._count_passes(lead, racing)
             reward += terms["overtake"]
             if self.overtake.chase:
-                terms["chase"] = self._chase()
+                terms["chase"] = self._chase(lead, racing)
                 reward += terms["chase"]
         info = self._info()
         info["reward_terms"] = terms
         self._display.after_step()
         return observation, reward, bool(result.terminated[0]), result.truncated, info
 
-    def _count_passes(self) -> float:
-        """Update the overtake count after a step; returns the step's ``overtake`` reward term."""
-        sim = self.core.sim
-        racing = sim.active[1:] & ~sim.crashed[1:]
-        gained, lost = self.passes.update(self.lead_over_opponents(), racing, sim.time)
+    def _count_passes(self, lead: np.ndarray, racing: np.ndarray) -> float:
+        """Update the overtake count after a step from the ego car's `lead` over each opponent and which are
+        `racing`; returns the step's ``overtake`` reward term."""
+        gained, lost = self.passes.update(lead, racing, self.core.sim.time)
         return self.overtake.reward * (gained - lost)
 
-    def _chase(self) -> float:
+    def _chase(self, lead: np.ndarray, racing: np.ndarray) -> float:
         """The step's ``chase`` shaping term: `chase` times the change of `chase_potential`, both ends taken
-        over the opponents racing now (an opponent that crashes leaves both)."""
-        sim, task = self.core.sim, self.overtake
-        racing = sim.active[1:] & ~sim.crashed[1:]
-        lead = self.lead_over_opponents()
-        before = chase_potential(self._last_lead, racing, task.chase_reach)
-        self._last_lead = lead
-        return task.chase * (chase_potential(lead, racing, task.chase_reach) - before)
+        over the opponents `racing` now (an opponent that crashes leaves both)."""
+        reach = self.overtake.chase_reach
+        before, self._last_lead = chase_potential(self._last_lead, racing, reach), lead
+        return self.overtake.chase * (chase_potential(lead, racing, reach) - before)
 
     def _drive_opponents(self, inputs: np.ndarray) -> None:
         """Write the scripted opponents' inputs (rows 1..M of `inputs`) in the env's action type."""

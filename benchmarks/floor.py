@@ -9,12 +9,13 @@ what the predictor starts from:
 
 - "cog", "paper", "rear": the kinematic bicycle variants (`predictors.bicycle`; wheelbase and l_r from
   `VehicleParams`) on [steering angle, acceleration], w = (s_max, a_max) (PCMP's ``bounds="vehicle"``), from
-  the last row of the noisy history;
+  the default PCMP's start: the pose fitted to the noisy history (`predictors.start_pose.fitted_last_pose`);
 - "single_track": the single-track model (`predictors.single_track`, RK4) on raw [steering rate,
   acceleration], w = (sv_max, a_max), from the 7-state pcmp_st builds from the noisy history by default:
-  the fitted start pose (`predictors.pcmp_st.fitted_last_pose`) and delta, psi_dot, beta estimated by line
-  fits (`estimate_initial_state`). The default pcmp_st's network may also correct that state by a little
-  (`POSE_CORRECTION`, `STATE_CORRECTION`), which this fit leaves fixed: its floor can lie a little lower.
+  the same fitted start pose and delta, psi_dot, beta estimated by line fits (`estimate_initial_state`).
+
+The default PCMP's and pcmp_st's networks also correct that start by a little (`POSE_CORRECTION`, and
+pcmp_st's `STATE_CORRECTION`), which this fit leaves fixed: their floors can lie a little lower.
 
 The objective is the mean Euclidean position error over the horizon (the ADE itself, smoothed by 1e-6 m at
 0) summed over the samples, which decouples them: every sample is its own problem, batched for speed. The
@@ -61,13 +62,8 @@ from f1race_env.vehicle import DEFAULT_PARAMS, VehicleParams
 from predictors import bicycle
 from predictors import single_track as st
 from predictors.base import DT
-from predictors.pcmp_st import (
-    POSE_COLUMNS,
-    control_bounds,
-    estimate_initial_state,
-    fitted_last_pose,
-    initial_states,
-)
+from predictors.pcmp_st import POSE_COLUMNS, control_bounds, estimate_initial_state, initial_states
+from predictors.start_pose import fitted_last_pose
 from predictors.tensor_ops import torch_threads
 
 LAYERS = ("cog", "paper", "rear", "single_track")
@@ -112,20 +108,18 @@ def _physics(
 ) -> _Physics:
     """The layer's bounds, warm start and rollout from the start of `history` (B, l, >= 4) (module docstring)."""
     estimate = estimate_initial_state(history, dt, params)  # [delta, psi_dot, beta]
-    hist = torch.from_numpy(np.ascontiguousarray(history[:, -1:, :4])).to(dtype)
+    pose = torch.from_numpy(fitted_last_pose(history, dt)).to(dtype)  # the default PCMP's and pcmp_st's start
     if layer == "single_track":
-        pose = torch.from_numpy(fitted_last_pose(history, dt)).to(dtype)
-        state0 = initial_states(hist, torch.from_numpy(estimate).to(dtype), None, params, pose)
+        state0 = initial_states(pose, torch.from_numpy(estimate).to(dtype), None, params)
 
         def roll(u: Tensor) -> Tensor:
             return st.rollout(state0, u, params, dt)[..., list(POSE_COLUMNS)]
 
         bounds = control_bounds(params, "raw")
     else:
-        p0 = hist[:, -1]
 
         def roll(u: Tensor) -> Tensor:
-            return bicycle.rollout(p0, u, dt, params.wheelbase, params.lr, layer)
+            return bicycle.rollout(pose, u, dt, params.wheelbase, params.lr, layer)
 
         bounds = (params.s_max, params.a_max)
     # Start by holding the estimated steering angle and the speed (zero steering rate on the single track).
@@ -160,12 +154,13 @@ def fit_controls(
 ) -> FloorFit:
     """The control sequences that bring `layer` (`LAYERS`) closest to each true `future` (B, T, >= 2).
 
-    The rollout starts from the last row of `history` (B, l, >= 4) [x, y, theta, v, ...] (pass the noisy
-    history the predictors see), and for "single_track" from pcmp_st's default initial state: the fitted
-    start pose and the estimated hidden states. Controls u = w tanh(z / 2) per step (module docstring), z
-    fitted by Adam (`lr`, cosine decay to lr / 100) or L-BFGS (strong Wolfe line search) over `iterations`,
-    minimising the sum over the samples of their mean position error: `loss` "ade" (Euclidean), "l1"
-    (|dx| + |dy|, as the predictors train) or "mse" (squared). Every sample keeps its best iterate.
+    The rollout starts from the pose fitted to `history` (B, l, >= 4) [x, y, theta, v, ...] (pass the noisy
+    history the predictors see), as the default PCMP and pcmp_st start, and for "single_track" from pcmp_st's
+    default initial state: that pose and the estimated hidden states. Controls u = w tanh(z / 2) per step
+    (module docstring), z fitted by Adam (`lr`, cosine decay to lr / 100) or L-BFGS (strong Wolfe line
+    search) over `iterations`, minimising the sum over the samples of their mean position error: `loss` "ade"
+    (Euclidean), "l1" (|dx| + |dy|, as the predictors train) or "mse" (squared). Every sample keeps its best
+    iterate.
     """
     check_layer(layer)
     if loss not in LOSSES:

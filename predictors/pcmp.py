@@ -7,8 +7,26 @@ the paper prints w tanh(z)). ``bounds="paper"`` uses w = (7 pi / 16, 20 m/s^2), 
 gives them directly.
 
 Trajectory prediction: a differentiable kinematic bicycle (`predictors.bicycle`) integrates the controls
-from the last observed pose (world frame) with RK4 (default) or Euler at the sample time step. Control k
-drives step k -> k + 1, so n controls give the n future poses (the authors' code never applies its first control).
+from a start pose (world frame) with RK4 (default) or Euler at the sample time step. Control k drives step
+k -> k + 1, so n controls give the n future poses (the authors' code never applies its first control).
+
+The start (`predictors.start_pose`, shared with `pcmp_st`): ``start="fit"`` (default) begins at the end values
+of least-squares lines through the history's x, y, theta and v, with 0.59 times the sensor noise of the last
+sample, which ``start="last"`` (the paper's) takes as it is; ``start_correction=True`` (default) lets the
+network move that pose along and across its heading, turn it and change its speed, each within 0.03
+(`POSE_CORRECTION`; 4 more head outputs). Chosen by measurement on the harness's race-line split (speedway,
+trained on center / left / right for 100 epochs, 5 noise seeds; ADE in m; the OOD difference to constant
+velocity with its 95% cluster-bootstrap interval):
+
+    start, corrections      ID seed 0 / 1      race line seed 0 / 1    race line - CV (seed 0)
+    last, none (paper's)    0.0337 / 0.0339    0.0536 / 0.0531         -0.0007 [-0.0026, +0.0015]
+    fit, none               0.0325             0.0523                  -0.0019 [-0.0038, +0.0002]
+    last, corrections       0.0309             0.0501                  -0.0042 [-0.0060, -0.0021]
+    fit, corrections        0.0289 / 0.0299    0.0480 / 0.0506         -0.0063 [-0.0082, -0.0044]
+
+At 350 epochs (the paper profile's race-line table) the default reached 0.0297 / 0.0502 (-0.0041 [-0.0061,
+-0.0020] against CV), where the paper's start had tied constant velocity (0.0544 against 0.0543). The
+``*_paper`` presets keep the paper's start. The harness's ablations measure both choices in distribution.
 ``dynamics="cog"`` (default) is the CoG bicycle of `f1race_env.vehicle.kinematic_bicycle_derivative`;
 ``"rear"`` the rear-axle form; ``"paper"`` the printed x' = (v + L/2) cos theta. The wheelbase is a
 parameter (default from `VehicleParams`; the paper sweeps it), `rear_axle` (CoG to rear axle, "cog" only)
@@ -42,6 +60,7 @@ from predictors.neural import (
     make_mlp,
     run_mlp,
 )
+from predictors.start_pose import POSE_CORRECTION, check_start, move_pose, start_pose
 from predictors.tensor_ops import tiled
 
 PAPER_BOUNDS = (7.0 * math.pi / 16.0, 20.0)
@@ -74,9 +93,14 @@ class PCMPConfig(NeuralConfig):
     integrator: str = "rk4"
     wheelbase: float | None = None
     rear_axle: float | None = None
+    start: str = "fit"
+    start_correction: bool = True
 
     def __post_init__(self) -> None:
         super().__post_init__()
+        check_start(self.start)
+        if not isinstance(self.start_correction, bool):
+            raise ValueError(f"start_correction must be True or False, got {self.start_correction!r}")
         if not isinstance(self.bounds, str):
             self.bounds = list(resolve_bounds(self.bounds))
         resolve_bounds(self.bounds)
@@ -107,10 +131,16 @@ class PCMPNet(nn.Module):
         integrator: str = "rk4",
         wheelbase: float | None = None,
         rear_axle: float | None = None,
+        start: str = "fit",
+        start_correction: bool = True,
     ):
         super().__init__()
-        self.build_network(n_features, context_dim, horizon, hidden, layers, mlp, context_mode, frame, standardize)
+        corrections = POSE_CORRECTION if start_correction else ()
+        network = (n_features, context_dim, horizon, hidden, layers, mlp, context_mode, frame, standardize)
+        self.build_network(*network, extra_outputs=len(corrections))
         self.register_buffer("bounds", torch.tensor(resolve_bounds(bounds), dtype=torch.float32))
+        self.register_buffer("correction_bounds", torch.tensor(corrections, dtype=torch.float32))
+        self.start, self.dt = check_start(start), float(dt)
         self.bicycle = KinematicBicycle(wheelbase, rear_axle, dynamics, integrator, dt)
 
     def build_network(
@@ -148,13 +178,28 @@ class PCMPNet(nn.Module):
         """Bounded controls (B, n, 2) = [steering angle, acceleration]: w * tanh(z / 2)."""
         return self.outputs(history, context)[0]
 
+    def correction(self, extra: Tensor | None) -> Tensor | None:
+        """The head's extra outputs bounded by `correction_bounds`: w tanh(z / 2), as the controls."""
+        return None if extra is None else (2.0 * torch.sigmoid(extra) - 1.0) * self.correction_bounds
+
+    def first_pose(self, history: Tensor, correction: Tensor | None) -> Tensor:
+        """(B, 4) the pose the rollout starts from (`predictors.start_pose`): the last sample's or the fitted one,
+        moved by the bounded `correction` (B, 4) if the network predicts one."""
+        pose = start_pose(history, self.start, self.dt)
+        return pose if correction is None else move_pose(pose, correction)
+
     def physics(self, history: Tensor, u: Tensor, extra: Tensor | None) -> Tensor:
-        """The physics layer: world-frame poses (B, n, 4) driven by the controls u from the last observed pose."""
-        return self.bicycle(history[:, -1, :4], u)
+        """The physics layer: world-frame poses (B, n, 4) driven by the controls u from the start pose."""
+        return self.bicycle(self.first_pose(history, self.correction(extra)), u)
 
     def physics_numpy(self, history: np.ndarray, u: np.ndarray, extra: np.ndarray | None) -> np.ndarray:
-        """`physics` on float32 numpy arrays without torch (the numba rollout)."""
-        return self.bicycle.rollout_numpy(history[:, -1, :4], u)
+        """`physics` on float32 numpy arrays by the numba rollout; `extra` holds the bounded corrections (the
+        kernel applies the bounds)."""
+        if self.start == "last" and extra is None:
+            return self.bicycle.rollout_numpy(history[:, -1, :4], u)
+        correction = None if extra is None else torch.from_numpy(extra)
+        pose = self.first_pose(torch.from_numpy(history), correction)
+        return self.bicycle.rollout_numpy(pose.numpy(), u)
 
     def forward_with_controls(self, history: Tensor, context: Tensor) -> tuple[Tensor, Tensor]:
         u, extra = self.outputs(history, context)
@@ -164,8 +209,10 @@ class PCMPNet(nn.Module):
         return self.forward_with_controls(history, context)[0]
 
     def kernel_bounds(self) -> np.ndarray:
-        """The bounds as `network_outputs` applies them, cyclically over the head's outputs."""
-        return self.bounds.detach().numpy().astype(np.float32)
+        """The bounds of the head's outputs as `network_outputs` applies them: the control bounds tiled over
+        the horizon, then the correction bounds."""
+        tiled_bounds = np.tile(self.bounds.detach().numpy(), self.horizon)
+        return np.concatenate([tiled_bounds, self.correction_bounds.detach().numpy()]).astype(np.float32)
 
     def kernel_arrays(self) -> tuple:
         """The weights as the numba kernels of `forward_numpy` take them (`predictors.inference`)."""
@@ -194,6 +241,8 @@ class PCMP(NeuralPredictor):
             "bounds": "paper",
             "dynamics": "paper",
             "integrator": "euler",
+            "start": "last",
+            "start_correction": False,
             "train": {**PAPER_TRAINING, "optimizer": "sgd", "momentum": 0.8},
         },
     }
@@ -227,6 +276,8 @@ class PCMP(NeuralPredictor):
             c.integrator,
             c.wheelbase,
             c.rear_axle,
+            c.start,
+            c.start_correction,
         )
 
     @property

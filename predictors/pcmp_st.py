@@ -22,7 +22,8 @@ the last observed step, which the history (x, y, theta, v, d; noisy) does not ho
 Start pose (``start``):
 
 - ``"fit"`` (default): the end values of least-squares lines through the history's x, y, theta and v
-  (`fitted_last_pose`): with the sensor noise sigma on every sample, its error is 0.59 sigma instead of sigma.
+  (`predictors.start_pose.fitted_last_pose`, shared with PCMP): with the sensor noise sigma on every sample,
+  its error is 0.59 sigma instead of sigma.
   (Every predictor here that starts from the last sample, the LSTM included, carries the full noise of that
   sample at the first horizon step: about 0.0125 m at sigma 0.01.)
 - ``"last"``: the last (noisy) sample.
@@ -118,18 +119,15 @@ from predictors.base import DT
 from predictors.neural import NeuralConfig
 from predictors.pcmp import PCMP, PCMPNet
 from predictors.single_track_fused import fused_rollout, rollout_states
+from predictors.start_pose import POSE_CORRECTION, STARTS, check_start, fit_filters
 
 CONTROLS = ("raw", "highlevel")
 INITIAL_STATES = ("history", "network", "network_pose")
-STARTS = ("last", "fit")
 #: Degree of the least-squares polynomials whose end-point derivatives estimate the yaw rate and velocity.
 FIT_DEGREE = 1
 #: Bounds of the network's corrections to the estimated (delta, psi_dot, beta) (initial_state "network" and
 #: "network_pose").
 STATE_CORRECTION = (0.1, 1.0, 0.05)
-#: Bounds of the corrections to the start pose with initial_state="network_pose": along and across the start
-#: heading (m), the heading (rad) and the speed (m/s); 5 times the fitted pose's error (`fitted_last_pose`).
-POSE_CORRECTION = (0.03, 0.03, 0.03, 0.03)
 #: Pose columns [x, y, theta, v] of the single-track state.
 POSE_COLUMNS = (0, 1, PSI, V)
 
@@ -143,13 +141,6 @@ def vehicle_params(vehicle: VehicleParams | dict | None) -> VehicleParams:
     if isinstance(vehicle, dict):
         return VehicleParams(**vehicle)
     raise TypeError(f"vehicle must be a VehicleParams, a dict of its fields or None, got {type(vehicle).__name__}")
-
-
-def fit_filters(length: int, dt: float, degree: int = FIT_DEGREE, at: float = 0.0) -> np.ndarray:
-    """(2, length) weights: rows give the value and the first derivative at time `at` (s, relative to the last
-    sample) of the least-squares polynomial of `degree` through `length` samples dt apart (linear filters)."""
-    times = (np.arange(length) - (length - 1)) * dt - at
-    return np.linalg.pinv(np.vander(times, degree + 1, increasing=True))[:2]
 
 
 @njit(cache=True)
@@ -190,38 +181,13 @@ def estimate_initial_state(
     return out
 
 
-def fitted_last_pose(history: np.ndarray, dt: float = DT) -> np.ndarray:
-    """(B, 4) float64 [x, y, theta, v] at the last step of least-squares lines through each history's samples
-    (B, l, >= 4): with sensor noise sigma on every sample its error is sqrt(4 l - 2) / sqrt(l (l + 1)) sigma
-    (0.59 sigma for l = 10) instead of sigma, for a bias of the pose's curvature over the window. Headings are
-    taken relative to the last one, wrapped to (-pi, pi], so a window across the +-pi seam fits as well."""
-    if history.ndim != 3 or history.shape[2] < 4 or history.shape[1] < 2:
-        raise ValueError(f"history must be (B, l >= 2, >= 4), got {history.shape}")
-    last = history[:, -1:, :4].astype(np.float64)
-    offsets = history[..., :4].astype(np.float64) - last
-    offsets[..., 2] = np.angle(np.exp(1j * offsets[..., 2]))
-    weights = fit_filters(history.shape[1], dt, 1)[0]
-    return last[:, 0] + np.einsum("k,bkd->bd", weights, offsets)
-
-
 def initial_states(
-    history: Tensor,
-    estimate: Tensor,
-    correction: Tensor | None,
-    params: VehicleParams = DEFAULT_PARAMS,
-    pose: Tensor | None = None,
+    pose: Tensor, estimate: Tensor, correction: Tensor | None = None, params: VehicleParams = DEFAULT_PARAMS
 ) -> Tensor:
-    """Single-track states (B, 7) at the last observed step: `pose` (B, 4) [x, y, theta, v] (default the last
-    sample's), and the estimated [delta, psi_dot, beta] (B, 3), the steering angle clipped to its limits.
-    The network's `correction`, if any, is (B, 3), added to the estimate, or (B, 7): first [along, across,
-    turn, faster] moving the pose along and across its heading, turning it and changing its speed, then the
-    3 added to the estimate."""
-    x, y, theta, v = (history[:, -1, :4] if pose is None else pose).unbind(-1)
-    if correction is not None and correction.shape[-1] == len(POSE_CORRECTION) + 3:
-        along, across, turn, faster = correction[:, :4].unbind(-1)
-        cos, sin = torch.cos(theta), torch.sin(theta)
-        x, y = x + cos * along - sin * across, y + sin * along + cos * across
-        theta, v, correction = theta + turn, v + faster, correction[:, 4:]
+    """Single-track states (B, 7) at the last observed step: the start `pose` (B, 4) [x, y, theta, v]
+    (`predictors.start_pose`) and the estimated [delta, psi_dot, beta] (B, 3) plus the network's `correction`
+    (B, 3) if any, the steering angle clipped to its limits."""
+    x, y, theta, v = pose.unbind(-1)
     if correction is not None:
         estimate = estimate + correction
     delta, psi_dot, beta = estimate.unbind(-1)
@@ -280,26 +246,24 @@ class PCMPSTNet(PCMPNet):
         self.build_network(*network, extra_outputs=extra)
         self.params, self.dt, self.method, self.fit_degree = params, float(dt), integrator, int(fit_degree)
         self.highlevel = controls == "highlevel"
-        self.fit_start = start == "fit"
+        self.start = check_start(start)
         self.register_buffer("bounds", torch.tensor(control_bounds(params, controls), dtype=torch.float32))
         self.register_buffer("correction_bounds", torch.tensor(corrections[initial_state], dtype=torch.float32))
 
     def _estimate(self, history: np.ndarray) -> np.ndarray:
         return estimate_initial_state(history, self.dt, self.params, self.fit_degree)
 
-    def _start_pose(self, history: np.ndarray) -> np.ndarray | None:
-        """The pose the rollout starts from: None for the last sample's, or the fitted one (`start="fit"`)."""
-        return fitted_last_pose(history, self.dt) if self.fit_start else None
-
-    def _correction(self, extra: Tensor | None) -> Tensor | None:
-        return None if extra is None else (2.0 * torch.sigmoid(extra) - 1.0) * self.correction_bounds
+    def first_state(self, history: Tensor, correction: Tensor | None) -> Tensor:
+        """(B, 7) the single-track state the rollout starts from: the start pose (`PCMPNet.first_pose`) and the
+        estimated hidden states, with the bounded `correction` (B, 0, 3 or 7: pose corrections first) applied."""
+        estimate = torch.from_numpy(self._estimate(history.detach().numpy())).to(history.dtype)
+        n_pose = len(POSE_CORRECTION) if correction is not None and correction.shape[-1] > 3 else 0
+        pose = self.first_pose(history, correction[:, :n_pose] if n_pose else None)
+        state_correction = None if correction is None else correction[:, n_pose:]
+        return initial_states(pose, estimate, state_correction, self.params)
 
     def physics(self, history: Tensor, u: Tensor, extra: Tensor | None) -> Tensor:
-        array = history.detach().numpy()
-        estimate = torch.from_numpy(self._estimate(array)).to(history.dtype)
-        pose = self._start_pose(array)
-        pose = None if pose is None else torch.from_numpy(pose).to(history.dtype)
-        state0 = initial_states(history, estimate, self._correction(extra), self.params, pose)
+        state0 = self.first_state(history, self.correction(extra))
         if self.highlevel:
             speed = u[..., 1] + history[:, -1:, 3]
             states = st.rollout_highlevel(state0, u[..., 0], speed, self.params, self.dt, 1, self.method)
@@ -309,20 +273,12 @@ class PCMPSTNet(PCMPNet):
             states = st.rollout(state0, u, self.params, self.dt, 1, self.method)
         return states[..., list(POSE_COLUMNS)]
 
-    def kernel_bounds(self) -> np.ndarray:
-        """The control bounds tiled over the horizon, then the correction bounds (`network_outputs`)."""
-        tiled = np.tile(self.bounds.detach().numpy(), self.horizon)
-        return np.concatenate([tiled, self.correction_bounds.detach().numpy()]).astype(np.float32)
-
     def physics_numpy(self, history: np.ndarray, u: np.ndarray, extra: np.ndarray | None) -> np.ndarray:
         """`physics` in float64 without autograd: the numba estimate, then `f1race_env.vehicle`'s numba steps
         (for raw controls and RK4, all 60 in one call of the fused rollout's forward kernel).
         `extra` holds the bounded corrections (the kernel applies the bounds)."""
-        estimate = torch.from_numpy(self._estimate(history))
         correction = None if extra is None else torch.from_numpy(extra.astype(np.float64))
-        pose = self._start_pose(history)
-        pose = None if pose is None else torch.from_numpy(pose)
-        state = initial_states(torch.from_numpy(history).double(), estimate, correction, self.params, pose).numpy()
+        state = self.first_state(torch.from_numpy(history).double(), correction).numpy()
         u = u.astype(np.float64)
         if not self.highlevel and self.method == "rk4":  # one kernel call, the same steps
             return rollout_states(state, u, self.params, self.dt)[:, 1:, POSE_COLUMNS].astype(np.float32)
@@ -339,7 +295,7 @@ class PCMPSTNet(PCMPNet):
 
     def extra_repr(self) -> str:
         kind = "highlevel" if self.highlevel else "raw"
-        return f"controls={kind!r}, corrections={self.correction_bounds.numel()}, fit_start={self.fit_start}"
+        return f"controls={kind!r}, corrections={self.correction_bounds.numel()}, start={self.start!r}"
 
 
 class PCMPST(PCMP):

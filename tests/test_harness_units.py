@@ -298,6 +298,18 @@ def test_the_physics_verdict_reads_both_sides_of_a_pairing_and_says_which_goals_
     assert "**Race line** (missed). `pcmp_st`" in text
     assert "CV 0.0540 (-0.0080 [-0.0090, -0.0070]: better)" in text and "the LSTM 0.0430 (+0.0030" in text
     assert "(not lower)" in text and "Where a goal is missed" in text
+    # every learned default against CV on the race line; a *_paper preset is not held to it
+    assert "**Every learned default beats CV on the race line** (not measured)" in text  # the LSTM: not paired
+    tables["ood"]["pcmp_paper"] = row(0.055, id_ade=0.06)
+    tables["paired"]["ood"]["lstm"] = {"vs_best_baseline": _comparison("cv", -0.011)}
+    tables["paired"]["ood"]["pcmp_paper"] = {"vs_best_baseline": _comparison("cv", +0.001)}
+    line = next(x for x in physics_verdict({"tables": tables}).splitlines() if "Every learned default" in x)
+    assert "(met). OOD ADE against CV 0.0540: `lstm` 0.0430 (-0.0110" in line and "`pcmp_paper` 0" not in line
+    tables["ood"]["pcmp"] = row(0.0541, id_ade=0.034)
+    tables["paired"]["ood"]["pcmp"] = {"vs_best_baseline": _comparison("cv", +0.0001, half=0.002)}
+    line = next(x for x in physics_verdict({"tables": tables}).splitlines() if "Every learned default" in x)
+    assert "(missed)" in line and "`pcmp` 0.0541 (+0.0001 [-0.0019, +0.0021]: not better)" in line
+    del tables["ood"]["pcmp"], tables["ood"]["pcmp_paper"]
     # a predictor worse than the paper's best row in FDE does not match it, whatever its ADE
     tables["id"]["pcmp_st"] = row(0.030, fde=0.2)
     assert "does not match the paper's best row" in physics_verdict({"tables": tables})

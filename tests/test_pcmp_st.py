@@ -15,10 +15,9 @@ from predictors.pcmp_st import (
     PCMPST,
     POSE_COLUMNS,
     estimate_initial_state,
-    fit_filters,
-    fitted_last_pose,
     initial_states,
 )
+from predictors.start_pose import fitted_last_pose
 
 FAST = {"progress": False}
 
@@ -66,45 +65,13 @@ def test_the_physics_layer_is_the_single_track_rollout_of_the_controls():
     np.testing.assert_allclose(est, 0.0, atol=1e-9)
     pose = fitted_last_pose(history)  # the default start
     np.testing.assert_allclose(pose, history[:, -1, :4], atol=1e-9)
-    state0 = initial_states(h, torch.from_numpy(est), None, params, torch.from_numpy(pose))
+    state0 = initial_states(torch.from_numpy(pose), torch.from_numpy(est), None, params)
     reference = st.rollout(state0, torch.from_numpy(u), params).numpy()[..., list(POSE_COLUMNS)]
     np.testing.assert_array_equal(poses, reference)
     numba = simulate(state0.numpy(), u, params)[..., list(POSE_COLUMNS)]
     np.testing.assert_allclose(poses, numba, atol=1e-6)  # the issue's 1e-6 over 60 steps
     # the numpy path of `predict` (float64 numba steps) gives the same poses
     np.testing.assert_allclose(net.physics_numpy(history.astype(np.float32), u, None), numba, atol=1e-4)
-
-
-def test_the_fit_filters_differentiate_polynomials_exactly():
-    t = (np.arange(10) - 9) * 0.01
-    level, slope = fit_filters(10, 0.01, 2)
-    values = 0.3 + 2.0 * t - 40.0 * t**2
-    assert level @ values == pytest.approx(0.3, abs=1e-12)
-    assert slope @ values == pytest.approx(2.0, abs=1e-9)
-
-
-def test_the_fitted_start_is_exact_on_uniform_motion_across_the_heading_seam():
-    """x, y, theta and v linear in time: the line fits give the last sample, headings across +-pi included."""
-    t = np.arange(10) * 0.01
-    history = np.stack([2.0 + 6.0 * t, -1.0 + 3.0 * t, np.pi - 0.05 + 2.0 * t, 5.0 + 4.0 * t], axis=-1)[None]
-    history[..., 2] = np.angle(np.exp(1j * history[..., 2]))  # wrapped: the last headings are near -pi
-    fitted = fitted_last_pose(history)[0]
-    np.testing.assert_allclose(fitted[[0, 1, 3]], history[0, -1, [0, 1, 3]], atol=1e-12)
-    assert np.angle(np.exp(1j * (fitted[2] - history[0, -1, 2]))) == pytest.approx(0.0, abs=1e-12)
-
-
-def test_the_fitted_start_has_the_error_of_a_least_squares_end_point():
-    """Noise sigma on every sample of uniform motion: the fitted pose's error has standard deviation
-    sqrt((4 l - 2) / (l (l + 1))) sigma per component (0.588 sigma for l = 10). With 20,000 histories the
-    sample standard deviation's relative standard error is 1 / sqrt(2 n) = 0.5%: 4 of them are allowed."""
-    rng = np.random.default_rng(1)
-    n, length, sigma = 20_000, 10, 0.01
-    t = np.arange(length) * 0.01
-    clean = np.broadcast_to(np.stack([6.0 * t, 2.0 * t, 0.3 + t, 6.0 + t], axis=-1), (n, length, 4))
-    error = fitted_last_pose(clean + sigma * rng.standard_normal((n, length, 4))) - clean[:, -1]
-    expected = np.sqrt((4 * length - 2) / (length * (length + 1))) * sigma
-    np.testing.assert_allclose(error.std(axis=0), expected, rtol=4 / np.sqrt(2 * n))
-    np.testing.assert_allclose(error.mean(axis=0), 0.0, atol=4 * expected / np.sqrt(n))
 
 
 def test_the_torch_and_numpy_physics_agree_on_noisy_histories_with_every_correction():
@@ -125,7 +92,7 @@ def test_the_torch_and_numpy_physics_agree_on_noisy_histories_with_every_correct
     logits = rng.normal(0.0, 1.0, (n, 7))
     with torch.no_grad():
         poses = net.physics(torch.from_numpy(history), torch.from_numpy(u), torch.from_numpy(logits)).numpy()
-        bounded = net._correction(torch.from_numpy(logits)).numpy()
+        bounded = net.correction(torch.from_numpy(logits)).numpy()
     assert (np.abs(bounded) > 1e-4).all()
     numba = net.physics_numpy(history.astype(np.float32), u.astype(np.float32), bounded.astype(np.float32))
     np.testing.assert_allclose(numba, poses, atol=2e-4)
@@ -133,20 +100,6 @@ def test_the_torch_and_numpy_physics_agree_on_noisy_histories_with_every_correct
     with torch.no_grad():
         other = start_last.physics(torch.from_numpy(history), torch.from_numpy(u), torch.from_numpy(logits)).numpy()
     assert np.abs(other - poses).max() > 1e-3  # the start matters
-
-
-def test_the_pose_corrections_move_the_start_along_and_across_its_heading():
-    """initial_state="network_pose": corrections [along, across, heading, speed, delta, psi_dot, beta]; the
-    first two are in the frame of the start heading (here pi / 2: along is +y, across is -x)."""
-    history = torch.zeros((1, 10, 5), dtype=torch.float64)
-    history[0, -1, :4] = torch.tensor([1.0, 2.0, np.pi / 2, 5.0])
-    estimate = torch.tensor([[0.01, 0.2, 0.003]], dtype=torch.float64)
-    correction = torch.tensor([[0.02, 0.01, -0.03, 0.04, 0.001, 0.1, -0.002]], dtype=torch.float64)
-    state = initial_states(history, estimate, correction)[0].numpy()
-    np.testing.assert_allclose(
-        state[[0, 1, vh.PSI, vh.V]], [1.0 - 0.01, 2.0 + 0.02, np.pi / 2 - 0.03, 5.04], atol=1e-12
-    )
-    np.testing.assert_allclose(state[[vh.DELTA, vh.PSI_DOT, vh.BETA]], [0.011, 0.3, 0.001], atol=1e-12)
 
 
 def _circle_history(delta: float, speed: float, v_delta: float = 0.0):

@@ -66,6 +66,8 @@ CONFIGS = [
     ("pcmp", {"dynamics": "rear", "integrator": "euler", "bounds": "vehicle"}),
     ("pcmp", {"dynamics": "paper", "wheelbase": 0.5, "context_mode": "head", "frame": "world"}),
     ("pcmp", {"context_mode": "none", "layers": 1, "hidden": 5, "mlp": ()}),
+    ("pcmp", {"start": "fit", "start_correction": False}),
+    ("pcmp", {"start": "last", "start_correction": True}),
     ("pcmp_paper", {}),
     ("lstm", {}),
     ("lstm", {"velocity": "output", "context_mode": "head", "layers": 3, "hidden": 7, "mlp": (5, 9)}),

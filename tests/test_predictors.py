@@ -240,7 +240,10 @@ def test_least_squares_ctrv_is_robust_to_sensor_noise_the_paper_mode_is_not():
 
 
 def _random_pcmp(seed=0, **config):
-    """An untrained PCMP with large random output weights, so that its controls span their bounds."""
+    """An untrained PCMP with large random output weights, so that its controls span their bounds. It starts
+    from the last sample, uncorrected, so a rollout of its controls from there resimulates its poses (the
+    default's fitted, corrected start: tests/test_start_pose.py)."""
+    config = {"start": "last", "start_correction": False, **config}
     p = predictors.make("pcmp", n_features=5, context_dim=6, **config)
     torch.manual_seed(seed)
     with torch.no_grad():

@@ -282,8 +282,9 @@ def digest(obj) -> str:
 # --- the plan of a run -------------------------------------------------------------------------------------
 
 #: The ablations in distribution, per predictor: (label, config overrides of its defaults), the reference (its
-#: defaults) first. PCMP's are what the paper leaves open; PCMP-ST's take away its start-pose fit and the
-#: network's corrections of the initial state (`predictors.pcmp_st`), to show what they contribute.
+#: defaults) first. PCMP's are what the paper leaves open, then its start (`predictors.start_pose`) without the
+#: network's corrections and as the paper's (the last sample); PCMP-ST's take away its start-pose fit and the
+#: network's corrections of the initial state (`predictors.pcmp_st`). Both show what the start contributes.
 ABLATIONS = {
     "pcmp": (
         ("pcmp: defaults (reference)", {}),
@@ -291,6 +292,11 @@ ABLATIONS = {
         ("pcmp: Euler instead of RK4", {"integrator": "euler"}),
         ("pcmp: vehicle limits as bounds", {"bounds": "vehicle"}),
         ("pcmp: world-frame inputs", {"frame": "world"}),
+        ("pcmp: no start-pose corrections by the network", {"start_correction": False}),
+        (
+            "pcmp: start from the last sample, no corrections (the paper's)",
+            {"start": "last", "start_correction": False},
+        ),
     ),
     "pcmp_st": (
         ("pcmp_st: defaults (reference)", {}),

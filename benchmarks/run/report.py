@@ -547,11 +547,15 @@ def physics_verdict(results: dict) -> str:
                 if ok is False
             )
         )
+    defaults = _defaults_versus_cv(tables.get("ood", {}), paired.get("ood", {}))
+    if defaults:
+        statuses.append(defaults[0])
+        lines.append(defaults[1])
     intro = (
         "The goals: in distribution, the best physics-constrained predictor matches the paper's best row and "
         "beats the LSTM; out of distribution, it beats constant velocity and the LSTM with a lower OOD / ID "
-        "ratio than the LSTM's. Differences are paired (cluster bootstrap, as above); `better` needs the "
-        "95% interval below zero."
+        "ratio than the LSTM's; on the race line, every learned default beats constant velocity. Differences "
+        "are paired (cluster bootstrap, as above); `better` needs the 95% interval below zero."
     )
     out = [intro, "", *lines]
     if any(s != "met" for s in statuses):
@@ -562,6 +566,23 @@ def physics_verdict(results: dict) -> str:
             "floor (below) the best ADE each vehicle model allows any network.",
         ]
     return "\n".join(out)
+
+
+def _defaults_versus_cv(ood: dict, paired: dict) -> tuple[str, str] | None:
+    """(status, line) of the goal that every learned default (every learned predictor but the `*_paper`
+    presets, which are held to the paper's table) beats constant velocity on the race line; None without CV or
+    a learned default in the table."""
+    defaults = [k for k in _sorted(ood) if ood[k].get("learned") and not k.endswith("_paper")]
+    if "cv" not in ood or not defaults:
+        return None
+    checks = [(k, *_beats(paired, k, "cv")) for k in defaults]
+    status = _status([ok for _, ok, _ in checks])
+    cells = "; ".join(f"`{k}` {ood[k]['ade']['mean']:.4f} ({text}{_word(ok)})" for k, ok, text in checks)
+    return status, (
+        f"- **Every learned default beats CV on the race line** ({status}). OOD ADE against CV "
+        f"{ood['cv']['ade']['mean']:.4f}: {cells}. The `*_paper` presets keep the paper's inputs and training "
+        "and are held to the paper's table instead."
+    )
 
 
 def stretches_behind(along: dict, test: str, label: str, other: str) -> list[tuple[float, float]]:

@@ -147,6 +147,13 @@ def test_registry_presets_and_errors():
         "euler",
         False,
     )
+    assert (paper.cfg.start, paper.cfg.start_correction) == ("last", False)  # the paper's start
+    default = predictors.make("pcmp").cfg
+    assert (default.start, default.start_correction) == ("fit", True)
+    with pytest.raises(ValueError, match=r"start must be one of \('last', 'fit'\), got 'first'"):
+        predictors.make("pcmp", start="first")
+    with pytest.raises(ValueError, match="start_correction must be True or False, got 1"):
+        predictors.make("pcmp", start_correction=1)
     tc = paper.train_config()
     assert (tc.optimizer, tc.lr, tc.momentum, tc.weight_decay, tc.epochs) == ("sgd", 1e-3, 0.8, 1e-5, 350)
     assert predictors.make("ctrv_paper").cfg.mode == "paper"

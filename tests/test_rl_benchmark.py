@@ -268,5 +268,19 @@ def test_the_scripted_reference_policies_run_and_dodge_away_from_the_car_ahead(c
     scripted.main(["--episodes", "1"])
     out = capsys.readouterr().out
     assert all(f"| {name} |" in out for name in scripted.POLICIES)
+    assert "what a 0.6 s forecast can add to the base observation" in out
+
+
+def test_the_present_state_leaves_centimetres_for_a_forecast_and_the_oracle_none():
+    """The measurement lines forecasts up with what happened: the oracle's futures land within millimetres (it
+    is exact while the ego car holds its command), CV extrapolations of the exact present state within tens of
+    centimetres but not millimetres."""
+    from benchmarks.rl import scripted
+    from f1race_env.predictions import TrueFuture
+
+    oracle = scripted.distance_to_future(TrueFuture(), 1)
+    present = scripted.present_state_information(1)
+    assert oracle["n_all"] == present["n_all"] > 100
+    assert oracle["ade_all"] < 0.005 and 0.01 < present["ade_all"] < 0.3
     with pytest.raises(SystemExit):
         scripted.main(["--episodes", "0"])

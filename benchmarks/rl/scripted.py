@@ -11,6 +11,10 @@ benchmark's held-out evaluation starts (`EVAL_SEED0` + 0, 1, ...) and with its r
 - ``fast``: the centerline at the profile's full speed (factor 1.0);
 - ``dodge``: the profile's full speed, moving to the side of the track away from the nearest car ahead
   (within 20 m) and back to the centerline when no one is near.
+
+It also measures what a forecast could add to what every arm already observes (`present_state_information`):
+how far the opponents' actual next 0.6 s lies from a constant-velocity extrapolation of their exact present
+pose and speed, which the base observation holds (relative position, heading and speed, without noise).
 """
 
 from __future__ import annotations
@@ -20,10 +24,12 @@ from collections.abc import Callable
 
 import numpy as np
 
+import predictors
 from benchmarks.rl.arms import make_env
 from benchmarks.rl.profiles import EVAL_SEED0
-from benchmarks.rl.train import play_episode
+from benchmarks.rl.train import play_episode, prediction_errors, summarize_errors
 from benchmarks.run.cli import DEFAULT_TRACK
+from f1race_env.predictions import PredictionObservation
 from f1race_env.tactical import TacticalActions, pace_for_factor
 
 #: How near (m of centerline progress) a car ahead must be for `dodge` to move aside.
@@ -65,6 +71,27 @@ def evaluate(policy: Policy, episodes: int) -> list[dict]:
     return [play_episode(env, EVAL_SEED0 + k, lambda _: policy(env))[0] for k in range(episodes)]
 
 
+def distance_to_future(forecaster, episodes: int, policy: Policy = fast, sigma: float = 0.0) -> dict:
+    """How far the opponents' actual positions over the next 0.6 s lie from `forecaster`'s forecasts
+    (`PredictionObservation`'s predictor protocol, histories with sensor noise `sigma`) while `policy` drives
+    the first `episodes` evaluation starts: `summarize_errors` of those distances (m; mean over the horizon,
+    over all forecasts and over those of an opponent within 5 m)."""
+    base = make_env("none", None, DEFAULT_TRACK)
+    env = PredictionObservation(base, forecaster, sigma=sigma)
+    errors = []
+    for k in range(episodes):
+        _, trace = play_episode(env, EVAL_SEED0 + k, lambda _: policy(base))
+        errors.extend(prediction_errors(trace))
+    return summarize_errors(errors)
+
+
+def present_state_information(episodes: int, policy: Policy = fast) -> dict:
+    """`distance_to_future` of constant-velocity extrapolations of the opponents' exact present state (CV on
+    noise-free histories): what a forecast of that horizon can add to the base observation, which holds that
+    state."""
+    return distance_to_future(predictors.make("cv"), episodes, policy)
+
+
 def table(episodes: int) -> str:
     """A markdown table of every policy's mean scores."""
     lines = [
@@ -90,6 +117,13 @@ def main(argv: list[str] | None = None) -> None:
     if args.episodes < 1:
         p.error(f"--episodes must be >= 1, got {args.episodes}")
     print(table(args.episodes))
+    info = present_state_information(args.episodes)
+    print(
+        f"\nUnder `fast`, the opponents' actual next 0.6 s lies {info['ade_all']:.3f} m on average from a "
+        f"constant-velocity extrapolation of their exact present state ({info['ade_near']:.3f} m within 5 m of "
+        f"the ego car; {info['n_all']} extrapolations, {info['n_near']} near): what a 0.6 s forecast can add to "
+        "the base observation."
+    )
 
 
 if __name__ == "__main__":

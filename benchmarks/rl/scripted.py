@@ -29,7 +29,7 @@ from benchmarks.rl.arms import make_env
 from benchmarks.rl.profiles import EVAL_SEED0
 from benchmarks.rl.train import play_episode, prediction_errors, summarize_errors
 from benchmarks.run.cli import DEFAULT_TRACK
-from f1race_env.predictions import PredictionObservation
+from f1race_env.predictions import PredictionObservation, TrueFuture
 from f1race_env.tactical import TacticalActions, pace_for_factor
 
 #: How near (m of centerline progress) a car ahead must be for `dodge` to move aside.
@@ -118,11 +118,12 @@ def main(argv: list[str] | None = None) -> None:
         p.error(f"--episodes must be >= 1, got {args.episodes}")
     print(table(args.episodes))
     info = present_state_information(args.episodes)
+    oracle = distance_to_future(TrueFuture(), args.episodes)
     print(
         f"\nUnder `fast`, the opponents' actual next 0.6 s lies {info['ade_all']:.3f} m on average from a "
         f"constant-velocity extrapolation of their exact present state ({info['ade_near']:.3f} m within 5 m of "
         f"the ego car; {info['n_all']} extrapolations, {info['n_near']} near): what a 0.6 s forecast can add to "
-        "the base observation."
+        f"the base observation. The oracle's futures lie {oracle['ade_all']:.5f} m from it."
     )
 
 

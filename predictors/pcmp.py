@@ -16,7 +16,10 @@ sample, which ``start="last"`` (the paper's) takes as it is; ``start_correction=
 network move that pose along and across its heading, turn it and change its speed, each within 0.03
 (`POSE_CORRECTION`; 4 more head outputs). Chosen by measurement on the harness's race-line split (speedway,
 trained on center / left / right for 100 epochs, 5 noise seeds; ADE in m; the OOD difference to constant
-velocity with its 95% cluster-bootstrap interval):
+velocity with its 95% cluster-bootstrap interval), with a scratch script (17 Dec 2026, not committed) that
+ran the harness's own training tasks. The harness reproduces the first and last rows in its feature table
+(`python -m benchmarks.run --profile paper`, 30 noise seeds: 0.0337 / 0.0537 at commit d02f0e2, 0.0289 /
+0.0480 at c42e878); the middle two are the script's only:
 
     start, corrections      ID seed 0 / 1      race line seed 0 / 1    race line - CV (seed 0)
     last, none (paper's)    0.0337 / 0.0339    0.0536 / 0.0531         -0.0007 [-0.0026, +0.0015]
@@ -24,8 +27,9 @@ velocity with its 95% cluster-bootstrap interval):
     last, corrections       0.0309             0.0501                  -0.0042 [-0.0060, -0.0021]
     fit, corrections        0.0289 / 0.0299    0.0480 / 0.0506         -0.0063 [-0.0082, -0.0044]
 
-At 350 epochs (the paper profile's race-line table) the default reached 0.0297 / 0.0502 (-0.0041 [-0.0061,
--0.0020] against CV), where the paper's start had tied constant velocity (0.0544 against 0.0543). The
+At 350 epochs (the paper profile's race-line table, commit c42e878, 30 noise seeds) the default reached
+0.0296 / 0.0502 (-0.0040 [-0.0060, -0.0020] against CV), where the paper's start had tied constant velocity
+(0.0544 against 0.0543, commit d02f0e2). The
 ``*_paper`` presets keep the paper's start. The harness's ablations measure both choices in distribution.
 ``dynamics="cog"`` (default) is the CoG bicycle of `f1race_env.vehicle.kinematic_bicycle_derivative`;
 ``"rear"`` the rear-axle form; ``"paper"`` the printed x' = (v + L/2) cos theta. The wheelbase is a

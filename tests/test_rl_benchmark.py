@@ -172,11 +172,12 @@ def test_a_runs_key_records_the_chase_shaping_only_when_it_is_on():
     from benchmarks.rl.profiles import PROFILES
     from benchmarks.rl.train import RLTask, profile_identity
 
-    profile = PROFILES["smoke"]
+    profile = PROFILES["smoke"].replace(overtake=replace(PROFILES["smoke"].overtake, chase=0.0))
     before = asdict(profile)
     for name in ("chase", "chase_reach"):
         before["overtake"].pop(name)
     assert profile_identity(profile) == before
+    assert PROFILES["smoke"].overtake.chase == 1.0  # the study shapes by default
     chased = profile.replace(overtake=replace(profile.overtake, chase=0.5))
     assert profile_identity(chased)["overtake"]["chase"] == 0.5
     assert RLTask("none", 0, chased, "speedway", None).key() != RLTask("none", 0, profile, "speedway", None).key()

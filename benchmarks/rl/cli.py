@@ -59,7 +59,7 @@ class RLOptions:
     pass_reward: float | None = None
     """Reward per counted pass (None: the profile's, `RL_OVERTAKE.reward`)."""
     chase: float | None = None
-    """Shaping reward per metre of lead gained on an opponent (`OvertakeTask.chase`; None: the profile's, 0)."""
+    """Shaping reward per metre of lead gained on an opponent (`OvertakeTask.chase`; None: the profile's, 1)."""
     ent_coef: float | None = None
     """PPO's entropy bonus (None: the profile's, `PPOConfig.ent_coef`)."""
     predictor: str | None = None
@@ -343,7 +343,8 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--chase",
         type=float,
-        help="shaping reward per metre of lead gained on each opponent within 10 m (default: the profile's, 0)",
+        help="shaping reward per metre of lead gained on each opponent within 10 m (default: the profile's, 1; 0 for "
+        "none)",
     )
     p.add_argument("--ent-coef", type=float, help="PPO's entropy bonus (default: the profile's, 0)")
     p.add_argument("--predictor", help="the learned arms' predictor (default: the harness's best learned one)")

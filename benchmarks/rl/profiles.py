@@ -22,8 +22,10 @@ ACTIONS = ("tactical", "steer")
 #: about 0.4 s, so about one pass's worth), a corner off the track 10 per 0.01 s, a counted pass earns 20. With
 #: F1RaceOvertake-v0's own weights (10 per 0.01 s of contact against 10 per pass) a single brush outweighs dozens
 #: of passes, and PPO learned to stay behind: 0 to 0.02 overtakes per episode over the arms (commit 86d66e8).
+#: The chase shaping (1 per metre of lead gained, `OvertakeTask.chase`) is on: without it PPO's passes levelled
+#: off near 0.15 per episode in three of the five arms (the quick run at c78c888); with it every arm passes.
 RL_REWARD = RewardConfig(collision=0.5)
-RL_OVERTAKE = OvertakeTask(reward=20.0)
+RL_OVERTAKE = OvertakeTask(reward=20.0, chase=1.0)
 #: Episode fields Monitor copies into each training episode's row of the learning curve (after the step count
 #: and the return).
 CURVE_FIELDS = ("overtakes", "places_lost", "crashed")

@@ -17,6 +17,8 @@ The ego car starts behind 1 to 3 slower scripted opponents, all rolling, and sco
   +-`chase_reach` metres, so closing on a car ahead pays, and so does pulling away until `chase_reach`. The
   potential's change over an episode is bounded (by 2 `chase_reach` per opponent), so the shaping cannot
   outweigh what it leads to; dropping behind costs what closing in earned.
+- **Line changes** (`line_changes` > 0): each opponent heads for another line at random moments
+  (`f1race_env.line_changes.LineChangingCars`), so that its present state no longer gives its future away.
 """
 
 from __future__ import annotations
@@ -51,6 +53,10 @@ class OvertakeTask:
     """Shaping reward per metre of lead gained on each racing opponent (module docstring); 0 for none."""
     chase_reach: float = 10.0
     """Metres of lead (either way) beyond which the shaping stops counting."""
+    line_changes: float = 0.0
+    """Line changes per second of each opponent, on average (0: every opponent holds its line). At random
+    moments, which its present state does not give away, an opponent heads for another of the env's
+    `opponent_lines` (`f1race_env.line_changes`)."""
 
     def __post_init__(self) -> None:
         lo, hi = (check_int("opponents", n, 0) for n in self.opponents)
@@ -66,11 +72,13 @@ class OvertakeTask:
         if self.speed_factors[1] > 2.0:
             raise ValueError(f"speed_factors must lie in (0, 2], got {self.speed_factors!r}")
         object.__setattr__(self, "opponents", (lo, hi))
-        coerce_finite_fields(self, ("hold", "reward", "chase", "chase_reach"))
+        coerce_finite_fields(self, ("hold", "reward", "chase", "chase_reach", "line_changes"))
         if self.hold < 0:
             raise ValueError(f"hold must be >= 0 s, got {self.hold!r}")
         if self.chase < 0 or self.chase_reach <= 0:
             raise ValueError(f"chase must be >= 0 and chase_reach > 0 m, got {self.chase!r} and {self.chase_reach!r}")
+        if self.line_changes < 0:
+            raise ValueError(f"line_changes must be >= 0 per second, got {self.line_changes!r}")
 
 
 def chase_potential(lead: np.ndarray, racing: np.ndarray, reach: float) -> float:

@@ -11,6 +11,7 @@ from f1race_env.config import RaceConfig, env_config
 from f1race_env.controllers import DRIVER_KINDS, SPEED_FACTORS, DriverSpec, ScriptedCars
 from f1race_env.core import CoreEnvMixin, RaceCore, race_line
 from f1race_env.display import RENDER_MODES, Display, DisplayMixin, with_render_fps
+from f1race_env.line_changes import LineChangingCars
 from f1race_env.overtake import TASKS, OvertakeTask, PassCounter, chase_potential, overtake_start
 from f1race_env.racelines import RACELINE_KINDS
 from f1race_env.starts import start_states
@@ -89,7 +90,9 @@ class F1RaceEnv(CoreEnvMixin, DisplayMixin, gym.Env):
     on their own lines (`f1race_env.overtake.OvertakeTask`, ``overtake=``); a pass counts once the ego car
     has stayed ahead in Frenet progress for 1 s, and the reward gains the term ``overtake`` (+10 per pass,
     -10 per place lost again), and with ``OvertakeTask(chase=w)`` the potential-based shaping term ``chase``
-    (w per metre of lead gained on each opponent, leads clipped to +-10 m). ``info`` adds ``overtakes``,
+    (w per metre of lead gained on each opponent, leads clipped to +-10 m). With
+    ``OvertakeTask(line_changes=r)`` each opponent heads for another of the ``opponent_lines`` r times a
+    second on average, at random moments (`f1race_env.line_changes`). ``info`` adds ``overtakes``,
     ``places_lost`` and ``opponents_ahead``.
 
     ## Info
@@ -188,7 +191,7 @@ class F1RaceEnv(CoreEnvMixin, DisplayMixin, gym.Env):
         )
         self.opponent_specs: list[DriverSpec] = []
         #: the scripted opponents (cars 1..M) of the current episode (None without opponents)
-        self.opponents: ScriptedCars | None = None
+        self.opponents: ScriptedCars | LineChangingCars | None = None
         #: physical inputs (M + 1, 2) of the last step, the ego car's first
         self.inputs = np.zeros((self.core.n_cars, 2))
         self._started = False
@@ -246,6 +249,12 @@ class F1RaceEnv(CoreEnvMixin, DisplayMixin, gym.Env):
                 s_ego = float(rng.uniform(0.0, core.track.length))
                 factors = np.array([spec.speed_factor for spec in specs])
                 states = overtake_start(core.track, [spec.line for spec in specs], factors, gaps, s_ego)
+            if task.line_changes:  # drawn last, so that the start is the same with and without line changes
+                lines = [race_line(core.track, kind, core.vehicle) for kind in self.opponent_lines]
+                seed = int(rng.integers(2**63))
+                opponents = LineChangingCars(
+                    opponents, core.n_cars, lines, task.line_changes, np.random.default_rng(seed)
+                )
         elif states is None:
             states = start_states(
                 options.get("start") or core.config.start,

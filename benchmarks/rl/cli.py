@@ -62,6 +62,8 @@ class RLOptions:
     """Shaping reward per metre of lead gained on an opponent (`OvertakeTask.chase`; None: the profile's, 1)."""
     ent_coef: float | None = None
     """PPO's entropy bonus (None: the profile's, `PPOConfig.ent_coef`)."""
+    line_changes: float | None = None
+    """Line changes per second of each opponent (`OvertakeTask.line_changes`; None: the profile's, 0)."""
     predictor: str | None = None
     """The learned arms' predictor (None: the harness's best learned one)."""
     jobs: int = os.cpu_count() or 1
@@ -101,7 +103,7 @@ def run_rl(options: RLOptions) -> dict:
     changes = {k: v for k, v in overrides if v is not None}
     if options.contact_cost is not None:
         changes["reward"] = replace(profile.reward, collision=options.contact_cost)
-    task_changes = {"reward": options.pass_reward, "chase": options.chase}
+    task_changes = {"reward": options.pass_reward, "chase": options.chase, "line_changes": options.line_changes}
     task_changes = {k: v for k, v in task_changes.items() if v is not None}
     if task_changes:
         changes["overtake"] = replace(profile.overtake, **task_changes)
@@ -114,7 +116,7 @@ def run_rl(options: RLOptions) -> dict:
     if unknown:
         raise ValueError(f"unknown arms {unknown} for the {options.backend} backend; expected some of {known}")
     track = DEFAULT_TRACK
-    out = Path(options.out or ROOT / "runs" / f"rl-{options.profile}")
+    out = Path(options.out or ROOT / "runs" / study_name(profile.name, profile.overtake.line_changes))
     harness_out = Path(options.harness_out or ROOT / "runs" / f"{profile.harness_profile}-{track}")
     assets = None
     if any(arm.startswith("learned") for arm in arms):
@@ -206,37 +208,63 @@ def run_rllib(options: RLOptions, profile, arms, track: str, assets, out: Path, 
     return payload
 
 
+def study_name(profile: str, line_changes: float) -> str:
+    """The name of a study's folder and published results: ``rl-<profile>``, with ``-line-changes`` when the
+    opponents change lines."""
+    return f"rl-{profile}" + ("-line-changes" if line_changes else "")
+
+
 def section(payload: dict, figure: str) -> str:
-    """The leaderboard's RL section of a run (`figure`: the learning curves' path as linked)."""
+    """The leaderboard's RL section of one run (`figure`: the learning curves' path as linked)."""
+    return board_section([(payload, figure)])
+
+
+def board_section(studies: list[tuple[dict, str]]) -> str:
+    """The leaderboard's RL section: one part per study, each a (results payload, figure path as linked)."""
+    lines = [RL_START, "## RL: does seeing predicted trajectories help PPO overtake?", ""]
+    for payload, figure in studies:
+        lines += study_text(payload, figure) + [""]
+    return "\n".join(lines[:-1] + [RL_END])
+
+
+def study_heading(payload: dict) -> str:
+    """The heading of a study's part of the section: its profile and what its opponents do."""
+    rate = payload["profile_config"]["overtake"].get("line_changes", 0.0)
+    opponents = (
+        f"opponents that change lines ({rate:g} times a second each, on average)"
+        if rate
+        else "opponents that hold their lines"
+    )
+    return f"### The {payload['profile']} profile, {opponents}"
+
+
+def study_text(payload: dict, figure: str) -> list[str]:
+    """The lines of one study's part of the section."""
     s = payload["summary"]
     predictor = payload["predictor"]
     chosen = "" if predictor is None else f" The learned arms use `{predictor['name']}` ({predictor['chosen_by']})."
     config = payload["profile_config"]
-    return "\n".join(
-        [
-            RL_START,
-            "## RL: does seeing predicted trajectories help PPO overtake?",
-            "",
-            f"`{payload['command']}` at commit `{payload['commit']}`, {run_time(payload)} on "
-            f"{payload['machine']['cpus']} CPUs with --jobs {payload['jobs']}. Stable-Baselines3 PPO on "
-            f"`F1RaceOvertake-v0` ({task_text(payload)}), {ACTION_TEXT[config.get('actions', 'steer')]}, "
-            f"{config['timesteps']:,} "
-            f"environment steps per run{ppo_text(config)}, {config['seeds']} "
-            f"seeds per arm, {config['eval_episodes']} evaluation episodes per run on fixed held-out start "
-            f"seeds.{chosen} Cells: mean ± sd over seeds [95% t-interval]; rates are shares of evaluation "
-            "episodes with at least one car contact, or with a corner off the track; lap time is the track "
-            "length over the episode's mean speed; prediction error is the mean distance (m) between predicted "
-            "and actual opponent positions at 0.05 s steps over 0.6 s, over all predictions and over those of an "
-            "opponent within 5 m.",
-            "",
-            report.table(s),
-            "",
-            report.goal_sentence(s),
-            "",
-            f"![PPO learning curves]({figure})",
-            RL_END,
-        ]
-    )
+    return [
+        study_heading(payload),
+        "",
+        f"`{payload['command']}` at commit `{payload['commit']}`, {run_time(payload)} on "
+        f"{payload['machine']['cpus']} CPUs with --jobs {payload['jobs']}. Stable-Baselines3 PPO on "
+        f"`F1RaceOvertake-v0` ({task_text(payload)}), {ACTION_TEXT[config.get('actions', 'steer')]}, "
+        f"{config['timesteps']:,} "
+        f"environment steps per run{ppo_text(config)}, {config['seeds']} "
+        f"seeds per arm, {config['eval_episodes']} evaluation episodes per run on fixed held-out start "
+        f"seeds.{chosen} Cells: mean ± sd over seeds [95% t-interval]; rates are shares of evaluation "
+        "episodes with at least one car contact, or with a corner off the track; lap time is the track "
+        "length over the episode's mean speed; prediction error is the mean distance (m) between predicted "
+        "and actual opponent positions at 0.05 s steps over 0.6 s, over all predictions and over those of an "
+        "opponent within 5 m.",
+        "",
+        report.table(s),
+        "",
+        report.goal_sentence(s),
+        "",
+        f"![PPO learning curves]({figure})",
+    ]
 
 
 def ppo_text(config: dict) -> str:
@@ -262,6 +290,11 @@ def task_text(payload: dict) -> str:
             f"; a shaping term pays {task['chase']:g} per metre of lead gained on each opponent within "
             f"{task['chase_reach']:g} m (potential-based)"
         )
+    if task.get("line_changes"):
+        costs += (
+            f"; each opponent heads for another race line {task['line_changes']:g} times a second on average, "
+            "at random moments"
+        )
     return (
         f"{payload['track']}, {fewest} to {most} opponents at {slow:g} to {fast:g} of their line's speed, "
         f"15 s episodes, decisions at 20 Hz; {costs}"
@@ -271,7 +304,17 @@ def task_text(payload: dict) -> str:
 def command_of(options: RLOptions) -> str:
     """The command line of `options`' study (the options that change its results)."""
     given = [("--arms", ",".join(options.arms) if options.arms else None)]
-    names = ("seeds", "timesteps", "actions", "contact_cost", "pass_reward", "chase", "ent_coef", "predictor")
+    names = (
+        "seeds",
+        "timesteps",
+        "actions",
+        "contact_cost",
+        "pass_reward",
+        "chase",
+        "ent_coef",
+        "line_changes",
+        "predictor",
+    )
     given += [(f"--{name.replace('_', '-')}", getattr(options, name)) for name in names]
     return " ".join(
         ["python -m benchmarks.rl", f"--profile {options.profile}"]
@@ -294,11 +337,12 @@ ACTION_TEXT = {
 
 
 def publish(out: Path, root: Path = ROOT) -> Path:
-    """Copy the run in `out` to `benchmarks/results/` and write its section into `leaderboard.md`."""
+    """Copy the run in `out` to `benchmarks/results/` and rewrite the RL section of `leaderboard.md` from every
+    published study (`published_studies`)."""
     payload = read_json(Path(out) / "results.json")
     if payload is None:
         raise ValueError(f"{out} holds no results.json to publish")
-    name = f"rl-{payload['profile']}"
+    name = study_name(payload["profile"], payload["profile_config"]["overtake"].get("line_changes", 0.0))
     results_dir = root / "benchmarks" / "results"
     figure = results_dir / "figures" / name / payload["figure"]
     figure.parent.mkdir(parents=True, exist_ok=True)
@@ -307,9 +351,24 @@ def publish(out: Path, root: Path = ROOT) -> Path:
     write_json(target, payload)
     board = root / "leaderboard.md"
     text = board.read_text() if board.exists() else ""
-    block = section(payload, figure.relative_to(root).as_posix())
+    block = board_section(published_studies(root))
     atomic_write_text(board, set_section(text, RL_START, RL_END, block))
     return target
+
+
+def published_studies(root: Path = ROOT) -> list[tuple[dict, str]]:
+    """Every published study in `root`'s `benchmarks/results/` (``rl-<profile>[-line-changes].json``) with its
+    figure's path: by profile (`PROFILES`' order), opponents that hold their lines first."""
+    results_dir = root / "benchmarks" / "results"
+    found = []
+    for profile in PROFILES:
+        for line_changes in (0.0, 1.0):
+            name = study_name(profile, line_changes)
+            payload = read_json(results_dir / f"{name}.json")
+            if payload is not None:
+                figure = results_dir / "figures" / name / payload["figure"]
+                found.append((payload, figure.relative_to(root).as_posix()))
+    return found
 
 
 def parser() -> argparse.ArgumentParser:
@@ -347,9 +406,15 @@ def parser() -> argparse.ArgumentParser:
         "none)",
     )
     p.add_argument("--ent-coef", type=float, help="PPO's entropy bonus (default: the profile's, 0)")
+    p.add_argument(
+        "--line-changes",
+        type=float,
+        help="line changes per second of each opponent, at random moments (default: the profile's, 0: the "
+        "opponents hold their lines); the run goes to runs/rl-<profile>-line-changes",
+    )
     p.add_argument("--predictor", help="the learned arms' predictor (default: the harness's best learned one)")
     p.add_argument("--jobs", type=int, default=os.cpu_count() or 1, help="runs at once (default: CPU count)")
-    p.add_argument("--out", help="output folder (default: runs/rl-<profile>)")
+    p.add_argument("--out", help="output folder (default: runs/rl-<profile>, or runs/rl-<profile>-line-changes)")
     p.add_argument(
         "--harness-out", help="harness run folder holding the predictor's cache (default: runs/<profile>-speedway)"
     )
@@ -386,6 +451,7 @@ def main(argv: list[str] | None = None) -> dict:
         ("--pass-reward", args.pass_reward),
         ("--chase", args.chase),
         ("--ent-coef", args.ent_coef),
+        ("--line-changes", args.line_changes),
     ):
         if value is not None and not (math.isfinite(value) and value >= 0):
             parser().error(f"{flag} must be a finite number >= 0, got {value}")
@@ -410,6 +476,7 @@ def main(argv: list[str] | None = None) -> dict:
         pass_reward=args.pass_reward,
         chase=args.chase,
         ent_coef=args.ent_coef,
+        line_changes=args.line_changes,
         predictor=args.predictor,
         jobs=args.jobs,
         out=args.out,

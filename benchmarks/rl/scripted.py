@@ -21,14 +21,16 @@ from __future__ import annotations
 
 import argparse
 from collections.abc import Callable
+from dataclasses import replace
 
 import numpy as np
 
 import predictors
 from benchmarks.rl.arms import make_env
-from benchmarks.rl.profiles import EVAL_SEED0
+from benchmarks.rl.profiles import EVAL_SEED0, RL_OVERTAKE
 from benchmarks.rl.train import play_episode, prediction_errors, summarize_errors
 from benchmarks.run.cli import DEFAULT_TRACK
+from f1race_env.overtake import OvertakeTask
 from f1race_env.predictions import PredictionObservation, TrueFuture
 from f1race_env.tactical import TacticalActions, pace_for_factor
 
@@ -65,18 +67,20 @@ def dodge(env: TacticalActions) -> np.ndarray:
 POLICIES: dict[str, Policy] = {"follow": follow, "fast": fast, "dodge": dodge}
 
 
-def evaluate(policy: Policy, episodes: int) -> list[dict]:
-    """`policy`'s scores (`episode_scores`) on the first `episodes` evaluation starts."""
-    env = make_env("none", None, DEFAULT_TRACK)  # the arm "none" with tactical actions: a TacticalActions
+def evaluate(policy: Policy, episodes: int, overtake: OvertakeTask = RL_OVERTAKE) -> list[dict]:
+    """`policy`'s scores (`episode_scores`) on the first `episodes` evaluation starts of the `overtake` task."""
+    env = make_env("none", None, DEFAULT_TRACK, overtake=overtake)  # the arm "none": a TacticalActions
     return [play_episode(env, EVAL_SEED0 + k, lambda _: policy(env))[0] for k in range(episodes)]
 
 
-def distance_to_future(forecaster, episodes: int, policy: Policy = fast, sigma: float = 0.0) -> dict:
+def distance_to_future(
+    forecaster, episodes: int, policy: Policy = fast, sigma: float = 0.0, overtake: OvertakeTask = RL_OVERTAKE
+) -> dict:
     """How far the opponents' actual positions over the next 0.6 s lie from `forecaster`'s forecasts
     (`PredictionObservation`'s predictor protocol, histories with sensor noise `sigma`) while `policy` drives
-    the first `episodes` evaluation starts: `summarize_errors` of those distances (m; mean over the horizon,
-    over all forecasts and over those of an opponent within 5 m)."""
-    base = make_env("none", None, DEFAULT_TRACK)
+    the first `episodes` evaluation starts of the `overtake` task: `summarize_errors` of those distances (m;
+    mean over the horizon, over all forecasts and over those of an opponent within 5 m)."""
+    base = make_env("none", None, DEFAULT_TRACK, overtake=overtake)
     env = PredictionObservation(base, forecaster, sigma=sigma)
     errors = []
     for k in range(episodes):
@@ -85,21 +89,21 @@ def distance_to_future(forecaster, episodes: int, policy: Policy = fast, sigma: 
     return summarize_errors(errors)
 
 
-def present_state_information(episodes: int, policy: Policy = fast) -> dict:
+def present_state_information(episodes: int, policy: Policy = fast, overtake: OvertakeTask = RL_OVERTAKE) -> dict:
     """`distance_to_future` of constant-velocity extrapolations of the opponents' exact present state (CV on
     noise-free histories): what a forecast of that horizon can add to the base observation, which holds that
     state."""
-    return distance_to_future(predictors.make("cv"), episodes, policy)
+    return distance_to_future(predictors.make("cv"), episodes, policy, overtake=overtake)
 
 
-def table(episodes: int) -> str:
-    """A markdown table of every policy's mean scores."""
+def table(episodes: int, overtake: OvertakeTask = RL_OVERTAKE) -> str:
+    """A markdown table of every policy's mean scores on the `overtake` task."""
     lines = [
         "| policy | overtakes / episode | collision rate | off-track rate | mean return |",
         "|---|---|---|---|---|",
     ]
     for name, policy in POLICIES.items():
-        scores = evaluate(policy, episodes)
+        scores = evaluate(policy, episodes, overtake)
         mean = {
             key: float(np.mean([s[key] for s in scores])) for key in ("overtakes", "collision", "off_track", "return")
         }
@@ -113,12 +117,21 @@ def table(episodes: int) -> str:
 def main(argv: list[str] | None = None) -> None:
     p = argparse.ArgumentParser(prog="python -m benchmarks.rl.scripted", description=__doc__.split("\n\n")[0])
     p.add_argument("--episodes", type=int, default=20, help="evaluation episodes per policy (default: 20)")
+    p.add_argument(
+        "--line-changes",
+        type=float,
+        default=RL_OVERTAKE.line_changes,
+        help="line changes per second of each opponent (`OvertakeTask.line_changes`; default: the study's, 0)",
+    )
     args = p.parse_args(argv)
     if args.episodes < 1:
         p.error(f"--episodes must be >= 1, got {args.episodes}")
-    print(table(args.episodes))
-    info = present_state_information(args.episodes)
-    oracle = distance_to_future(TrueFuture(), args.episodes)
+    if not (np.isfinite(args.line_changes) and args.line_changes >= 0):
+        p.error(f"--line-changes must be a finite number >= 0, got {args.line_changes}")
+    overtake = replace(RL_OVERTAKE, line_changes=args.line_changes)
+    print(table(args.episodes, overtake))
+    info = present_state_information(args.episodes, overtake=overtake)
+    oracle = distance_to_future(TrueFuture(), args.episodes, overtake=overtake)
     print(
         f"\nUnder `fast`, the opponents' actual next 0.6 s lies {info['ade_all']:.3f} m on average from a "
         f"constant-velocity extrapolation of their exact present state ({info['ade_near']:.3f} m within 5 m of "

@@ -67,12 +67,14 @@ class RLTask:
 
 
 def profile_identity(profile: RLProfile) -> dict:
-    """The profile as a run's key records it: without the overtaking task's chase shaping when it is off, so
-    that runs from before the option keep their keys."""
+    """The profile as a run's key records it: without the overtaking task's chase shaping when it is off, and
+    without its line changes when there are none, so that runs from before those options keep their keys."""
     fields = asdict(profile)
     if not profile.overtake.chase:
         for name in ("chase", "chase_reach"):
             fields["overtake"].pop(name)
+    if not profile.overtake.line_changes:
+        fields["overtake"].pop("line_changes")
     return fields
 
 

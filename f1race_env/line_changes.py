@@ -31,7 +31,7 @@ from f1race_env.racelines import RaceLine, profile_limits, velocity_profile
 from f1race_env.vehicle import VehicleParams
 
 #: Seconds a line change takes.
-CHANGE_SECONDS = 1.5
+CHANGE_SECONDS = 1.0
 #: Steps of a change: the line the controller follows moves across in this many steps (about 0.1 m each).
 CHANGE_STEPS = 10
 #: Blended lines by (from, to, step), built once per process.

@@ -124,6 +124,10 @@ def test_the_section_says_which_actions_and_how_long(smoke):
     assert payload["profile_config"]["actions"] == "tactical"
     text = section(payload, "curves.png")
     assert "tactical actions (the agent picks an offset" in text and payload["command"] in text
+    # what a forecast can add to the present state, measured on the run's own task and evaluation starts
+    information = payload["present_state_information"]
+    assert information["n_all"] > 0 and 0 < information["ade_all"] < 1.0
+    assert f"lies {information['ade_all']:.3f} m on average" in text
     # a run that read its work back from the cache says so, with the work's own time
     assert duration_text(60.0, 50.0, 2, "PPO runs") == "1.0 min"
     assert duration_text(60.0, 600.0, 2, "PPO runs", digits=0).startswith("1 min for its last invocation")
@@ -165,8 +169,9 @@ def test_the_reward_weights_can_be_set_from_the_command_line(tmp_path, capsys):
             assert f"{flag} must be a finite number >= 0" in capsys.readouterr().err
 
 
-def test_a_runs_key_records_the_chase_shaping_only_when_it_is_on():
-    """Runs from before the option keep their keys: the shaping's fields enter the key only when chase > 0."""
+def test_a_runs_key_records_the_chase_shaping_and_line_changes_only_when_they_are_on():
+    """Runs from before the options keep their keys: the shaping's fields enter the key only when chase > 0,
+    the line changes only when there are any."""
     from dataclasses import asdict, replace
 
     from benchmarks.rl.profiles import PROFILES
@@ -174,13 +179,16 @@ def test_a_runs_key_records_the_chase_shaping_only_when_it_is_on():
 
     profile = PROFILES["smoke"].replace(overtake=replace(PROFILES["smoke"].overtake, chase=0.0))
     before = asdict(profile)
-    for name in ("chase", "chase_reach"):
+    for name in ("chase", "chase_reach", "line_changes"):
         before["overtake"].pop(name)
     assert profile_identity(profile) == before
     assert PROFILES["smoke"].overtake.chase == 1.0  # the study shapes by default
     chased = profile.replace(overtake=replace(profile.overtake, chase=0.5))
     assert profile_identity(chased)["overtake"]["chase"] == 0.5
     assert RLTask("none", 0, chased, "speedway", None).key() != RLTask("none", 0, profile, "speedway", None).key()
+    changing = profile.replace(overtake=replace(profile.overtake, line_changes=0.5))
+    assert profile_identity(changing)["overtake"]["line_changes"] == 0.5
+    assert RLTask("none", 0, changing, "speedway", None).key() != RLTask("none", 0, profile, "speedway", None).key()
 
 
 def test_bad_arguments_are_refused():
@@ -285,3 +293,27 @@ def test_the_present_state_leaves_centimetres_for_a_forecast_and_the_oracle_none
     assert oracle["ade_all"] < 0.005 and 0.01 < present["ade_all"] < 0.3
     with pytest.raises(SystemExit):
         scripted.main(["--episodes", "0"])
+
+
+def test_a_study_with_line_changes_is_published_beside_the_one_without(smoke, tmp_path):
+    """--line-changes reaches the trained env and the recorded config; its run has a folder and results of its
+    own, and the RL section shows both studies, opponents holding their lines first."""
+    from benchmarks.rl.cli import study_name
+
+    assert study_name("quick", 0.0) == "rl-quick" and study_name("quick", 0.5) == "rl-quick-line-changes"
+    held_options, _ = smoke
+    options = RLOptions(
+        profile="smoke", arms=("none",), line_changes=0.5, jobs=1, out=str(tmp_path / "lc"), harness_out="unused"
+    )
+    payload = run_rl(options)
+    assert payload["profile_config"]["overtake"]["line_changes"] == 0.5
+    assert "--line-changes 0.5" in payload["command"]
+    assert "each opponent heads for another race line 0.5 times a second" in (tmp_path / "lc" / "rl.md").read_text()
+    (tmp_path / "leaderboard.md").write_text("# Leaderboard\n")
+    assert publish(options.out, root=tmp_path).name == "rl-smoke-line-changes.json"
+    publish(held_options.out, root=tmp_path)
+    board = (tmp_path / "leaderboard.md").read_text()
+    held = board.index("### The smoke profile, opponents that hold their lines")
+    changing = board.index("### The smoke profile, opponents that change lines (0.5 times a second each")
+    assert held < changing and board.count(RL_START) == 1
+    assert "benchmarks/results/figures/rl-smoke-line-changes/rl_learning_curves.png" in board

@@ -29,6 +29,7 @@ from benchmarks.rl.profiles import ACTIONS, ARMS, PROFILES
 from benchmarks.rl.rllib_backend import POLICY_MODES, RLLIB_ARMS, RLlibRun
 from benchmarks.rl.rllib_backend import curves_figure as rllib_curves
 from benchmarks.rl.rllib_backend import train as rllib_train
+from benchmarks.rl.scripted import present_state_information
 from benchmarks.rl.train import RLTask, run
 from benchmarks.run.cli import DEFAULT_TRACK, current_commit
 from benchmarks.run.executor import run_tasks
@@ -132,6 +133,8 @@ def run_rl(options: RLOptions) -> dict:
     ]
     results = run_tasks(run, tasks, out / "cache", jobs=options.jobs, desc="PPO runs")
     summary = report.summarize(results)
+    print("measuring what a 0.6 s forecast can add to the present state (scripted `fast` policy)")
+    information = present_state_information(profile.eval_episodes, overtake=profile.overtake)
     figure = report.curves_figure(results, profile.timesteps, profile.curve_points, out / "rl_learning_curves.png")
     payload = {
         "profile": profile.name,
@@ -152,6 +155,7 @@ def run_rl(options: RLOptions) -> dict:
         "duration_s": time.time() - started,
         "predictor": None if assets is None else {"name": assets.predictor, "chosen_by": assets.chosen_by},
         "summary": summary,
+        "present_state_information": information,
         "runs": results,
         "figure": Path(figure).name,
     }
@@ -261,10 +265,23 @@ def study_text(payload: dict, figure: str) -> list[str]:
         "",
         report.table(s),
         "",
-        report.goal_sentence(s),
+        report.goal_sentence(s) + information_text(payload.get("present_state_information")),
         "",
         f"![PPO learning curves]({figure})",
     ]
+
+
+def information_text(information: dict | None) -> str:
+    """What the section says of how much a forecast can add to the present state (`present_state_information`;
+    None for a run recorded before it was measured)."""
+    if information is None:
+        return ""
+    return (
+        f" What a forecast can add here: with the scripted `fast` policy driving the same evaluation starts, the "
+        f"opponents' actual next 0.6 s lies {information['ade_all']:.3f} m on average "
+        f"({information['ade_near']:.3f} m within 5 m of the ego car) from a constant-velocity extrapolation of "
+        "their exact present state, which every arm observes (`python -m benchmarks.rl.scripted`)."
+    )
 
 
 def ppo_text(config: dict) -> str:

@@ -77,14 +77,15 @@ class LineChangingCars:
         rate: float,
         rng: np.random.Generator,
     ):
+        lines = list(dict.fromkeys(lines))  # each line once
         if len(lines) < 2:
-            raise ValueError(f"line changes need at least two race lines to change between, got {len(lines)}")
+            raise ValueError(f"line changes need at least two race lines to change between, got {lines}")
         if not (np.isfinite(rate) and rate > 0):
             raise ValueError(f"rate must be a finite number of line changes per second > 0, got {rate!r}")
         m = len(cars.specs)
         self.cars = cars
         self.n_cars = int(n_cars)
-        self.lines = list(lines)
+        self.lines = lines
         self.rate = float(rate)
         self.rng = rng
         #: the line each car holds, or is changing from

@@ -172,6 +172,10 @@ class F1RaceEnv(CoreEnvMixin, DisplayMixin, gym.Env):
         self.overtake = overtake or OvertakeTask()
         if task == "overtake" and self.n_opponents < 1:
             raise ValueError("the overtaking task needs n_opponents >= 1")
+        if task == "overtake" and self.overtake.line_changes and len(set(self.opponent_lines)) < 2:
+            raise ValueError(
+                f"line changes need at least two opponent_lines to change between, got {list(self.opponent_lines)}"
+            )
         #: the overtakes of the episode (task "overtake"), else None
         self.passes: PassCounter | None = None
         self._head_start = np.zeros(self.n_opponents)  # metres each opponent started ahead of the ego car

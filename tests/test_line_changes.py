@@ -118,6 +118,8 @@ def test_line_changes_are_validated():
         OvertakeTask(line_changes=-0.1)
     with pytest.raises(ValueError, match="line_changes"):
         OvertakeTask(line_changes=float("nan"))
+    with pytest.raises(ValueError, match="at least two opponent_lines"):
+        gym.make("F1RaceOvertake-v0", overtake=OvertakeTask(line_changes=0.5), opponent_lines=["left", "left"])
     env = _env(0.5)
     env.reset(seed=0)
     only = [race_line(env.track, "center", env.core.vehicle)]

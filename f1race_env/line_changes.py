@@ -46,8 +46,10 @@ def change_weight(step: int) -> float:
 
 def blend_line(origin: RaceLine, target: RaceLine, step: int, vehicle: VehicleParams) -> RaceLine:
     """The line of `step` of a change from `origin` to `target` (two lines of one track): offsets from the
-    centerline `change_weight(step)` of the way from `origin`'s to `target`'s, with its own speed profile
-    for `vehicle`. Built once, then cached."""
+    centerline `change_weight(step)` of the way from `origin`'s to `target`'s (the smoothstep is symmetric,
+    so the change back shares it), with its own speed profile for `vehicle`. Built once, then cached."""
+    if target.name < origin.name:  # the same line as step CHANGE_STEPS - step of the change back: build it once
+        origin, target, step = target, origin, CHANGE_STEPS - step
     key = (origin, target, step)
     if key not in _BLENDS:
         track = origin.track

@@ -90,6 +90,7 @@ def test_the_blended_lines_lie_between_the_two_lines():
     assert weights[0] == 0.0 and weights[-1] == 1.0 and np.all(np.diff(weights) > 0)
     middle = blend_line(left, right, CHANGE_STEPS // 2, env.core.vehicle)
     assert blend_line(left, right, CHANGE_STEPS // 2, env.core.vehicle) is middle  # cached
+    assert blend_line(right, left, CHANGE_STEPS - 3, env.core.vehicle) is blend_line(left, right, 3, env.core.vehicle)
     expected = 0.5 * (line_offsets(left) + line_offsets(right))
     np.testing.assert_allclose(line_offsets(middle), expected, atol=0.01)
 

@@ -158,13 +158,13 @@ def test_front_page_numbers_come_from_the_committed_results():
     block = readme.split(publish.HEADLINE_START, 1)[1].split(publish.HEADLINE_END, 1)[0]
     rl_section = None
     if publish.find_block(board, publish.RL_START, publish.RL_END) is not None:
-        from benchmarks.rl.cli import section
+        from benchmarks.rl.cli import board_section, published_studies
 
-        (rl_file,) = publish.RESULTS_DIR.glob("rl-*.json")
-        payload = read_json(rl_file)
-        figure = f"benchmarks/results/figures/{rl_file.stem}/{payload['figure']}"
-        assert (publish.ROOT / figure).is_file(), figure
-        rl_section = section(payload, figure)
+        studies = published_studies(publish.ROOT)
+        assert len(studies) == len(list(publish.RESULTS_DIR.glob("rl-*.json")))  # every published study is shown
+        for _, figure in studies:
+            assert (publish.ROOT / figure).is_file(), figure
+        rl_section = board_section(studies)
     floor_section = None
     if publish.find_block(board, publish.FLOOR_START, publish.FLOOR_END) is not None:
         from benchmarks import floor

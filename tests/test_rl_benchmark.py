@@ -293,6 +293,23 @@ def test_the_present_state_leaves_centimetres_for_a_forecast_and_the_oracle_none
     assert oracle["ade_all"] < 0.005 and 0.01 < present["ade_all"] < 0.3
     with pytest.raises(SystemExit):
         scripted.main(["--episodes", "0"])
+    with pytest.raises(SystemExit):
+        scripted.main(["--line-changes", "-1"])
+
+
+def test_line_changes_leave_more_for_a_forecast_and_the_oracle_still_sees_them():
+    """On the same two starts, opponents that change lines (fast: 1 a second) lie farther from the
+    extrapolation of their present state than opponents that hold their lines, and the oracle stays exact."""
+    from dataclasses import replace
+
+    from benchmarks.rl import scripted
+    from benchmarks.rl.profiles import RL_OVERTAKE
+    from f1race_env.predictions import TrueFuture
+
+    changing = replace(RL_OVERTAKE, line_changes=1.0)
+    held, moved = (scripted.present_state_information(2, overtake=task) for task in (RL_OVERTAKE, changing))
+    assert moved["ade_all"] > 1.2 * held["ade_all"]
+    assert scripted.distance_to_future(TrueFuture(), 2, overtake=changing)["ade_all"] < 0.005
 
 
 def test_a_study_with_line_changes_is_published_beside_the_one_without(smoke, tmp_path):

@@ -1,7 +1,7 @@
 """Scripted tactical policies on the RL benchmark's overtaking task: what simple rules win, as a reference for
 the PPO arms.
 
-    python -m benchmarks.rl.scripted [--episodes 20]
+    python -m benchmarks.rl.scripted [--episodes 20] [--line-changes 0.5]
 
 Each policy picks a tactical [offset, pace] action (`f1race_env.tactical`) from the true state, on the
 benchmark's held-out evaluation starts (`EVAL_SEED0` + 0, 1, ...) and with its reward (`RL_REWARD`,
@@ -15,6 +15,7 @@ benchmark's held-out evaluation starts (`EVAL_SEED0` + 0, 1, ...) and with its r
 It also measures what a forecast could add to what every arm already observes (`present_state_information`):
 how far the opponents' actual next 0.6 s lies from a constant-velocity extrapolation of their exact present
 pose and speed, which the base observation holds (relative position, heading and speed, without noise).
+`--line-changes R` does all of it with opponents that change lines R times a second (`OvertakeTask.line_changes`).
 """
 
 from __future__ import annotations

@@ -334,3 +334,25 @@ def test_a_study_with_line_changes_is_published_beside_the_one_without(smoke, tm
     changing = board.index("### The smoke profile, opponents that change lines (0.5 times a second each")
     assert held < changing and board.count(RL_START) == 1
     assert "benchmarks/results/figures/rl-smoke-line-changes/rl_learning_curves.png" in board
+
+
+def test_the_placebo_arm_sees_only_an_extrapolation_of_the_present_state():
+    """The placebo's 36 inputs are a constant-velocity extrapolation of the opponents' exact present poses
+    (x + v t cos(theta), y + v t sin(theta)): nothing the base observation does not hold. It is a control
+    that a run trains only when asked (`--arms`)."""
+    from benchmarks.rl.arms import make_env
+    from benchmarks.rl.profiles import ARMS, DEFAULT_ARMS
+
+    assert "placebo" in ARMS and "placebo" not in DEFAULT_ARMS
+    env = make_env("placebo", None, "speedway")
+    assert env.observation_space.shape == make_env("ctrv", None, "speedway").observation_space.shape
+    env.reset(seed=0)
+    for _ in range(3):
+        _, _, _, _, info = env.step(np.array([0.0, 0.0], np.float32))
+    found = info["predictions"]
+    pose = env.unwrapped.sim.poses[found["cars"]]
+    t = 0.01 * np.arange(1, 61)[None, :]
+    x = pose[:, :1] + pose[:, 3:4] * t * np.cos(pose[:, 2:3])
+    y = pose[:, 1:2] + pose[:, 3:4] * t * np.sin(pose[:, 2:3])
+    np.testing.assert_allclose(found["trajectories"][..., 0], x, atol=1e-5)
+    np.testing.assert_allclose(found["trajectories"][..., 1], y, atol=1e-5)

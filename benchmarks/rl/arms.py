@@ -8,6 +8,8 @@ oracle             the true next 0.6 s of every opponent in its slots (`TrueFutu
 ctrv               constant turn rate and velocity extrapolations (a physics baseline, no learning)
 learned            the harness's best learned predictor (`benchmarks.rl.assets`)
 learned+regions    the same, plus its conformal rectangles' half-widths per observed step
+placebo            constant-velocity extrapolations of the opponents' exact present state: the inputs of a
+                   forecast that tells nothing the base observation does not (a control for input size)
 =================  ==================================================================================
 
 Every arm predicts from the same noisy 10-step histories (`f1race_env.predictions.PredictionObservation`),
@@ -51,6 +53,8 @@ def make_env(
         env = TacticalActions(env)
     if arm == "oracle":
         return PredictionObservation(env, TrueFuture(), timing=timing)
+    if arm == "placebo":  # noise-free histories: the extrapolation holds no more than the present state
+        return PredictionObservation(env, predictors.make("cv"), sigma=0.0, timing=timing)
     chosen = predictor_of(arm, assets)
     if chosen is None:
         return env
@@ -60,7 +64,7 @@ def make_env(
 
 def predictor_of(arm: str, assets: Assets | None) -> tuple[object, object | None] | None:
     """(predictor, conformal regions or None) that `arm` observes through, or None for the arm "none".
-    The oracle is not a predictor (it reads the env's future): `make_env` builds it."""
+    The oracle (it reads the env's future) and the placebo (noise-free histories): `make_env` builds them."""
     if arm == "none":
         return None
     if arm == "ctrv":

@@ -25,7 +25,7 @@ from pathlib import Path
 
 from benchmarks.rl import report
 from benchmarks.rl.assets import ROOT, prepare
-from benchmarks.rl.profiles import ACTIONS, ARMS, PROFILES
+from benchmarks.rl.profiles import ACTIONS, ARMS, DEFAULT_ARMS, PROFILES
 from benchmarks.rl.rllib_backend import POLICY_MODES, RLLIB_ARMS, RLlibRun
 from benchmarks.rl.rllib_backend import curves_figure as rllib_curves
 from benchmarks.rl.rllib_backend import train as rllib_train
@@ -112,7 +112,7 @@ def run_rl(options: RLOptions) -> dict:
         changes["ppo"] = replace(profile.ppo, ent_coef=options.ent_coef)
     profile = profile.replace(**changes) if changes else profile
     known = RLLIB_ARMS if options.backend == "rllib" else ARMS
-    arms = options.arms or known
+    arms = options.arms or (RLLIB_ARMS if options.backend == "rllib" else DEFAULT_ARMS)
     unknown = [arm for arm in arms if arm not in known]
     if unknown:
         raise ValueError(f"unknown arms {unknown} for the {options.backend} backend; expected some of {known}")
@@ -399,8 +399,8 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--arms",
         default=None,
-        help=f"comma-separated arms (default: every arm of the backend: {','.join(ARMS)} with sb3, "
-        f"{','.join(RLLIB_ARMS)} with rllib)",
+        help=f"comma-separated arms (default: {','.join(DEFAULT_ARMS)} with sb3, {','.join(RLLIB_ARMS)} with "
+        f"rllib; sb3 also has {','.join(a for a in ARMS if a not in DEFAULT_ARMS)})",
     )
     p.add_argument("--seeds", type=int, help="seeds per arm (default: the profile's)")
     p.add_argument("--timesteps", type=int, help="environment steps per run (default: the profile's)")

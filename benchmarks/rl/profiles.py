@@ -14,7 +14,9 @@ from f1race_env.rewards import RewardConfig
 from f1race_env.validation import check_int
 
 #: The arms of the study: what the agent sees of the opponents' futures (see `benchmarks.rl.arms`).
-ARMS = ("none", "oracle", "ctrv", "learned", "learned+regions")
+ARMS = ("none", "oracle", "ctrv", "learned", "learned+regions", "placebo")
+#: The arms a run trains unless `--arms` says otherwise (the placebo control is asked for by name).
+DEFAULT_ARMS = ARMS[:5]
 #: What the agent's actions are: "tactical" [offset, pace] with a built-in controller steering
 #: (`f1race_env.tactical.TacticalActions`), or "steer", the env's own [steering angle, speed].
 ACTIONS = ("tactical", "steer")

@@ -212,9 +212,9 @@ def run_rllib(options: RLOptions, profile, arms, track: str, assets, out: Path, 
     return payload
 
 
-def study_name(profile: str, line_changes: float) -> str:
+def study_name(profile: str, line_changes: float | bool) -> str:
     """The name of a study's folder and published results: ``rl-<profile>``, with ``-line-changes`` when the
-    opponents change lines."""
+    opponents change lines (`line_changes`: their rate, or whether they do)."""
     return f"rl-{profile}" + ("-line-changes" if line_changes else "")
 
 
@@ -361,7 +361,7 @@ def publish(out: Path, root: Path = ROOT) -> Path:
         raise ValueError(f"{out} holds no results.json to publish")
     name = study_name(payload["profile"], payload["profile_config"]["overtake"].get("line_changes", 0.0))
     results_dir = root / "benchmarks" / "results"
-    figure = results_dir / "figures" / name / payload["figure"]
+    figure = study_figure(results_dir, name, payload)
     figure.parent.mkdir(parents=True, exist_ok=True)
     shutil.copyfile(Path(out) / payload["figure"], figure)
     target = results_dir / f"{name}.json"
@@ -379,13 +379,17 @@ def published_studies(root: Path = ROOT) -> list[tuple[dict, str]]:
     results_dir = root / "benchmarks" / "results"
     found = []
     for profile in PROFILES:
-        for line_changes in (0.0, 1.0):
-            name = study_name(profile, line_changes)
+        for changing in (False, True):
+            name = study_name(profile, changing)
             payload = read_json(results_dir / f"{name}.json")
             if payload is not None:
-                figure = results_dir / "figures" / name / payload["figure"]
-                found.append((payload, figure.relative_to(root).as_posix()))
+                found.append((payload, study_figure(results_dir, name, payload).relative_to(root).as_posix()))
     return found
+
+
+def study_figure(results_dir: Path, name: str, payload: dict) -> Path:
+    """Where the published study `name` keeps its learning curves."""
+    return results_dir / "figures" / name / payload["figure"]
 
 
 def parser() -> argparse.ArgumentParser:

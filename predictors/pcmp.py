@@ -64,7 +64,7 @@ from predictors.neural import (
     make_mlp,
     run_mlp,
 )
-from predictors.start_pose import POSE_CORRECTION, check_start, move_pose, start_pose
+from predictors.start_pose import POSE_CORRECTION, Array, check_start, move_pose, start_pose
 from predictors.tensor_ops import tiled
 
 PAPER_BOUNDS = (7.0 * math.pi / 16.0, 20.0)
@@ -186,9 +186,9 @@ class PCMPNet(nn.Module):
         """The head's extra outputs bounded by `correction_bounds`: w tanh(z / 2), as the controls."""
         return None if extra is None else (2.0 * torch.sigmoid(extra) - 1.0) * self.correction_bounds
 
-    def first_pose(self, history: Tensor, correction: Tensor | None) -> Tensor:
+    def first_pose(self, history: Array, correction: Array | None) -> Array:
         """(B, 4) the pose the rollout starts from (`predictors.start_pose`): the last sample's or the fitted one,
-        moved by the bounded `correction` (B, 4) if the network predicts one."""
+        moved by the bounded `correction` (B, 4) if the network predicts one. Tensors or numpy arrays."""
         pose = start_pose(history, self.start, self.dt)
         return pose if correction is None else move_pose(pose, correction)
 
@@ -201,9 +201,7 @@ class PCMPNet(nn.Module):
         kernel applies the bounds)."""
         if self.start == "last" and extra is None:
             return self.bicycle.rollout_numpy(history[:, -1, :4], u)
-        correction = None if extra is None else torch.from_numpy(extra)
-        pose = self.first_pose(torch.from_numpy(history), correction)
-        return self.bicycle.rollout_numpy(pose.numpy(), u)
+        return self.bicycle.rollout_numpy(self.first_pose(history, extra), u)
 
     def forward_with_controls(self, history: Tensor, context: Tensor) -> tuple[Tensor, Tensor]:
         u, extra = self.outputs(history, context)

@@ -119,7 +119,7 @@ from predictors.base import DT
 from predictors.neural import NeuralConfig
 from predictors.pcmp import PCMP, PCMPNet
 from predictors.single_track_fused import fused_rollout, rollout_states
-from predictors.start_pose import POSE_CORRECTION, STARTS, check_start, fit_filters
+from predictors.start_pose import POSE_CORRECTION, STARTS, Array, array_module, check_start, fit_filters
 
 CONTROLS = ("raw", "highlevel")
 INITIAL_STATES = ("history", "network", "network_pose")
@@ -182,18 +182,19 @@ def estimate_initial_state(
 
 
 def initial_states(
-    pose: Tensor, estimate: Tensor, correction: Tensor | None = None, params: VehicleParams = DEFAULT_PARAMS
-) -> Tensor:
+    pose: Array, estimate: Array, correction: Array | None = None, params: VehicleParams = DEFAULT_PARAMS
+) -> Array:
     """Single-track states (B, 7) at the last observed step: the start `pose` (B, 4) [x, y, theta, v]
     (`predictors.start_pose`) and the estimated [delta, psi_dot, beta] (B, 3) plus the network's `correction`
-    (B, 3) if any, the steering angle clipped to its limits."""
-    x, y, theta, v = pose.unbind(-1)
+    (B, 3) if any, the steering angle clipped to its limits. Tensors or numpy arrays, all of one kind."""
+    xp = array_module(pose)
+    x, y, theta, v = (pose[..., k] for k in range(4))
     if correction is not None:
         estimate = estimate + correction
-    delta, psi_dot, beta = estimate.unbind(-1)
-    columns = {0: x, 1: y, DELTA: delta.clamp(params.s_min, params.s_max), V: v, PSI: theta}
+    delta, psi_dot, beta = (estimate[..., k] for k in range(3))
+    columns = {0: x, 1: y, DELTA: xp.clip(delta, params.s_min, params.s_max), V: v, PSI: theta}
     columns.update({PSI_DOT: psi_dot, BETA: beta})
-    return torch.stack([columns[k] for k in range(STATE_DIM)], dim=-1)
+    return xp.stack([columns[k] for k in range(STATE_DIM)], -1)
 
 
 @dataclass
@@ -253,10 +254,14 @@ class PCMPSTNet(PCMPNet):
     def _estimate(self, history: np.ndarray) -> np.ndarray:
         return estimate_initial_state(history, self.dt, self.params, self.fit_degree)
 
-    def first_state(self, history: Tensor, correction: Tensor | None) -> Tensor:
+    def first_state(self, history: Array, correction: Array | None) -> Array:
         """(B, 7) the single-track state the rollout starts from: the start pose (`PCMPNet.first_pose`) and the
-        estimated hidden states, with the bounded `correction` (B, 0, 3 or 7: pose corrections first) applied."""
-        estimate = torch.from_numpy(self._estimate(history.detach().numpy())).to(history.dtype)
+        estimated hidden states, with the bounded `correction` (B, 0, 3 or 7: pose corrections first) applied.
+        Tensors (training) or float64 numpy arrays (`physics_numpy`), all of one kind."""
+        if isinstance(history, np.ndarray):
+            estimate = self._estimate(history)
+        else:
+            estimate = torch.from_numpy(self._estimate(history.detach().numpy())).to(history.dtype)
         n_pose = len(POSE_CORRECTION) if correction is not None and correction.shape[-1] > 3 else 0
         pose = self.first_pose(history, correction[:, :n_pose] if n_pose else None)
         state_correction = None if correction is None else correction[:, n_pose:]
@@ -277,8 +282,8 @@ class PCMPSTNet(PCMPNet):
         """`physics` in float64 without autograd: the numba estimate, then `f1race_env.vehicle`'s numba steps
         (for raw controls and RK4, all 60 in one call of the fused rollout's forward kernel).
         `extra` holds the bounded corrections (the kernel applies the bounds)."""
-        correction = None if extra is None else torch.from_numpy(extra.astype(np.float64))
-        state = self.first_state(torch.from_numpy(history).double(), correction).numpy()
+        correction = None if extra is None else extra.astype(np.float64)
+        state = self.first_state(history.astype(np.float64), correction)
         u = u.astype(np.float64)
         if not self.highlevel and self.method == "rk4":  # one kernel call, the same steps
             return rollout_states(state, u, self.params, self.dt)[:, 1:, POSE_COLUMNS].astype(np.float32)

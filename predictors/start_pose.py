@@ -13,11 +13,16 @@ better, shared by PCMP (`predictors.pcmp`) and PCMP-ST (`predictors.pcmp_st`):
 
 from __future__ import annotations
 
+from functools import lru_cache
+
 import numpy as np
 import torch
 from torch import Tensor
 
 from predictors.base import DT
+
+#: What the start-pose functions take and return: tensors in training, numpy arrays in numpy inference.
+Array = Tensor | np.ndarray
 
 STARTS = ("last", "fit")
 #: Bounds of the network's corrections to the start pose: along and across its heading (m), the heading (rad)
@@ -31,11 +36,15 @@ def check_start(start: str) -> str:
     return start
 
 
+@lru_cache(maxsize=64)
 def fit_filters(length: int, dt: float, degree: int = 1, at: float = 0.0) -> np.ndarray:
     """(2, length) weights: rows give the value and the first derivative at time `at` (s, relative to the last
-    sample) of the least-squares polynomial of `degree` through `length` samples dt apart (linear filters)."""
+    sample) of the least-squares polynomial of `degree` through `length` samples dt apart (linear filters).
+    Computed once per argument tuple (every prediction asks for the same few) and returned read-only."""
     times = (np.arange(length) - (length - 1)) * dt - at
-    return np.linalg.pinv(np.vander(times, degree + 1, increasing=True))[:2]
+    weights = np.linalg.pinv(np.vander(times, degree + 1, increasing=True))[:2].copy()
+    weights.flags.writeable = False
+    return weights
 
 
 def fitted_last_pose(history: np.ndarray, dt: float = DT) -> np.ndarray:
@@ -51,19 +60,29 @@ def fitted_last_pose(history: np.ndarray, dt: float = DT) -> np.ndarray:
     return last[:, 0] + np.einsum("k,bkd->bd", weights, offsets)
 
 
-def start_pose(history: Tensor, start: str, dt: float) -> Tensor:
-    """(B, 4) [x, y, theta, v] the rollout starts from, in the dtype of `history` (B, l, >= 4): the last sample
-    (``start="last"``) or `fitted_last_pose` (``"fit"``; no gradient flows through the fit, none is needed)."""
+def start_pose(history: Array, start: str, dt: float) -> Array:
+    """(B, 4) [x, y, theta, v] the rollout starts from, an array of the kind and dtype of `history` (B, l, >= 4),
+    a tensor or a numpy array: the last sample (``start="last"``) or `fitted_last_pose` (``"fit"``; no gradient
+    flows through the fit, none is needed)."""
     if start == "last":
         return history[:, -1, :4]
+    if isinstance(history, np.ndarray):
+        return fitted_last_pose(history, dt).astype(history.dtype, copy=False)
     fitted = fitted_last_pose(history.detach().numpy(), dt)
     return torch.from_numpy(fitted).to(history.dtype)
 
 
-def move_pose(pose: Tensor, correction: Tensor) -> Tensor:
+def move_pose(pose: Array, correction: Array) -> Array:
     """`pose` (B, 4) [x, y, theta, v] moved by `correction` (B, 4) [along, across, turn, faster]: along and
-    across its heading, turned, and its speed changed."""
-    x, y, theta, v = pose.unbind(-1)
-    along, across, turn, faster = correction.unbind(-1)
-    cos, sin = torch.cos(theta), torch.sin(theta)
-    return torch.stack([x + cos * along - sin * across, y + sin * along + cos * across, theta + turn, v + faster], -1)
+    across its heading, turned, and its speed changed. Tensors (the training's path) or numpy arrays (the
+    numpy inference's: small torch ops cost more than the arithmetic)."""
+    xp = array_module(pose)
+    x, y, theta, v = (pose[..., k] for k in range(4))
+    along, across, turn, faster = (correction[..., k] for k in range(4))
+    cos, sin = xp.cos(theta), xp.sin(theta)
+    return xp.stack([x + cos * along - sin * across, y + sin * along + cos * across, theta + turn, v + faster], -1)
+
+
+def array_module(array: Array):
+    """`torch` for a tensor, `numpy` for a numpy array: the functions here work on either."""
+    return np if isinstance(array, np.ndarray) else torch

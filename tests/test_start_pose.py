@@ -57,6 +57,29 @@ def test_the_pose_corrections_move_the_start_along_and_across_its_heading():
     np.testing.assert_allclose(state[[vh.DELTA, vh.PSI_DOT, vh.BETA]], [0.011, 0.3, 0.001], atol=1e-12)
 
 
+def test_the_start_functions_give_numpy_inference_what_they_give_training():
+    """`physics_numpy` moves the start and builds the single-track state on numpy arrays (small torch ops cost
+    more than the arithmetic there): the same values as on tensors, to float64 rounding (cos and sin from two
+    libraries)."""
+    rng = np.random.default_rng(7)
+    pose, correction = rng.normal(0, 2, (8, 4)), rng.uniform(-0.03, 0.03, (8, 4))
+    estimate, state_correction = rng.normal(0, 0.5, (8, 3)), rng.normal(0, 0.1, (8, 3))
+    moved = move_pose(pose, correction)
+    assert isinstance(moved, np.ndarray)
+    on_tensors = move_pose(torch.from_numpy(pose), torch.from_numpy(correction)).numpy()
+    np.testing.assert_allclose(moved, on_tensors, atol=1e-15)
+    state = initial_states(moved, estimate, state_correction)
+    tensors = [torch.from_numpy(a) for a in (moved, estimate, state_correction)]
+    np.testing.assert_allclose(state, initial_states(*tensors).numpy(), atol=0)
+    assert np.abs(state[:, vh.DELTA]).max() <= vh.DEFAULT_PARAMS.s_max  # clipped to the steering limits
+
+
+def test_the_fit_filters_are_computed_once_and_cannot_be_changed_by_a_caller():
+    assert fit_filters(10, 0.01, 1) is fit_filters(10, 0.01, 1)
+    with pytest.raises(ValueError, match="read-only"):
+        fit_filters(10, 0.01, 1)[0, 0] = 1.0
+
+
 @pytest.mark.parametrize(("start", "correct"), [("last", False), ("fit", False), ("last", True), ("fit", True)])
 def test_pcmp_rolls_the_bicycle_out_from_its_start_pose(start, correct):
     """PCMP's physics layer is the bicycle's rollout from the last sample or the fitted pose, moved by the bounded

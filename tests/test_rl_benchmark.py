@@ -179,6 +179,7 @@ def test_a_runs_key_records_the_chase_shaping_and_line_changes_only_when_they_ar
 
     profile = PROFILES["smoke"].replace(overtake=replace(PROFILES["smoke"].overtake, chase=0.0))
     before = asdict(profile)
+    before.pop("forecast_every")  # the default spacing is not in a key either (the test below)
     for name in ("chase", "chase_reach", "line_changes"):
         before["overtake"].pop(name)
     assert profile_identity(profile) == before
@@ -356,3 +357,37 @@ def test_the_placebo_arm_sees_only_an_extrapolation_of_the_present_state():
     y = pose[:, 1:2] + pose[:, 3:4] * t * np.sin(pose[:, 2:3])
     np.testing.assert_allclose(found["trajectories"][..., 0], x, atol=1e-5)
     np.testing.assert_allclose(found["trajectories"][..., 1], y, atol=1e-5)
+
+
+def test_the_forecast_arms_can_observe_fewer_points():
+    """`forecast_every=60` observes each opponent slot's forecast at 0.6 s only: 6 inputs for 3 slots instead of
+    36, and they are the last of the six points (same seed, same noise, same forecasts). A run's key records the
+    spacing only when it is not the default, and the leaderboard says how forecasts were observed."""
+    from benchmarks.rl.arms import make_env
+    from benchmarks.rl.cli import forecast_text
+    from benchmarks.rl.profiles import PROFILES
+    from benchmarks.rl.train import RLTask, profile_identity
+
+    base = make_env("none", None, "speedway").observation_space.shape[0]
+    six, one = make_env("ctrv", None, "speedway"), make_env("ctrv", None, "speedway", every=60)
+    assert (six.observation_space.shape[0], one.observation_space.shape[0]) == (base + 36, base + 6)
+    six.reset(seed=3)
+    one.reset(seed=3)
+    for _ in range(5):
+        obs_six, *_ = six.step(np.array([0.3, 0.2], np.float32))
+        obs_one, *_ = one.step(np.array([0.3, 0.2], np.float32))
+    np.testing.assert_array_equal(obs_one[:base], obs_six[:base])
+    for slot in range(3):
+        last = obs_six[base + 12 * slot + 10 : base + 12 * slot + 12]
+        np.testing.assert_array_equal(obs_one[base + 2 * slot : base + 2 * slot + 2], last)
+    profile = PROFILES["smoke"]
+    assert "forecast_every" not in profile_identity(profile)
+    sparse = profile.replace(forecast_every=60)
+    assert profile_identity(sparse)["forecast_every"] == 60
+    assert RLTask("ctrv", 0, sparse, "speedway", None).key() != RLTask("ctrv", 0, profile, "speedway", None).key()
+    assert forecast_text({}) == "forecasts observed as 6 points per opponent slot (at 0.1, 0.2, 0.3, 0.4, 0.5, 0.6 s), "
+    assert forecast_text({"forecast_every": 60}) == "forecasts observed as one point per opponent slot (at 0.6 s), "
+    with pytest.raises(ValueError, match="forecast_every must be at most the horizon"):
+        profile.replace(forecast_every=61)
+    with pytest.raises(SystemExit):
+        main(["--profile", "smoke", "--forecast-every", "0"])

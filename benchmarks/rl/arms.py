@@ -13,8 +13,9 @@ placebo            constant-velocity extrapolations of the opponents' exact pres
 =================  ==================================================================================
 
 Every arm predicts from the same noisy 10-step histories (`f1race_env.predictions.PredictionObservation`),
-appends six points over the 0.6 s horizon per opponent slot, and trains with the same budget and the same
-actions (by default tactical ones: where across the track to drive and how fast, `f1race_env.tactical`).
+appends six points over the 0.6 s horizon per opponent slot (by default: `RLProfile.forecast_every`), and
+trains with the same budget and the same actions (by default tactical ones: where across the track to drive
+and how fast, `f1race_env.tactical`).
 """
 
 from __future__ import annotations
@@ -24,7 +25,7 @@ import gymnasium as gym
 import f1race_env  # noqa: F401 (registers F1RaceOvertake-v0)
 import predictors
 from benchmarks.rl.assets import Assets
-from benchmarks.rl.profiles import ACTIONS, ARMS, RL_OVERTAKE, RL_REWARD
+from benchmarks.rl.profiles import ACTIONS, ARMS, FORECAST_EVERY, RL_OVERTAKE, RL_REWARD
 from f1race_env.overtake import OvertakeTask
 from f1race_env.predictions import PredictionObservation, TrueFuture
 from f1race_env.rewards import RewardConfig
@@ -41,9 +42,11 @@ def make_env(
     timing: bool = False,
     reward: RewardConfig = RL_REWARD,
     overtake: OvertakeTask = RL_OVERTAKE,
+    every: int = FORECAST_EVERY,
 ) -> gym.Env:
     """A new overtaking env on `track` with the observations of `arm`, the agent's `actions` (`ACTIONS`), the
-    race's `reward` weights and the `overtake` task (the study's by default, `benchmarks.rl.profiles`)."""
+    race's `reward` weights and the `overtake` task (the study's by default, `benchmarks.rl.profiles`); an arm
+    with forecasts observes every `every`-th predicted step."""
     if arm not in ARMS:
         raise ValueError(f"unknown arm {arm!r}; expected one of {ARMS}")
     if actions not in ACTIONS:
@@ -52,14 +55,14 @@ def make_env(
     if actions == "tactical":
         env = TacticalActions(env)
     if arm == "oracle":
-        return PredictionObservation(env, TrueFuture(), timing=timing)
+        return PredictionObservation(env, TrueFuture(), every=every, timing=timing)
     if arm == "placebo":  # noise-free histories: the extrapolation holds no more than the present state
-        return PredictionObservation(env, predictors.make("cv"), sigma=0.0, timing=timing)
+        return PredictionObservation(env, predictors.make("cv"), every=every, sigma=0.0, timing=timing)
     chosen = predictor_of(arm, assets)
     if chosen is None:
         return env
     predictor, regions = chosen
-    return PredictionObservation(env, predictor, regions=regions, timing=timing)
+    return PredictionObservation(env, predictor, regions=regions, every=every, timing=timing)
 
 
 def predictor_of(arm: str, assets: Assets | None) -> tuple[object, object | None] | None:

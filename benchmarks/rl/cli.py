@@ -25,7 +25,7 @@ from pathlib import Path
 
 from benchmarks.rl import report
 from benchmarks.rl.assets import ROOT, prepare
-from benchmarks.rl.profiles import ACTIONS, ARMS, DEFAULT_ARMS, PROFILES
+from benchmarks.rl.profiles import ACTIONS, ARMS, DEFAULT_ARMS, FORECAST_EVERY, PROFILES
 from benchmarks.rl.rllib_backend import POLICY_MODES, RLLIB_ARMS, RLlibRun
 from benchmarks.rl.rllib_backend import curves_figure as rllib_curves
 from benchmarks.rl.rllib_backend import train as rllib_train
@@ -36,6 +36,7 @@ from benchmarks.run.executor import run_tasks
 from benchmarks.run.publish import RL_END, RL_START, set_section
 from benchmarks.run.report import duration_text
 from benchmarks.run.store import read_json, write_json
+from f1race_env.layout import HORIZON
 from f1race_env.overtake import OvertakeTask
 from f1race_env.rewards import RewardConfig
 from f1race_env.storage import atomic_write_text
@@ -65,6 +66,9 @@ class RLOptions:
     """PPO's entropy bonus (None: the profile's, `PPOConfig.ent_coef`)."""
     line_changes: float | None = None
     """Line changes per second of each opponent (`OvertakeTask.line_changes`; None: the profile's, 0)."""
+    forecast_every: int | None = None
+    """Every how many predicted steps the forecast arms observe a position (`RLProfile.forecast_every`; None:
+    the profile's, 10)."""
     predictor: str | None = None
     """The learned arms' predictor (None: the harness's best learned one)."""
     jobs: int = os.cpu_count() or 1
@@ -100,7 +104,12 @@ def run_rl(options: RLOptions) -> dict:
             'pip install -e ".[rl,tensorboard]"'
         )
     profile = PROFILES[options.profile]
-    overrides = (("seeds", options.seeds), ("timesteps", options.timesteps), ("actions", options.actions))
+    overrides = (
+        ("seeds", options.seeds),
+        ("timesteps", options.timesteps),
+        ("actions", options.actions),
+        ("forecast_every", options.forecast_every),
+    )
     changes = {k: v for k, v in overrides if v is not None}
     if options.contact_cost is not None:
         changes["reward"] = replace(profile.reward, collision=options.contact_cost)
@@ -254,6 +263,7 @@ def study_text(payload: dict, figure: str) -> list[str]:
         f"`{payload['command']}` at commit `{payload['commit']}`, {run_time(payload)} on "
         f"{payload['machine']['cpus']} CPUs with --jobs {payload['jobs']}. Stable-Baselines3 PPO on "
         f"`F1RaceOvertake-v0` ({task_text(payload)}), {ACTION_TEXT[config.get('actions', 'steer')]}, "
+        f"{forecast_text(config)}"
         f"{config['timesteps']:,} "
         f"environment steps per run{ppo_text(config)}, {config['seeds']} "
         f"seeds per arm, {config['eval_episodes']} evaluation episodes per run on fixed held-out start "
@@ -282,6 +292,15 @@ def information_text(information: dict | None) -> str:
         f"({information['ade_near']:.3f} m within 5 m of the ego car) from a constant-velocity extrapolation of "
         "their exact present state, which every arm observes (`python -m benchmarks.rl.scripted`)."
     )
+
+
+def forecast_text(config: dict) -> str:
+    """What the section says of how the forecast arms observe a forecast: the points per opponent slot."""
+    every = config.get("forecast_every", FORECAST_EVERY)
+    steps = range(every, HORIZON + 1, every)  # the steps `PredictionLayout` observes
+    points = "one point" if len(steps) == 1 else f"{len(steps)} points"
+    times = ", ".join(f"{0.01 * step:g}" for step in steps)
+    return f"forecasts observed as {points} per opponent slot (at {times} s), "
 
 
 def ppo_text(config: dict) -> str:
@@ -330,6 +349,7 @@ def command_of(options: RLOptions) -> str:
         "chase",
         "ent_coef",
         "line_changes",
+        "forecast_every",
         "predictor",
     )
     given += [(f"--{name.replace('_', '-')}", getattr(options, name)) for name in names]
@@ -433,6 +453,12 @@ def parser() -> argparse.ArgumentParser:
         help="line changes per second of each opponent, at random moments (default: the profile's, 0: the "
         "opponents hold their lines); the run goes to runs/rl-<profile>-line-changes",
     )
+    p.add_argument(
+        "--forecast-every",
+        type=int,
+        help="every how many predicted steps (0.01 s) the forecast arms observe a position: 10 gives six points "
+        "over 0.6 s per opponent, 60 only the last (default: the profile's, 10)",
+    )
     p.add_argument("--predictor", help="the learned arms' predictor (default: the harness's best learned one)")
     p.add_argument("--jobs", type=int, default=os.cpu_count() or 1, help="runs at once (default: CPU count)")
     p.add_argument("--out", help="output folder (default: runs/rl-<profile>, or runs/rl-<profile>-line-changes)")
@@ -485,6 +511,10 @@ def main(argv: list[str] | None = None) -> dict:
         ):
             if value != default:
                 parser().error(f"{flag} needs --backend rllib")
+    if args.forecast_every is not None and not 1 <= args.forecast_every <= HORIZON:
+        parser().error(f"--forecast-every must be a number of steps from 1 to {HORIZON}, got {args.forecast_every}")
+    if args.backend == "rllib" and args.forecast_every is not None:
+        parser().error("--forecast-every is for the sb3 benchmark (the rllib runs observe the default six points)")
     if args.backend == "rllib" and args.publish:
         parser().error("--publish is for the sb3 benchmark (the leaderboard's RL section)")
     options = RLOptions(
@@ -498,6 +528,7 @@ def main(argv: list[str] | None = None) -> dict:
         chase=args.chase,
         ent_coef=args.ent_coef,
         line_changes=args.line_changes,
+        forecast_every=args.forecast_every,
         predictor=args.predictor,
         jobs=args.jobs,
         out=args.out,

@@ -9,6 +9,7 @@ from __future__ import annotations
 import dataclasses
 from dataclasses import dataclass
 
+from f1race_env.layout import HORIZON
 from f1race_env.overtake import OvertakeTask
 from f1race_env.rewards import RewardConfig
 from f1race_env.validation import check_int
@@ -28,6 +29,9 @@ ACTIONS = ("tactical", "steer")
 #: off near 0.15 per episode in three of the five arms (the quick run at c78c888); with it every arm passes.
 RL_REWARD = RewardConfig(collision=0.5)
 RL_OVERTAKE = OvertakeTask(reward=20.0, chase=1.0)
+#: Every how many predicted steps (0.01 s each) an arm observes a forecast's position by default: six points over
+#: the 0.6 s horizon per opponent slot, 36 inputs for 3 slots.
+FORECAST_EVERY = 10
 #: Episode fields Monitor copies into each training episode's row of the learning curve (after the step count
 #: and the return).
 CURVE_FIELDS = ("overtakes", "places_lost", "crashed")
@@ -102,9 +106,16 @@ class RLProfile:
     while a controller steers, so that the budget goes to racing rather than to keeping the car on the
     track; "steer" gives it the steering angle and speed themselves."""
 
+    forecast_every: int = FORECAST_EVERY
+    """Every how many predicted steps an arm with forecasts observes a position (`PredictionObservation`'s
+    `every`): 10 gives six points over the 0.6 s horizon per opponent slot (36 inputs), 60 only the last one
+    (6 inputs), the same for every arm with forecasts. The prediction error is measured on all 60 steps."""
+
     def __post_init__(self) -> None:
-        for name in ("timesteps", "seeds", "eval_episodes", "curve_points"):
+        for name in ("timesteps", "seeds", "eval_episodes", "curve_points", "forecast_every"):
             object.__setattr__(self, name, check_int(name, getattr(self, name), 1))
+        if self.forecast_every > HORIZON:
+            raise ValueError(f"forecast_every must be at most the horizon, {HORIZON} steps, got {self.forecast_every}")
         if not isinstance(self.reward, RewardConfig) or not isinstance(self.overtake, OvertakeTask):
             raise TypeError(
                 f"reward must be a RewardConfig and overtake an OvertakeTask, got {self.reward!r}, {self.overtake!r}"

@@ -24,7 +24,7 @@ from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
 
 from benchmarks.rl.arms import make_env
 from benchmarks.rl.assets import Assets
-from benchmarks.rl.profiles import CURVE_FIELDS, EVAL_SEED0, RLProfile
+from benchmarks.rl.profiles import CURVE_FIELDS, EVAL_SEED0, FORECAST_EVERY, RLProfile
 from benchmarks.run.plan import digest
 from benchmarks.run.store import read_json, write_json
 from f1race_env.layout import HORIZON
@@ -67,9 +67,12 @@ class RLTask:
 
 
 def profile_identity(profile: RLProfile) -> dict:
-    """The profile as a run's key records it: without the overtaking task's chase shaping when it is off, and
-    without its line changes when there are none, so that runs from before those options keep their keys."""
+    """The profile as a run's key records it: without the overtaking task's chase shaping when it is off,
+    without its line changes when there are none, and without the forecasts' spacing when it is the default,
+    so that runs from before those options keep their keys."""
     fields = asdict(profile)
+    if profile.forecast_every == FORECAST_EVERY:
+        fields.pop("forecast_every")
     if not profile.overtake.chase:
         for name in ("chase", "chase_reach"):
             fields["overtake"].pop(name)
@@ -81,7 +84,9 @@ def profile_identity(profile: RLProfile) -> dict:
 def task_env(task: RLTask) -> gym.Env:
     """The env `task` trains and is evaluated in."""
     p = task.profile
-    return make_env(task.arm, task.assets, task.track, p.actions, reward=p.reward, overtake=p.overtake)
+    return make_env(
+        task.arm, task.assets, task.track, p.actions, reward=p.reward, overtake=p.overtake, every=p.forecast_every
+    )
 
 
 class Curve(BaseCallback):
